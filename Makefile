@@ -1,0 +1,36 @@
+# The two entry points are `make demo` (train + evaluate the default cartpole) and `make test`.
+CACHE ?= $(HOME)/.cache/gruppo
+export LIBTORCH := $(CACHE)/libtorch-2.13.0
+export MUJOCO_DYNAMIC_LINK_DIR := $(CACHE)/mujoco-3.17.0
+export GRUPPO_CACHE := $(CACHE)
+CARGO ?= cargo
+CARGO_TARGET_DIR ?= target
+export CARGO_TARGET_DIR
+BIN := $(CARGO_TARGET_DIR)/release/gruppo
+DEMO_RUN ?= runs/demo-cartpole
+
+.PHONY: deps build demo test lint env clean-deps
+
+deps:
+	@./.ci/fetch-deps
+
+build: deps
+	$(CARGO) build --release --locked
+
+demo: build
+	$(BIN) train --task cartpole -o $(DEMO_RUN) --force
+	$(BIN) eval --run $(DEMO_RUN) --json
+
+test: deps
+	$(CARGO) test --release --locked
+
+lint: deps
+	$(CARGO) fmt --check
+	$(CARGO) clippy --release --locked --all-targets -- -D warnings
+
+# `eval $(make -s env)` sets up a shell for plain cargo commands.
+env:
+	@echo export LIBTORCH=$(LIBTORCH) MUJOCO_DYNAMIC_LINK_DIR=$(MUJOCO_DYNAMIC_LINK_DIR)
+
+clean-deps:
+	rm -rf $(CACHE)

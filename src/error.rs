@@ -1,0 +1,39 @@
+//! Error kinds that decide the process exit code.
+//!
+//! Anything the user can fix (a bad file, key, flag or checkpoint) is an [`InputError`] and
+//! exits with code 2; every other failure exits with code 1.
+use std::fmt;
+
+/// A problem with user input: a file, config key, flag value or checkpoint.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct InputError(pub String);
+
+impl fmt::Display for InputError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for InputError {}
+
+/// Builds an [`InputError`] wrapped in `anyhow::Error`.
+pub fn input_error(msg: impl Into<String>) -> anyhow::Error {
+    anyhow::Error::new(InputError(msg.into()))
+}
+
+/// Returns early with an [`InputError`] built from a format string.
+#[macro_export]
+macro_rules! bail_input {
+    ($($arg:tt)*) => {
+        return Err($crate::error::input_error(format!($($arg)*)))
+    };
+}
+
+/// The exit code for an error: 2 for bad input, 1 otherwise.
+pub fn exit_code(err: &anyhow::Error) -> i32 {
+    if err.chain().any(|e| e.is::<InputError>()) {
+        2
+    } else {
+        1
+    }
+}

@@ -1,0 +1,278 @@
+//! The only module that talks to MuJoCo: model loading, one `MjData` per simulation, stepping,
+//! state snapshots, and the log hook that keeps MuJoCo's messages on our stderr.
+use std::path::Path;
+use std::sync::{Arc, Once};
+
+use anyhow::Result;
+use mujoco_rs::prelude::*;
+
+use crate::error::input_error;
+
+/// MuJoCo's version string as linked.
+pub const MUJOCO_VERSION: &str = "3.17.0";
+
+static LOG_HOOK: Once = Once::new();
+
+fn mujoco_log(msg: &MjLogMessage) {
+    // Error-level messages end the process inside mujoco-rs after this returns; say why first.
+    let level = msg.level();
+    if level == MjtLogLevel::mjLOG_ERROR {
+        eprintln!("error: MuJoCo: {}", msg.subject().trim());
+    } else if level == MjtLogLevel::mjLOG_WARNING {
+        eprintln!("warning: MuJoCo: {}", msg.subject().trim());
+    }
+}
+
+/// Routes MuJoCo's warnings and errors through our own one-line stderr format.
+pub fn install_log_hook() {
+    LOG_HOOK.call_once(|| {
+        // SAFETY: `call_once` runs before any model is loaded by this module, and every MuJoCo
+        // entry point in gruppo goes through `Model::load*`, which calls this first.
+        unsafe { set_log_handler(mujoco_log) };
+    });
+}
+
+/// A compiled model shared by many simulations.
+#[derive(Clone)]
+pub struct Model {
+    inner: Arc<MjModel>,
+    /// Where the model came from, for error messages and metadata.
+    pub source: String,
+}
+
+/// Kind of object in a model, for name lookups.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ObjKind {
+    /// A rigid body.
+    Body,
+    /// A joint.
+    Joint,
+    /// An actuator.
+    Actuator,
+    /// A sensor.
+    Sensor,
+}
+
+impl ObjKind {
+    fn mj(self) -> MjtObjBase {
+        match self {
+            ObjKind::Body => MjtObjBase::mjOBJ_BODY,
+            ObjKind::Joint => MjtObjBase::mjOBJ_JOINT,
+            ObjKind::Actuator => MjtObjBase::mjOBJ_ACTUATOR,
+            ObjKind::Sensor => MjtObjBase::mjOBJ_SENSOR,
+        }
+    }
+}
+
+impl Model {
+    /// Loads an MJCF (or MuJoCo-importable URDF) file; a bad file is an input error that names
+    /// the file and carries MuJoCo's own message.
+    pub fn load(path: &Path) -> Result<Self> {
+        install_log_hook();
+        if !path.is_file() {
+            return Err(input_error(format!(
+                "{}: model file not found",
+                path.display()
+            )));
+        }
+        let inner = MjModel::from_xml(path).map_err(|e| {
+            input_error(format!("{}: {}", path.display(), one_line(&e.to_string())))
+        })?;
+        Ok(Self {
+            inner: Arc::new(inner),
+            source: path.display().to_string(),
+        })
+    }
+
+    /// Compiles an MJCF string; `name` labels it in error messages.
+    pub fn from_xml_str(name: &str, xml: &str) -> Result<Self> {
+        install_log_hook();
+        let inner = MjModel::from_xml_string(xml)
+            .map_err(|e| input_error(format!("{name}: {}", one_line(&e.to_string()))))?;
+        Ok(Self {
+            inner: Arc::new(inner),
+            source: name.to_string(),
+        })
+    }
+
+    /// Number of generalized coordinates.
+    pub fn nq(&self) -> usize {
+        self.inner.ffi().nq as usize
+    }
+    /// Number of degrees of freedom.
+    pub fn nv(&self) -> usize {
+        self.inner.ffi().nv as usize
+    }
+    /// Number of actuators (controls).
+    pub fn nu(&self) -> usize {
+        self.inner.ffi().nu as usize
+    }
+    /// Number of bodies, including the world body.
+    pub fn nbody(&self) -> usize {
+        self.inner.ffi().nbody as usize
+    }
+    /// Number of joints.
+    pub fn njnt(&self) -> usize {
+        self.inner.ffi().njnt as usize
+    }
+    /// Number of sensors.
+    pub fn nsensor(&self) -> usize {
+        self.inner.ffi().nsensor as usize
+    }
+    /// Physics timestep in seconds.
+    pub fn timestep_s(&self) -> f64 {
+        self.inner.ffi().opt.timestep
+    }
+    /// Default joint configuration `qpos0`.
+    pub fn qpos0(&self) -> &[f64] {
+        self.inner.qpos0()
+    }
+    /// Control range `[lo, hi]` of each actuator; unlimited actuators get ±infinity.
+    pub fn ctrl_range(&self) -> Vec<[f64; 2]> {
+        let limited = self.inner.actuator_ctrllimited();
+        self.inner
+            .actuator_ctrlrange()
+            .iter()
+            .zip(limited)
+            .map(|(r, &lim)| {
+                if lim != 0 {
+                    *r
+                } else {
+                    [f64::NEG_INFINITY, f64::INFINITY]
+                }
+            })
+            .collect()
+    }
+
+    /// Names of all objects of a kind; unnamed ones are called `<kind>_<id>`.
+    pub fn names(&self, kind: ObjKind) -> Vec<String> {
+        let (n, prefix) = match kind {
+            ObjKind::Body => (self.nbody(), "body"),
+            ObjKind::Joint => (self.njnt(), "joint"),
+            ObjKind::Actuator => (self.nu(), "actuator"),
+            ObjKind::Sensor => (self.nsensor(), "sensor"),
+        };
+        (0..n)
+            .map(|i| match self.inner.id_to_name(kind.mj(), i) {
+                Some(s) if !s.is_empty() => s.to_string(),
+                _ => format!("{prefix}_{i}"),
+            })
+            .collect()
+    }
+
+    /// Index of a named object.
+    pub fn id(&self, kind: ObjKind, name: &str) -> Option<usize> {
+        self.inner.name_to_id(kind.mj(), name)
+    }
+
+    /// Start address of a joint's coordinates in `qpos` and `qvel`.
+    pub fn joint_addr(&self, joint: usize) -> (usize, usize) {
+        (
+            self.inner.jnt_qposadr()[joint] as usize,
+            self.inner.jnt_dofadr()[joint] as usize,
+        )
+    }
+}
+
+/// The `mjtState` components that determine the future of a simulation exactly.
+const STATE_SPEC: u32 = MjtState::mjSTATE_INTEGRATION as u32;
+
+/// One simulation: an `MjData` bound to a shared model.
+pub struct Sim {
+    data: MjData<Arc<MjModel>>,
+    model: Model,
+}
+
+/// The full integration state of a simulation, for exact snapshot and restore.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SimState(pub Vec<f64>);
+
+impl Sim {
+    /// A new simulation at the model's initial state.
+    pub fn new(model: &Model) -> Result<Self> {
+        let data = MjData::try_new(model.inner.clone())
+            .map_err(|e| anyhow::anyhow!("MuJoCo could not allocate data: {e}"))?;
+        Ok(Self {
+            data,
+            model: model.clone(),
+        })
+    }
+
+    /// The model this simulation runs.
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+
+    /// Resets to `qpos0`, zero velocity and zero time.
+    pub fn reset(&mut self) {
+        self.data.reset();
+    }
+
+    /// Recomputes derived quantities (positions, sensors) after writing the state.
+    pub fn forward(&mut self) {
+        self.data.forward();
+    }
+
+    /// Advances the physics by `n` timesteps with the current controls.
+    pub fn step(&mut self, n: usize) {
+        for _ in 0..n {
+            self.data.step();
+        }
+    }
+
+    /// Generalized positions.
+    pub fn qpos(&self) -> &[f64] {
+        self.data.qpos()
+    }
+    /// Generalized velocities.
+    pub fn qvel(&self) -> &[f64] {
+        self.data.qvel()
+    }
+    /// Mutable generalized positions.
+    pub fn qpos_mut(&mut self) -> &mut [f64] {
+        self.data.qpos_mut()
+    }
+    /// Mutable generalized velocities.
+    pub fn qvel_mut(&mut self) -> &mut [f64] {
+        self.data.qvel_mut()
+    }
+    /// Actuator controls.
+    pub fn ctrl(&self) -> &[f64] {
+        self.data.ctrl()
+    }
+    /// Mutable actuator controls.
+    pub fn ctrl_mut(&mut self) -> &mut [f64] {
+        self.data.ctrl_mut()
+    }
+    /// Simulation time in seconds.
+    pub fn time_s(&self) -> f64 {
+        self.data.time()
+    }
+
+    /// Copies out the full integration state.
+    pub fn snapshot(&self) -> SimState {
+        let mut buf = vec![0.0; self.model.inner.state_size(STATE_SPEC)];
+        self.data.read_state_into(STATE_SPEC, &mut buf);
+        SimState(buf)
+    }
+
+    /// Restores a state taken by [`Sim::snapshot`] on the same model.
+    pub fn restore(&mut self, state: &SimState) -> Result<()> {
+        let need = self.model.inner.state_size(STATE_SPEC);
+        if state.0.len() != need {
+            return Err(input_error(format!(
+                "simulation state has {} values, the model needs {need}",
+                state.0.len()
+            )));
+        }
+        self.data
+            .set_state(&state.0, STATE_SPEC)
+            .map_err(|e| anyhow::anyhow!("restoring the simulation state failed: {e}"))?;
+        self.data.forward();
+        Ok(())
+    }
+}
+
+fn one_line(s: &str) -> String {
+    s.split_whitespace().collect::<Vec<_>>().join(" ")
+}
