@@ -1,7 +1,14 @@
+//! The `gruppo` binary: parse flags, run, and turn errors into exit codes (2 for bad input,
+//! 1 otherwise) with a one-line message.
+use clap::Parser;
+
 fn main() {
-    let m = mujoco_rs::prelude::MjModel::from_xml_string("<mujoco><worldbody><body><joint type='hinge'/><geom size='0.1'/></body></worldbody></mujoco>").unwrap();
-    let mut d = mujoco_rs::prelude::MjData::new(&m);
-    d.step();
-    let t = tch::Tensor::from_slice(&[1.0f32, 2.0]);
-    println!("{:?} {}", d.qpos(), t.sum(tch::Kind::Float).double_value(&[]));
+    let cli = gruppo::cli::Cli::parse();
+    match gruppo::cli::run(cli) {
+        Ok(code) => std::process::exit(code),
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::exit(gruppo::error::exit_code(&e));
+        }
+    }
 }

@@ -135,7 +135,7 @@ impl Model {
             .iter()
             .zip(limited)
             .map(|(r, &lim)| {
-                if lim != 0 {
+                if lim {
                     *r
                 } else {
                     [f64::NEG_INFINITY, f64::INFINITY]

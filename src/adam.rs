@@ -1,0 +1,100 @@
+//! Adam on tensors, written here because tch exposes no optimizer state; the moments are
+//! plain tensors that checkpoints save and restore exactly.
+use tch::Tensor;
+
+/// Adam (Kingma & Ba) with bias correction and no weight decay.
+pub struct Adam {
+    params: Vec<(String, Tensor)>,
+    /// First moments, one per parameter.
+    pub m: Vec<Tensor>,
+    /// Second moments, one per parameter.
+    pub v: Vec<Tensor>,
+    /// Optimizer steps taken (for bias correction).
+    pub t: i64,
+    beta1: f64,
+    beta2: f64,
+    eps: f64,
+}
+
+impl Adam {
+    /// Adam over `params` (name-sorted, so that moment order is stable across runs).
+    pub fn new(params: Vec<(String, Tensor)>) -> Self {
+        let m = params.iter().map(|(_, p)| p.zeros_like()).collect();
+        let v = params.iter().map(|(_, p)| p.zeros_like()).collect();
+        Self {
+            params,
+            m,
+            v,
+            t: 0,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+        }
+    }
+
+    /// Parameter names, in moment order.
+    pub fn names(&self) -> Vec<String> {
+        self.params.iter().map(|(n, _)| n.clone()).collect()
+    }
+
+    /// Clears every gradient.
+    pub fn zero_grad(&mut self) {
+        for (_, p) in &mut self.params {
+            p.zero_grad();
+        }
+    }
+
+    /// Scales gradients so that their global L2 norm is at most `max_norm`; returns the norm
+    /// before clipping.
+    pub fn clip_grad_norm(&mut self, max_norm: f64) -> f64 {
+        let _guard = tch::no_grad_guard();
+        let grads: Vec<Tensor> = self
+            .params
+            .iter()
+            .map(|(_, p)| p.grad())
+            .filter(|g| g.defined())
+            .collect();
+        let total: f64 = grads
+            .iter()
+            .map(|g| g.square().sum(tch::Kind::Double).double_value(&[]))
+            .sum::<f64>()
+            .sqrt();
+        if total > max_norm {
+            let coef = max_norm / (total + 1e-6);
+            for mut g in grads {
+                g *= coef;
+            }
+        }
+        total
+    }
+
+    /// True when every gradient is finite.
+    pub fn grads_finite(&self) -> bool {
+        let _guard = tch::no_grad_guard();
+        self.params.iter().all(|(_, p)| {
+            let g = p.grad();
+            !g.defined() || g.isfinite().all().int64_value(&[]) != 0
+        })
+    }
+
+    /// One Adam step with learning rate `lr`.
+    pub fn step(&mut self, lr: f64) {
+        let _guard = tch::no_grad_guard();
+        self.t += 1;
+        let bc1 = 1.0 - self.beta1.powi(self.t as i32);
+        let bc2 = 1.0 - self.beta2.powi(self.t as i32);
+        for (((_, p), m), v) in self.params.iter_mut().zip(&mut self.m).zip(&mut self.v) {
+            let g = p.grad();
+            if !g.defined() {
+                continue;
+            }
+            *m *= self.beta1;
+            *m += &g * (1.0 - self.beta1);
+            *v *= self.beta2;
+            *v += g.square() * (1.0 - self.beta2);
+            let denom = (&*v / bc2).sqrt() + self.eps;
+            let update = (&*m / bc1) / denom * lr;
+            *p -= update;
+        }
+    }
+}

@@ -1,0 +1,220 @@
+//! Checkpoints: `checkpoints/step_<N>/` holding the weights and Adam moments (safetensors) and
+//! everything else needed for an exact resume (JSON). Each is written under a temporary name
+//! and renamed into place; `checkpoints/latest` names the newest and is replaced atomically.
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use tch::Tensor;
+
+use crate::adam::Adam;
+use crate::error::input_error;
+use crate::normalizer::ObsNormalizer;
+use crate::policy::ActorCritic;
+use crate::vec_env::SlotState;
+
+/// The non-tensor part of a checkpoint.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrainState {
+    /// gruppo version that wrote it.
+    pub gruppo_version: String,
+    /// Task the policy was trained on.
+    pub task: String,
+    /// Observation size of the policy.
+    pub obs_dim: usize,
+    /// Action size of the policy.
+    pub act_dim: usize,
+    /// Env steps taken so far.
+    pub global_step: u64,
+    /// Iterations completed.
+    pub iteration: u64,
+    /// Wall-clock seconds spent so far (the run's `wall_s` continues from here).
+    pub wall_s: f64,
+    /// Current learning rate.
+    pub lr: f64,
+    /// Adam step count.
+    pub adam_t: i64,
+    /// The run's random stream (action noise, minibatch order).
+    pub rng: ChaCha8Rng,
+    /// Observation statistics.
+    pub normalizer: ObsNormalizer,
+    /// Every env's exact state.
+    pub envs: Vec<SlotState>,
+    /// Which envs start an episode at the next step.
+    pub starts: Vec<bool>,
+    /// Recurrent state of every env, `[B, state_size]` flattened.
+    pub recurrent_state: Vec<f32>,
+}
+
+/// Folder holding a run's checkpoints.
+pub fn checkpoints_dir(run: &Path) -> PathBuf {
+    run.join("checkpoints")
+}
+
+/// Writes a checkpoint for `state.global_step` and points `latest` at it.
+pub fn save(run: &Path, state: &TrainState, policy: &ActorCritic, adam: &Adam, config_toml: &str) -> Result<PathBuf> {
+    let dir = checkpoints_dir(run);
+    fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let name = format!("step_{}", state.global_step);
+    let tmp = dir.join(format!(".tmp-{name}"));
+    let fin = dir.join(&name);
+    if tmp.exists() {
+        fs::remove_dir_all(&tmp)?;
+    }
+    fs::create_dir_all(&tmp)?;
+    let params = policy.named_params();
+    Tensor::write_safetensors(&params, tmp.join("policy.safetensors"))?;
+    let mut moments: Vec<(String, Tensor)> = Vec::new();
+    for ((name, m), v) in adam.names().iter().zip(&adam.m).zip(&adam.v) {
+        moments.push((format!("m.{name}"), m.shallow_clone()));
+        moments.push((format!("v.{name}"), v.shallow_clone()));
+    }
+    Tensor::write_safetensors(&moments, tmp.join("optimizer.safetensors"))?;
+    fs::write(tmp.join("state.json"), serde_json::to_vec(state)?)?;
+    fs::write(tmp.join("config.toml"), config_toml)?;
+    if fin.exists() {
+        fs::remove_dir_all(&fin)?;
+    }
+    fs::rename(&tmp, &fin)?;
+    let latest_tmp = dir.join(".latest.tmp");
+    fs::write(&latest_tmp, format!("{name}\n"))?;
+    fs::rename(&latest_tmp, dir.join("latest"))?;
+    Ok(fin)
+}
+
+/// The checkpoint folder `latest` names in a run.
+pub fn latest(run: &Path) -> Result<PathBuf> {
+    let file = checkpoints_dir(run).join("latest");
+    let name = fs::read_to_string(&file).map_err(|_| {
+        input_error(format!(
+            "{}: no checkpoint found (missing {})",
+            run.display(),
+            file.display()
+        ))
+    })?;
+    Ok(checkpoints_dir(run).join(name.trim()))
+}
+
+/// Reads the JSON state of a checkpoint.
+pub fn load_state(ckpt: &Path) -> Result<TrainState> {
+    let file = ckpt.join("state.json");
+    let bytes = fs::read(&file)
+        .map_err(|e| input_error(format!("{}: cannot read checkpoint: {e}", file.display())))?;
+    serde_json::from_slice(&bytes).map_err(|e| {
+        input_error(format!("{}: corrupt checkpoint state: {e}", file.display()))
+    })
+}
+
+fn read_tensors(file: &Path) -> Result<Vec<(String, Tensor)>> {
+    Tensor::read_safetensors(file).map_err(|e| {
+        input_error(format!(
+            "{}: corrupt or truncated checkpoint: {}",
+            file.display(),
+            e.to_string().lines().next().unwrap_or("")
+        ))
+    })
+}
+
+fn copy_named(file: &Path, dst: &[(String, Tensor)], src: Vec<(String, Tensor)>) -> Result<()> {
+    let _guard = tch::no_grad_guard();
+    let src: std::collections::HashMap<_, _> = src.into_iter().collect();
+    for (name, t) in dst {
+        let s = src.get(name).ok_or_else(|| {
+            input_error(format!("{}: missing tensor '{name}'", file.display()))
+        })?;
+        if s.size() != t.size() {
+            return Err(input_error(format!(
+                "{}: tensor '{name}' has shape {:?}, this policy expects {:?}",
+                file.display(),
+                s.size(),
+                t.size()
+            )));
+        }
+        t.shallow_clone().copy_(s);
+    }
+    Ok(())
+}
+
+/// Loads weights into `policy`, after checking that the checkpoint matches its sizes.
+pub fn load_policy(ckpt: &Path, state: &TrainState, task: &str, policy: &ActorCritic) -> Result<()> {
+    if state.task != task {
+        return Err(input_error(format!(
+            "{}: checkpoint was trained on task '{}', not '{task}'",
+            ckpt.display(),
+            state.task
+        )));
+    }
+    let (obs, act) = (policy.spec.obs_dim as usize, policy.spec.act_dim as usize);
+    if state.obs_dim != obs || state.act_dim != act {
+        return Err(input_error(format!(
+            "{}: checkpoint has observation size {} and action size {}; the task has {obs} and {act}",
+            ckpt.display(),
+            state.obs_dim,
+            state.act_dim
+        )));
+    }
+    let file = ckpt.join("policy.safetensors");
+    copy_named(&file, &policy.named_params(), read_tensors(&file)?)
+}
+
+/// Loads Adam's moments and step count.
+pub fn load_optimizer(ckpt: &Path, state: &TrainState, adam: &mut Adam) -> Result<()> {
+    let file = ckpt.join("optimizer.safetensors");
+    let mut dst = Vec::new();
+    for ((name, m), v) in adam.names().iter().zip(&adam.m).zip(&adam.v) {
+        dst.push((format!("m.{name}"), m.shallow_clone()));
+        dst.push((format!("v.{name}"), v.shallow_clone()));
+    }
+    copy_named(&file, &dst, read_tensors(&file)?)?;
+    adam.t = state.adam_t;
+    Ok(())
+}
+
+/// A trained policy ready to act: its config, network and observation statistics.
+pub struct LoadedPolicy {
+    /// The run's config.
+    pub config: crate::config::Config,
+    /// The network with the checkpoint's weights.
+    pub policy: ActorCritic,
+    /// The checkpoint's observation statistics.
+    pub normalizer: ObsNormalizer,
+    /// The checkpoint folder it came from.
+    pub checkpoint: PathBuf,
+}
+
+/// Loads the policy of a run: `checkpoint` if given, else the one `latest` names.
+pub fn load_run_policy(run: &Path, checkpoint: Option<&Path>, overrides: &[String]) -> Result<LoadedPolicy> {
+    let cfg_file = run.join("config.toml");
+    if !cfg_file.is_file() {
+        return Err(input_error(format!(
+            "{}: not a training run (no config.toml)",
+            run.display()
+        )));
+    }
+    let mut builder = crate::config::ConfigBuilder::from_file(&cfg_file)?;
+    for s in overrides {
+        builder = builder.set(s)?;
+    }
+    let config = builder.build(&cfg_file.display().to_string())?;
+    let ckpt = match checkpoint {
+        Some(c) => c.to_path_buf(),
+        None => latest(run)?,
+    };
+    let state = load_state(&ckpt)?;
+    let task = crate::env::task(&config.task)?;
+    let spec = task.spec();
+    let policy = ActorCritic::new(crate::policy::PolicySpec::from_config(
+        &config,
+        spec.obs_dim,
+        spec.act_dim,
+    ));
+    load_policy(&ckpt, &state, &config.task, &policy)?;
+    Ok(LoadedPolicy {
+        config,
+        policy,
+        normalizer: state.normalizer,
+        checkpoint: ckpt,
+    })
+}

@@ -1,0 +1,444 @@
+//! Command-line interface: flags are parsed here and turned into validated configs before any
+//! work starts. Every subcommand shares the flag names of the CLI contract in README.md.
+use std::fs::{self, OpenOptions};
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand};
+
+use crate::checkpoint;
+use crate::config::{Arch, ConfigBuilder};
+use crate::env;
+use crate::error::input_error;
+use crate::eval::{evaluate, Actor, Baseline};
+use crate::sim::{Model, ObjKind};
+use crate::train::{Metrics, Trainer};
+
+/// Recurrent PPO trainer for MuJoCo robots.
+#[derive(Debug, Parser)]
+#[command(name = "gruppo", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// List the tasks.
+    Tasks {
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Print a model's bodies, joints, actuators and sensors.
+    Inspect {
+        /// MJCF (.xml) or URDF file.
+        model: PathBuf,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Train a policy.
+    Train(TrainArgs),
+    /// Evaluate a trained run or a baseline policy.
+    Eval(EvalArgs),
+}
+
+#[derive(Debug, Args)]
+struct TrainArgs {
+    /// Task to train (see `gruppo tasks`); taken from the run when resuming.
+    #[arg(long)]
+    task: Option<String>,
+    /// TOML file whose keys override the task's built-in config.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override one config value (repeatable), e.g. --set lr=1e-3.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Policy network: gru or mlp.
+    #[arg(long, value_enum)]
+    arch: Option<Arch>,
+    /// Total env steps.
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Run seed.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Number of parallel envs.
+    #[arg(long)]
+    envs: Option<usize>,
+    /// Env worker threads.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Model file to use instead of the task's built-in one.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Run directory to write.
+    #[arg(short = 'o', long = "out", value_name = "RUN_DIR")]
+    out: PathBuf,
+    /// Continue the run in RUN_DIR from its latest checkpoint.
+    #[arg(long, conflicts_with = "force")]
+    resume: bool,
+    /// Replace an existing run in RUN_DIR.
+    #[arg(long)]
+    force: bool,
+}
+
+#[derive(Debug, Args)]
+struct EvalArgs {
+    /// Trained run directory.
+    #[arg(long, conflicts_with_all = ["task", "policy"])]
+    run: Option<PathBuf>,
+    /// Checkpoint folder (default: the run's latest).
+    #[arg(long, requires = "run")]
+    checkpoint: Option<PathBuf>,
+    /// Task for a baseline policy.
+    #[arg(long, requires = "policy")]
+    task: Option<String>,
+    /// Baseline actor: zero or random.
+    #[arg(long, value_enum, requires = "task")]
+    policy: Option<Baseline>,
+    /// Number of episodes.
+    #[arg(long, default_value_t = 10)]
+    episodes: usize,
+    /// Seed of episode 0; episode k uses seed + k.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Sample actions instead of taking the mean.
+    #[arg(long)]
+    stochastic: bool,
+    /// Override one config value of the run (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Model file to use instead of the task's built-in one.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Print one JSON line (the default output is the same JSON).
+    #[arg(long)]
+    json: bool,
+}
+
+/// Signal that ended a training run (0 = none).
+static SIGNAL: AtomicUsize = AtomicUsize::new(0);
+
+/// Parses the command line and runs it; returns the process exit code on success paths that
+/// still need one (130/143 after a signal).
+pub fn run(cli: Cli) -> Result<i32> {
+    match cli.command {
+        Command::Tasks { json } => tasks(json),
+        Command::Inspect { model, json } => inspect(&model, json),
+        Command::Train(a) => train(a),
+        Command::Eval(a) => eval(a),
+    }
+}
+
+fn tasks(json: bool) -> Result<i32> {
+    let all = env::all_tasks();
+    if json {
+        let v: Vec<_> = all
+            .iter()
+            .map(|t| {
+                let s = t.spec();
+                serde_json::json!({
+                    "name": s.name, "description": s.description, "obs_dim": s.obs_dim,
+                    "act_dim": s.act_dim, "max_steps": s.max_steps,
+                })
+            })
+            .collect();
+        println!("{}", serde_json::to_string(&v)?);
+    } else {
+        for t in all {
+            let s = t.spec();
+            println!("{:<18} obs {:>3}  act {:>2}  {}", s.name, s.obs_dim, s.act_dim, s.description);
+        }
+    }
+    Ok(0)
+}
+
+fn inspect(path: &Path, json: bool) -> Result<i32> {
+    let m = Model::load(path)?;
+    let lists = [
+        ("bodies", ObjKind::Body),
+        ("joints", ObjKind::Joint),
+        ("actuators", ObjKind::Actuator),
+        ("sensors", ObjKind::Sensor),
+    ];
+    if json {
+        let mut obj = serde_json::json!({
+            "model": m.source, "nbody": m.nbody(), "njnt": m.njnt(), "nq": m.nq(),
+            "nv": m.nv(), "nu": m.nu(), "nsensor": m.nsensor(),
+        });
+        for (key, kind) in lists {
+            obj[key] = serde_json::json!(m.names(kind));
+        }
+        println!("{}", serde_json::to_string(&obj)?);
+    } else {
+        println!(
+            "{}: nbody {} njnt {} nq {} nv {} nu {} nsensor {}",
+            m.source,
+            m.nbody(),
+            m.njnt(),
+            m.nq(),
+            m.nv(),
+            m.nu(),
+            m.nsensor()
+        );
+        for (key, kind) in lists {
+            println!("{key}: {}", m.names(kind).join(", "));
+        }
+    }
+    Ok(0)
+}
+
+/// Files that mark a folder as a gruppo run.
+const RUN_MARKERS: [&str; 3] = ["config.toml", "metrics.jsonl", "checkpoints"];
+
+fn is_run_dir(dir: &Path) -> bool {
+    RUN_MARKERS.iter().any(|m| dir.join(m).exists())
+}
+
+fn prepare_run_dir(dir: &Path, resume: bool, force: bool) -> Result<()> {
+    let nonempty = dir.is_dir() && fs::read_dir(dir)?.next().is_some();
+    if resume {
+        if !is_run_dir(dir) {
+            return Err(input_error(format!(
+                "{}: --resume needs an existing run directory",
+                dir.display()
+            )));
+        }
+        return Ok(());
+    }
+    if dir.exists() && !dir.is_dir() {
+        return Err(input_error(format!("{}: exists and is not a directory", dir.display())));
+    }
+    if nonempty {
+        if !is_run_dir(dir) {
+            return Err(input_error(format!(
+                "{}: directory is not empty and is not a gruppo run; refusing to write into it",
+                dir.display()
+            )));
+        }
+        if !force {
+            return Err(input_error(format!(
+                "{}: already holds a run; pass --resume to continue it or --force to replace it",
+                dir.display()
+            )));
+        }
+        fs::remove_dir_all(dir).with_context(|| format!("removing {}", dir.display()))?;
+    }
+    fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    Ok(())
+}
+
+/// Keeps the metrics lines up to `global_step`, so that a resumed run continues one curve.
+fn truncate_metrics(file: &Path, global_step: u64) -> Result<()> {
+    let Ok(text) = fs::read_to_string(file) else {
+        return Ok(());
+    };
+    let kept: String = text
+        .lines()
+        .filter(|l| {
+            serde_json::from_str::<serde_json::Value>(l)
+                .ok()
+                .and_then(|v| v["global_step"].as_u64())
+                .is_some_and(|s| s <= global_step)
+        })
+        .map(|l| format!("{l}\n"))
+        .collect();
+    let tmp = file.with_extension("jsonl.tmp");
+    fs::write(&tmp, kept)?;
+    fs::rename(&tmp, file)?;
+    Ok(())
+}
+
+fn train(a: TrainArgs) -> Result<i32> {
+    let run = a.out.clone();
+    let config_file = run.join("config.toml");
+    let mut builder = if a.resume {
+        ConfigBuilder::from_file(&config_file)?
+    } else {
+        let task = a
+            .task
+            .as_deref()
+            .ok_or_else(|| input_error("train: --task is required (see `gruppo tasks`)"))?;
+        ConfigBuilder::for_task(task)?
+    };
+    if let Some(f) = &a.config {
+        builder = builder.merge_file(f)?;
+    }
+    for s in &a.set {
+        builder = builder.set(s)?;
+    }
+    if let Some(arch) = a.arch {
+        builder = builder.set_value("arch", if arch == Arch::Gru { "gru" } else { "mlp" });
+    }
+    if let Some(v) = a.steps {
+        builder = builder.set_value("total_steps", v as i64);
+    }
+    if let Some(v) = a.seed {
+        builder = builder.set_value("seed", v as i64);
+    }
+    if let Some(v) = a.envs {
+        builder = builder.set_value("num_envs", v as i64);
+    }
+    if let Some(v) = a.threads {
+        builder = builder.set_value("threads", v as i64);
+    }
+    let cfg = builder.build("config")?;
+    if let (true, Some(t)) = (a.resume, &a.task) {
+        if *t != cfg.task {
+            return Err(input_error(format!(
+                "--task {t} does not match the run's task '{}'",
+                cfg.task
+            )));
+        }
+    }
+    let task = env::task(&cfg.task)?;
+    let model = match &a.model {
+        Some(p) => {
+            let m = Model::load(p)?;
+            env::check_model(task.as_ref(), &m)?;
+            Some(m)
+        }
+        None => None,
+    };
+    // Everything is validated; only now touch the run directory.
+    prepare_run_dir(&run, a.resume, a.force)?;
+    let metrics_file = run.join("metrics.jsonl");
+    let mut trainer = if a.resume {
+        let ckpt = checkpoint::latest(&run)?;
+        let t = Trainer::resume(cfg.clone(), model, &ckpt)?;
+        truncate_metrics(&metrics_file, t.global_step)?;
+        eprintln!(
+            "resuming {} from {} (step {})",
+            run.display(),
+            ckpt.display(),
+            t.global_step
+        );
+        t
+    } else {
+        Trainer::new(cfg.clone(), model)?
+    };
+    fs::write(&config_file, cfg.to_toml())?;
+    let mut metrics_out = OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&metrics_file)
+        .with_context(|| format!("opening {}", metrics_file.display()))?;
+    for (sig, code) in [(signal_hook::consts::SIGINT, 130), (signal_hook::consts::SIGTERM, 143)] {
+        // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+        unsafe {
+            signal_hook::low_level::register(sig, move || SIGNAL.store(code, Ordering::SeqCst))
+        }?;
+    }
+    let bar = progress_bar(cfg.total_steps, trainer.global_step);
+    let log_every = (cfg.num_iters() / 20).max(1);
+    let mut last: Option<Metrics> = None;
+    while !trainer.done() {
+        let m = trainer.iterate()?;
+        writeln!(metrics_out, "{}", serde_json::to_string(&m)?)?;
+        metrics_out.flush()?;
+        let ret = m
+            .episode_return_mean
+            .map_or("-".to_string(), |r| format!("{r:.1}"));
+        match &bar {
+            Some(b) => {
+                b.set_position(m.global_step.min(cfg.total_steps));
+                b.set_message(format!("return {ret}  sps {:.0}", m.global_step as f64 / m.wall_s));
+            }
+            None if m.iteration % log_every == 0 => eprintln!(
+                "step {:>9}  return {:>8}  sps {:>6.0}  wall {:>6.1}s",
+                m.global_step,
+                ret,
+                m.global_step as f64 / m.wall_s,
+                m.wall_s
+            ),
+            None => {}
+        }
+        let signal = SIGNAL.load(Ordering::SeqCst);
+        if trainer.iteration % cfg.checkpoint_every as u64 == 0 || trainer.done() || signal != 0 {
+            trainer.save_checkpoint(&run)?;
+        }
+        last = Some(m);
+        if signal != 0 {
+            if let Some(b) = &bar {
+                b.abandon();
+            }
+            eprintln!(
+                "interrupted at step {}; checkpoint saved, continue with --resume",
+                trainer.global_step
+            );
+            return Ok(signal as i32);
+        }
+    }
+    if let Some(b) = &bar {
+        b.finish_and_clear();
+    }
+    if let Some(m) = last {
+        eprintln!(
+            "trained {} to step {} in {:.1}s; last episode return {}",
+            cfg.task,
+            m.global_step,
+            m.wall_s,
+            m.episode_return_mean
+                .map_or("-".to_string(), |r| format!("{r:.1}"))
+        );
+    }
+    Ok(0)
+}
+
+fn progress_bar(total: u64, pos: u64) -> Option<indicatif::ProgressBar> {
+    if !std::io::stderr().is_terminal() {
+        return None;
+    }
+    let b = indicatif::ProgressBar::new(total);
+    b.set_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  [{elapsed}]")
+            .expect("valid template"),
+    );
+    b.set_position(pos);
+    Some(b)
+}
+
+fn eval(a: EvalArgs) -> Result<i32> {
+    if a.episodes == 0 {
+        return Err(input_error("--episodes must be at least 1"));
+    }
+    let report = match (&a.run, &a.task, a.policy) {
+        (Some(run), _, _) => {
+            let loaded = checkpoint::load_run_policy(run, a.checkpoint.as_deref(), &a.set)?;
+            let task = env::task(&loaded.config.task)?;
+            let model = load_model(&task, a.model.as_deref())?;
+            let actor = Actor::Policy {
+                policy: &loaded.policy,
+                normalizer: &loaded.normalizer,
+                stochastic: a.stochastic,
+            };
+            evaluate(task, &model, &actor, a.episodes, a.seed)?
+        }
+        (None, Some(t), Some(p)) => {
+            let task = env::task(t)?;
+            let model = load_model(&task, a.model.as_deref())?;
+            evaluate(task, &model, &Actor::Baseline(p), a.episodes, a.seed)?
+        }
+        _ => {
+            return Err(input_error(
+                "eval: give --run RUN_DIR, or --task T with --policy zero|random",
+            ))
+        }
+    };
+    println!("{}", serde_json::to_string(&report)?);
+    Ok(0)
+}
+
+fn load_model(task: &Arc<dyn env::Task>, path: Option<&Path>) -> Result<Model> {
+    let m = match path {
+        Some(p) => Model::load(p)?,
+        None => env::default_model(task.as_ref())?,
+    };
+    env::check_model(task.as_ref(), &m)?;
+    Ok(m)
+}

@@ -1,0 +1,381 @@
+//! The typed training config: read from TOML, overridden by `--set key=value` and CLI flags,
+//! validated once, and saved into the run directory.
+use std::path::Path;
+
+use anyhow::Result;
+use serde::{Deserialize, Serialize};
+
+use crate::error::input_error;
+
+/// Policy network family.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Arch {
+    /// Encoder → GRU → heads (recurrent; handles partial observability).
+    Gru,
+    /// Encoder → heads (no memory; for ablations).
+    Mlp,
+}
+
+/// How the learning rate changes over training.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LrSchedule {
+    /// Fixed at `lr`.
+    Constant,
+    /// Linear from `lr` to 0 over `total_steps`.
+    Linear,
+    /// KL-adaptive: ÷1.5 when KL > 2·`target_kl`, ×1.5 when KL < `target_kl`/2, kept in
+    /// [`lr_min`, `lr_max`].
+    Adaptive,
+}
+
+/// Hidden-layer activation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Activation {
+    /// Hyperbolic tangent.
+    Tanh,
+    /// Exponential linear unit.
+    Elu,
+}
+
+/// Every hyperparameter of a training run. `assets/configs/<task>.toml` sets each one.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// Task name (see `gruppo tasks`).
+    pub task: String,
+    /// Seed of every random stream in the run.
+    pub seed: u64,
+    /// Env steps to train for, summed over envs.
+    pub total_steps: u64,
+    /// Parallel environments.
+    pub num_envs: usize,
+    /// Threads for stepping envs (torch always uses 1 so that the two never compete).
+    pub threads: usize,
+
+    /// Policy network family.
+    pub arch: Arch,
+    /// Sizes of the MLP encoder layers before the GRU (or before the heads for `mlp`).
+    pub encoder_layers: Vec<i64>,
+    /// GRU hidden size.
+    pub hidden_size: i64,
+    /// One trunk for actor and critic (true) or one each (false).
+    pub shared_trunk: bool,
+    /// Activation of the encoder layers.
+    pub activation: Activation,
+    /// Initial log standard deviation of the Gaussian policy.
+    pub init_log_std: f64,
+    /// Lower clamp of the log-std, so that the std never underflows.
+    pub log_std_min: f64,
+    /// Upper clamp of the log-std, so that the std never explodes.
+    pub log_std_max: f64,
+
+    /// Env steps per env per iteration (rollout length T).
+    pub n_steps: usize,
+    /// Training sequence (chunk) length L; must divide `n_steps`.
+    pub seq_len: usize,
+    /// Passes over the rollout per iteration.
+    pub epochs: usize,
+    /// Minibatches per epoch; the chunks `num_envs · n_steps / seq_len` are split evenly.
+    pub minibatches: usize,
+    /// Learning rate (initial value for the schedules).
+    pub lr: f64,
+    /// Learning-rate schedule: "constant", "linear" or "adaptive".
+    pub lr_schedule: LrSchedule,
+    /// Lower bound of the adaptive learning rate.
+    pub lr_min: f64,
+    /// Upper bound of the adaptive learning rate.
+    pub lr_max: f64,
+    /// KL target of the adaptive schedule and of the early stop.
+    pub target_kl: f64,
+    /// Stop an iteration's epochs once the approximate KL exceeds 1.5 · `target_kl`.
+    pub kl_early_stop: bool,
+    /// Discount factor γ, in (0, 1].
+    pub gamma: f64,
+    /// GAE λ, in [0, 1].
+    pub gae_lambda: f64,
+    /// PPO ratio clip ε.
+    pub clip_eps: f64,
+    /// Value-loss clip around the old value (0 disables).
+    pub clip_value: f64,
+    /// Value-loss coefficient.
+    pub vf_coef: f64,
+    /// Entropy-bonus coefficient.
+    pub ent_coef: f64,
+    /// Global gradient-norm clip.
+    pub max_grad_norm: f64,
+    /// Normalize observations with running statistics.
+    pub obs_norm: bool,
+    /// Clip normalized observations to ±`obs_clip`.
+    pub obs_clip: f64,
+    /// Constant factor on rewards before GAE.
+    pub reward_scale: f64,
+    /// Write a checkpoint every this many iterations (and at the end).
+    pub checkpoint_every: usize,
+}
+
+/// One-line form of a TOML error: the message, plus the line where there is one.
+fn toml_error(source: &str, text: Option<&str>, e: &toml::de::Error) -> anyhow::Error {
+    let msg = e.message().trim().replace('\n', " ");
+    let line = match (text, e.span()) {
+        (Some(t), Some(span)) => format!(
+            " (line {})",
+            t[..span.start.min(t.len())].matches('\n').count() + 1
+        ),
+        _ => String::new(),
+    };
+    input_error(format!("{source}{line}: {msg}"))
+}
+
+/// Built-in config text of a task, from `assets/configs/<task>.toml`.
+pub fn builtin_config_text(task: &str) -> Option<&'static str> {
+    match task {
+        "cartpole" => Some(include_str!("../assets/configs/cartpole.toml")),
+        "cartpole-pomdp" => Some(include_str!("../assets/configs/cartpole-pomdp.toml")),
+        "cartpole-swingup" => Some(include_str!("../assets/configs/cartpole-swingup.toml")),
+        _ => None,
+    }
+}
+
+/// A config being assembled from layers before it is typed and validated.
+pub struct ConfigBuilder {
+    table: toml::Table,
+}
+
+impl ConfigBuilder {
+    /// Starts from the built-in config of `task`.
+    pub fn for_task(task: &str) -> Result<Self> {
+        let text = builtin_config_text(task).ok_or_else(|| {
+            input_error(format!(
+                "unknown task '{task}'; valid tasks: {}",
+                crate::env::task_names().join(", ")
+            ))
+        })?;
+        let table: toml::Table = toml::from_str(text).map_err(|e| {
+            toml_error(&format!("assets/configs/{task}.toml"), Some(text), &e)
+        })?;
+        Ok(Self { table })
+    }
+
+    /// Starts from a complete config file (e.g. a run's saved `config.toml`).
+    pub fn from_file(path: &Path) -> Result<Self> {
+        let text = read_text(path)?;
+        let table: toml::Table = toml::from_str(&text)
+            .map_err(|e| toml_error(&path.display().to_string(), Some(&text), &e))?;
+        Ok(Self { table })
+    }
+
+    /// Overlays every key of a TOML file.
+    pub fn merge_file(mut self, path: &Path) -> Result<Self> {
+        let text = read_text(path)?;
+        let table: toml::Table = toml::from_str(&text)
+            .map_err(|e| toml_error(&path.display().to_string(), Some(&text), &e))?;
+        let known = known_keys();
+        for (k, v) in table {
+            if !known.contains(&k.as_str()) {
+                return Err(input_error(format!(
+                    "{}: unknown key '{k}'; valid keys: {}",
+                    path.display(),
+                    known.join(", ")
+                )));
+            }
+            self.table.insert(k, v);
+        }
+        Ok(self)
+    }
+
+    /// Applies one `key=value` override; the value is parsed as TOML, or taken as a string.
+    pub fn set(mut self, assignment: &str) -> Result<Self> {
+        let (key, raw) = assignment.split_once('=').ok_or_else(|| {
+            input_error(format!("--set '{assignment}': expected key=value"))
+        })?;
+        let key = key.trim();
+        let known = known_keys();
+        if !known.contains(&key) {
+            return Err(input_error(format!(
+                "--set: unknown key '{key}'; valid keys: {}",
+                known.join(", ")
+            )));
+        }
+        let value = match toml::from_str::<toml::Table>(&format!("v = {}", raw.trim())) {
+            Ok(mut t) => t.remove("v").expect("parsed table has key v"),
+            Err(_) => toml::Value::String(raw.trim().to_string()),
+        };
+        self.table.insert(key.to_string(), value);
+        Ok(self)
+    }
+
+    /// Sets one key to a typed value (for CLI flags).
+    pub fn set_value(mut self, key: &str, value: impl Into<toml::Value>) -> Self {
+        self.table.insert(key.to_string(), value.into());
+        self
+    }
+
+    /// Types and validates the config; `source` names where it came from in errors.
+    pub fn build(self, source: &str) -> Result<Config> {
+        let cfg: Config = toml::Value::Table(self.table)
+            .try_into()
+            .map_err(|e: toml::de::Error| toml_error(source, None, &e))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}
+
+fn read_text(path: &Path) -> Result<String> {
+    std::fs::read_to_string(path)
+        .map_err(|e| input_error(format!("{}: cannot read: {e}", path.display())))
+}
+
+/// Every config key, in declaration order.
+pub fn known_keys() -> Vec<&'static str> {
+    vec![
+        "task",
+        "seed",
+        "total_steps",
+        "num_envs",
+        "threads",
+        "arch",
+        "encoder_layers",
+        "hidden_size",
+        "shared_trunk",
+        "activation",
+        "init_log_std",
+        "log_std_min",
+        "log_std_max",
+        "n_steps",
+        "seq_len",
+        "epochs",
+        "minibatches",
+        "lr",
+        "lr_schedule",
+        "lr_min",
+        "lr_max",
+        "target_kl",
+        "kl_early_stop",
+        "gamma",
+        "gae_lambda",
+        "clip_eps",
+        "clip_value",
+        "vf_coef",
+        "ent_coef",
+        "max_grad_norm",
+        "obs_norm",
+        "obs_clip",
+        "reward_scale",
+        "checkpoint_every",
+    ]
+}
+
+impl Config {
+    /// Training chunks per rollout: `num_envs · n_steps / seq_len`.
+    pub fn num_chunks(&self) -> usize {
+        self.num_envs * self.n_steps / self.seq_len
+    }
+
+    /// Env steps per iteration.
+    pub fn steps_per_iter(&self) -> u64 {
+        (self.num_envs * self.n_steps) as u64
+    }
+
+    /// Iterations needed to reach `total_steps`.
+    pub fn num_iters(&self) -> u64 {
+        self.total_steps.div_ceil(self.steps_per_iter())
+    }
+
+    /// Checks every range and divisibility rule; the error names the key and what is valid.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |key: &str, want: &str, got: String| {
+            Err(input_error(format!("config key '{key}' = {got}: expected {want}")))
+        };
+        crate::env::task(&self.task)?;
+        if self.num_envs == 0 {
+            return bad("num_envs", "at least 1", self.num_envs.to_string());
+        }
+        if self.threads == 0 {
+            return bad("threads", "at least 1", self.threads.to_string());
+        }
+        if self.total_steps == 0 {
+            return bad("total_steps", "at least 1", "0".into());
+        }
+        if !(self.lr > 0.0 && self.lr.is_finite()) {
+            return bad("lr", "a finite value > 0", self.lr.to_string());
+        }
+        if !(self.lr_min > 0.0 && self.lr_min <= self.lr_max) {
+            return bad("lr_min", "0 < lr_min <= lr_max", self.lr_min.to_string());
+        }
+        if !(self.gamma > 0.0 && self.gamma <= 1.0) {
+            return bad("gamma", "a value in (0, 1]", self.gamma.to_string());
+        }
+        if !(0.0..=1.0).contains(&self.gae_lambda) {
+            return bad("gae_lambda", "a value in [0, 1]", self.gae_lambda.to_string());
+        }
+        if !(self.clip_eps > 0.0) {
+            return bad("clip_eps", "a value > 0", self.clip_eps.to_string());
+        }
+        if self.clip_value < 0.0 {
+            return bad("clip_value", "a value >= 0 (0 disables)", self.clip_value.to_string());
+        }
+        if !(self.target_kl > 0.0) {
+            return bad("target_kl", "a value > 0", self.target_kl.to_string());
+        }
+        if !(self.max_grad_norm > 0.0) {
+            return bad("max_grad_norm", "a value > 0", self.max_grad_norm.to_string());
+        }
+        if !(self.obs_clip > 0.0) {
+            return bad("obs_clip", "a value > 0", self.obs_clip.to_string());
+        }
+        if !(self.reward_scale > 0.0 && self.reward_scale.is_finite()) {
+            return bad("reward_scale", "a finite value > 0", self.reward_scale.to_string());
+        }
+        if !(self.log_std_min < self.log_std_max) {
+            return bad("log_std_min", "less than log_std_max", self.log_std_min.to_string());
+        }
+        if !(self.log_std_min..=self.log_std_max).contains(&self.init_log_std) {
+            return bad(
+                "init_log_std",
+                "a value within [log_std_min, log_std_max]",
+                self.init_log_std.to_string(),
+            );
+        }
+        if self.hidden_size <= 0 && self.arch == Arch::Gru {
+            return bad("hidden_size", "at least 1 for arch = \"gru\"", self.hidden_size.to_string());
+        }
+        if self.encoder_layers.iter().any(|&n| n <= 0) {
+            return bad("encoder_layers", "positive layer sizes", format!("{:?}", self.encoder_layers));
+        }
+        if self.arch == Arch::Mlp && self.encoder_layers.is_empty() {
+            return bad("encoder_layers", "at least one layer for arch = \"mlp\"", "[]".into());
+        }
+        if self.n_steps == 0 || self.seq_len == 0 || self.n_steps % self.seq_len != 0 {
+            return bad(
+                "seq_len",
+                &format!("a positive divisor of n_steps ({})", self.n_steps),
+                self.seq_len.to_string(),
+            );
+        }
+        if self.epochs == 0 {
+            return bad("epochs", "at least 1", "0".into());
+        }
+        if self.minibatches == 0 || self.num_chunks() % self.minibatches != 0 {
+            return bad(
+                "minibatches",
+                &format!(
+                    "a positive divisor of num_envs * n_steps / seq_len ({})",
+                    self.num_chunks()
+                ),
+                self.minibatches.to_string(),
+            );
+        }
+        if self.checkpoint_every == 0 {
+            return bad("checkpoint_every", "at least 1", "0".into());
+        }
+        Ok(())
+    }
+
+    /// The config as TOML text, as saved into a run directory.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("config serializes")
+    }
+}

@@ -1,0 +1,279 @@
+//! Environments with Gymnasium semantics on top of [`crate::sim`]. No tensors here: observations
+//! and actions are plain `f32` slices, so that the vectorized envs can write them straight into
+//! the rollout buffers.
+mod cartpole;
+
+use std::sync::Arc;
+
+use anyhow::Result;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::error::input_error;
+use crate::sim::{Model, Sim, SimState};
+
+/// Static description of a task: sizes, limits and reward-term names.
+#[derive(Debug, Clone)]
+pub struct TaskSpec {
+    /// Task name as used on the command line.
+    pub name: &'static str,
+    /// One-line description for `gruppo tasks`.
+    pub description: &'static str,
+    /// Observation size.
+    pub obs_dim: usize,
+    /// Action size (one per actuator).
+    pub act_dim: usize,
+    /// Episode length limit in env steps; reaching it truncates the episode.
+    pub max_steps: u32,
+    /// Physics steps per env step.
+    pub frame_skip: usize,
+    /// Names of the reward terms reported in `info`, in order.
+    pub reward_terms: &'static [&'static str],
+}
+
+/// Task logic: how a simulation is reset, observed and rewarded. Stateless, shared by all envs.
+pub trait Task: Send + Sync {
+    /// Sizes, limits and names.
+    fn spec(&self) -> &TaskSpec;
+    /// Puts the simulation into a fresh initial state, drawing any noise from `rng`.
+    fn reset(&self, sim: &mut Sim, rng: &mut ChaCha8Rng);
+    /// Writes the observation (length `obs_dim`).
+    fn observe(&self, sim: &Sim, obs: &mut [f32]);
+    /// Scores the step just taken: writes each reward term and returns the total reward and
+    /// whether the episode terminated (a terminal state, not a time limit).
+    fn reward(&self, sim: &Sim, terms: &mut [f64]) -> (f64, bool);
+}
+
+/// Outcome of one env step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Step {
+    /// Reward for this step.
+    pub reward: f64,
+    /// The episode reached a terminal state; do not bootstrap.
+    pub terminated: bool,
+    /// The episode hit its time limit; bootstrap from the final observation.
+    pub truncated: bool,
+}
+
+/// Gymnasium-style step result with an owned observation and named reward terms.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Transition {
+    /// Observation after the step.
+    pub obs: Vec<f32>,
+    /// Reward for this step.
+    pub reward: f64,
+    /// Terminal state reached.
+    pub terminated: bool,
+    /// Time limit reached.
+    pub truncated: bool,
+    /// Named reward terms, in the order of [`TaskSpec::reward_terms`].
+    pub info: Vec<(&'static str, f64)>,
+}
+
+/// Everything needed to continue an env exactly where it was.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EnvState {
+    /// MuJoCo integration state.
+    pub sim: SimState,
+    /// Steps taken in the current episode.
+    pub elapsed: u32,
+    /// Reset-noise generator.
+    pub rng: ChaCha8Rng,
+}
+
+/// The names of all tasks, in the order `gruppo tasks` lists them.
+pub fn task_names() -> Vec<&'static str> {
+    all_tasks().iter().map(|t| t.spec().name).collect()
+}
+
+/// Every task, in listing order.
+pub fn all_tasks() -> Vec<Arc<dyn Task>> {
+    cartpole::all()
+}
+
+/// Looks a task up by name; an unknown name is an input error that lists the valid ones.
+pub fn task(name: &str) -> Result<Arc<dyn Task>> {
+    all_tasks()
+        .into_iter()
+        .find(|t| t.spec().name == name)
+        .ok_or_else(|| {
+            input_error(format!(
+                "unknown task '{name}'; valid tasks: {}",
+                task_names().join(", ")
+            ))
+        })
+}
+
+/// The model a task runs by default.
+pub fn default_model(task: &dyn Task) -> Result<Model> {
+    cartpole::default_model(task.spec().name)
+}
+
+/// Checks that a (possibly user-supplied) model fits a task before any env is built.
+pub fn check_model(task: &dyn Task, model: &Model) -> Result<()> {
+    let spec = task.spec();
+    if model.nu() == 0 {
+        return Err(input_error(format!(
+            "{}: model has no actuators, but task '{}' needs {}",
+            model.source, spec.name, spec.act_dim
+        )));
+    }
+    if model.nu() != spec.act_dim {
+        return Err(input_error(format!(
+            "{}: model has {} actuators, task '{}' expects {}",
+            model.source,
+            model.nu(),
+            spec.name,
+            spec.act_dim
+        )));
+    }
+    Ok(())
+}
+
+/// One environment: a simulation, the task logic and the episode clock.
+pub struct Env {
+    sim: Sim,
+    task: Arc<dyn Task>,
+    rng: ChaCha8Rng,
+    elapsed: u32,
+    ctrl_range: Vec<[f64; 2]>,
+    terms: Vec<f64>,
+}
+
+impl Env {
+    /// A new env; call [`Env::reset`] before stepping.
+    pub fn new(task: Arc<dyn Task>, model: &Model) -> Result<Self> {
+        check_model(task.as_ref(), model)?;
+        let nterms = task.spec().reward_terms.len();
+        Ok(Self {
+            sim: Sim::new(model)?,
+            ctrl_range: model.ctrl_range(),
+            task,
+            rng: ChaCha8Rng::seed_from_u64(0),
+            elapsed: 0,
+            terms: vec![0.0; nterms],
+        })
+    }
+
+    /// The task's static description.
+    pub fn spec(&self) -> &TaskSpec {
+        self.task.spec()
+    }
+
+    /// The underlying simulation, read-only (for logging and inspection).
+    pub fn sim(&self) -> &Sim {
+        &self.sim
+    }
+
+    /// Starts a new episode. `Some(seed)` reseeds the reset noise, as Gymnasium's `reset(seed)`;
+    /// `None` continues the current noise stream.
+    pub fn reset_into(&mut self, seed: Option<u64>, obs: &mut [f32]) {
+        if let Some(s) = seed {
+            self.rng = ChaCha8Rng::seed_from_u64(s);
+        }
+        self.task.reset(&mut self.sim, &mut self.rng);
+        self.elapsed = 0;
+        self.task.observe(&self.sim, obs);
+    }
+
+    /// [`Env::reset_into`] returning an owned observation.
+    pub fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {
+        let mut obs = vec![0.0; self.spec().obs_dim];
+        self.reset_into(seed, &mut obs);
+        obs
+    }
+
+    /// Applies `action` (clipped to each actuator's ctrlrange), advances `frame_skip` physics
+    /// steps and writes the new observation. A non-finite action is an error.
+    pub fn step_into(&mut self, action: &[f32], obs: &mut [f32]) -> Result<Step> {
+        let spec = self.task.spec();
+        if action.len() != spec.act_dim {
+            anyhow::bail!(
+                "action has {} values, task '{}' expects {}",
+                action.len(),
+                spec.name,
+                spec.act_dim
+            );
+        }
+        if let Some(i) = action.iter().position(|a| !a.is_finite()) {
+            anyhow::bail!("action[{i}] is {}; actions must be finite", action[i]);
+        }
+        for ((c, &a), r) in self
+            .sim
+            .ctrl_mut()
+            .iter_mut()
+            .zip(action)
+            .zip(&self.ctrl_range)
+        {
+            *c = (a as f64).clamp(r[0], r[1]);
+        }
+        self.sim.step(spec.frame_skip);
+        self.elapsed += 1;
+        let (reward, terminated) = self.task.reward(&self.sim, &mut self.terms);
+        self.task.observe(&self.sim, obs);
+        let truncated = !terminated && self.elapsed >= spec.max_steps;
+        Ok(Step {
+            reward,
+            terminated,
+            truncated,
+        })
+    }
+
+    /// Gymnasium's `step(action) -> (obs, reward, terminated, truncated, info)`.
+    pub fn step(&mut self, action: &[f32]) -> Result<Transition> {
+        let mut obs = vec![0.0; self.spec().obs_dim];
+        let s = self.step_into(action, &mut obs)?;
+        Ok(Transition {
+            obs,
+            reward: s.reward,
+            terminated: s.terminated,
+            truncated: s.truncated,
+            info: self.reward_terms(),
+        })
+    }
+
+    /// The named reward terms of the last step.
+    pub fn reward_terms(&self) -> Vec<(&'static str, f64)> {
+        self.spec()
+            .reward_terms
+            .iter()
+            .copied()
+            .zip(self.terms.iter().copied())
+            .collect()
+    }
+
+    /// Steps taken in the current episode.
+    pub fn elapsed(&self) -> u32 {
+        self.elapsed
+    }
+
+    /// Captures the env for an exact resume.
+    pub fn snapshot(&self) -> EnvState {
+        EnvState {
+            sim: self.sim.snapshot(),
+            elapsed: self.elapsed,
+            rng: self.rng.clone(),
+        }
+    }
+
+    /// Restores a snapshot and writes the observation of the restored state.
+    pub fn restore(&mut self, state: &EnvState, obs: &mut [f32]) -> Result<()> {
+        self.sim.restore(&state.sim)?;
+        self.elapsed = state.elapsed;
+        self.rng = state.rng.clone();
+        self.task.observe(&self.sim, obs);
+        Ok(())
+    }
+}
+
+/// Uniform noise in `[-scale, scale]`.
+pub(crate) fn uniform(rng: &mut ChaCha8Rng, scale: f64) -> f64 {
+    use rand::Rng;
+    rng.random_range(-scale..=scale)
+}
+
+/// True when every value is finite.
+pub(crate) fn all_finite(xs: &[f64]) -> bool {
+    xs.iter().all(|x| x.is_finite())
+}

@@ -1,0 +1,148 @@
+//! Evaluation: K episodes, episode k seeded with S + k (the seed report's pre-selected initial
+//! observations), acting with the mean action unless asked to sample, or with a baseline actor.
+use std::sync::Arc;
+
+use anyhow::Result;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::Serialize;
+use tch::{Kind, Tensor};
+
+use crate::env::Task;
+use crate::normalizer::ObsNormalizer;
+use crate::policy::ActorCritic;
+use crate::sim::Model;
+use crate::train::starts_tensor;
+use crate::vec_env::VecEnv;
+
+/// A baseline actor that needs no training.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Baseline {
+    /// All-zero actions.
+    Zero,
+    /// Uniform actions within each actuator's ctrlrange (standard normal where unlimited).
+    Random,
+}
+
+/// Who picks the actions.
+pub enum Actor<'a> {
+    /// A trained policy with its observation statistics.
+    Policy {
+        /// The network.
+        policy: &'a ActorCritic,
+        /// Its observation normalizer.
+        normalizer: &'a ObsNormalizer,
+        /// Sample from the Gaussian instead of taking the mean.
+        stochastic: bool,
+    },
+    /// A baseline.
+    Baseline(Baseline),
+}
+
+/// The result of an evaluation, as printed by `eval --json`.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct EvalReport {
+    /// Task name.
+    pub task: String,
+    /// Number of episodes.
+    pub episodes: usize,
+    /// Mean undiscounted return.
+    pub mean_return: f64,
+    /// Standard deviation of the returns.
+    pub std_return: f64,
+    /// Lowest return.
+    pub min_return: f64,
+    /// Highest return.
+    pub max_return: f64,
+    /// Mean episode length.
+    pub mean_length: f64,
+    /// Fraction of episodes that ended in a terminal state.
+    pub terminated_frac: f64,
+    /// Seed of episode 0.
+    pub seed: u64,
+    /// Returns of each episode, in seed order.
+    pub returns: Vec<f64>,
+}
+
+/// Runs `episodes` episodes in parallel envs, episode k reset with seed `seed + k`.
+pub fn evaluate(task: Arc<dyn Task>, model: &Model, actor: &Actor, episodes: usize, seed: u64) -> Result<EvalReport> {
+    tch::set_num_threads(1);
+    let _guard = tch::no_grad_guard();
+    let spec = task.spec().clone();
+    let (b, d, a) = (episodes, spec.obs_dim, spec.act_dim);
+    let mut venv = VecEnv::new(task, model, b, 1)?;
+    venv.reset_with(|k| seed + k as u64);
+    let ctrl = model.ctrl_range();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut results: Vec<Option<(f64, u32, bool)>> = vec![None; b];
+    let mut actions = vec![0f32; b * a];
+    let mut norm = vec![0f32; b * d];
+    let mut starts = vec![true; b];
+    let mut state = match actor {
+        Actor::Policy { policy, .. } => policy.zero_state(b as i64),
+        Actor::Baseline(_) => Tensor::zeros([1, b as i64, 0], (Kind::Float, tch::Device::Cpu)),
+    };
+    while results.iter().any(Option::is_none) {
+        match actor {
+            Actor::Policy {
+                policy,
+                normalizer,
+                stochastic,
+            } => {
+                normalizer.normalize_into(&venv.obs, &mut norm);
+                let obs = Tensor::from_slice(&norm).view([1, b as i64, d as i64]);
+                let out = policy.forward(&obs, &state, &starts_tensor(&starts), false);
+                let mean = out.mean.contiguous().view([-1]);
+                mean.copy_data(&mut actions, b * a);
+                if *stochastic {
+                    let std = policy.log_std().exp();
+                    for (i, x) in actions.iter_mut().enumerate() {
+                        let eps: f32 = StandardNormal.sample(&mut rng);
+                        *x += std.double_value(&[(i % a) as i64]) as f32 * eps;
+                    }
+                }
+                state = out.state;
+            }
+            Actor::Baseline(Baseline::Zero) => actions.iter_mut().for_each(|x| *x = 0.0),
+            Actor::Baseline(Baseline::Random) => {
+                for (i, x) in actions.iter_mut().enumerate() {
+                    let [lo, hi] = ctrl[i % a];
+                    *x = if lo.is_finite() && hi.is_finite() {
+                        rng.random_range(lo..=hi) as f32
+                    } else {
+                        StandardNormal.sample(&mut rng)
+                    };
+                }
+            }
+        }
+        venv.step(&actions)?;
+        for (e, r) in results.iter_mut().enumerate() {
+            let st = venv.last_step(e);
+            starts[e] = st.terminated || st.truncated;
+            if r.is_none() {
+                if let Some(ep) = venv.finished(e) {
+                    *r = Some((ep.ret, ep.length, ep.terminated));
+                }
+            }
+        }
+    }
+    let done: Vec<(f64, u32, bool)> = results.into_iter().flatten().collect();
+    let returns: Vec<f64> = done.iter().map(|r| r.0).collect();
+    let n = b as f64;
+    let mean = returns.iter().sum::<f64>() / n;
+    let var = returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n;
+    Ok(EvalReport {
+        task: spec.name.to_string(),
+        episodes: b,
+        mean_return: mean,
+        std_return: var.sqrt(),
+        min_return: returns.iter().copied().fold(f64::INFINITY, f64::min),
+        max_return: returns.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        mean_length: done.iter().map(|r| r.1 as f64).sum::<f64>() / n,
+        terminated_frac: done.iter().filter(|r| r.2).count() as f64 / n,
+        seed,
+        returns,
+    })
+}

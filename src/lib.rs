@@ -1,0 +1,18 @@
+//! gruppo: a recurrent PPO trainer for MuJoCo robots.
+//!
+//! Data flows model → [`sim`] → [`env`] → [`vec_env`] → [`rollout`] → [`ppo`] → [`checkpoint`];
+//! [`train`] runs the loop and [`eval`] scores policies. See docs/ARCHITECTURE.md.
+pub mod adam;
+pub mod checkpoint;
+pub mod cli;
+pub mod config;
+pub mod env;
+pub mod error;
+pub mod eval;
+pub mod normalizer;
+pub mod policy;
+pub mod ppo;
+pub mod rollout;
+pub mod sim;
+pub mod train;
+pub mod vec_env;

@@ -1,0 +1,284 @@
+//! The Gaussian actor-critic: optional MLP encoder → GRU → actor mean head and critic value
+//! head, with a state-independent learned log-std. The recurrent state is a value passed in
+//! and returned, never kept inside the module.
+//!
+//! Shapes are time-major: observations `[L, M, obs_dim]`, episode-start flags `[L, M]`,
+//! recurrent state `[1, M, state_size]`.
+use tch::nn::{self, Module, RNN};
+use tch::{Kind, Tensor};
+
+use crate::config::{Activation, Arch, Config};
+
+/// Sizes and choices that fix the network's shape.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PolicySpec {
+    /// Observation size.
+    pub obs_dim: i64,
+    /// Action size.
+    pub act_dim: i64,
+    /// Network family.
+    pub arch: Arch,
+    /// Encoder layer sizes.
+    pub encoder_layers: Vec<i64>,
+    /// GRU hidden size.
+    pub hidden_size: i64,
+    /// Shared actor/critic trunk.
+    pub shared_trunk: bool,
+    /// Encoder activation.
+    pub activation: Activation,
+    /// Initial log-std.
+    pub init_log_std: f64,
+    /// Log-std clamp range.
+    pub log_std_range: (f64, f64),
+}
+
+impl PolicySpec {
+    /// The network spec a config asks for.
+    pub fn from_config(cfg: &Config, obs_dim: usize, act_dim: usize) -> Self {
+        Self {
+            obs_dim: obs_dim as i64,
+            act_dim: act_dim as i64,
+            arch: cfg.arch,
+            encoder_layers: cfg.encoder_layers.clone(),
+            hidden_size: cfg.hidden_size,
+            shared_trunk: cfg.shared_trunk,
+            activation: cfg.activation,
+            init_log_std: cfg.init_log_std,
+            log_std_range: (cfg.log_std_min, cfg.log_std_max),
+        }
+    }
+
+    /// Width of the recurrent state per env (0 for `mlp`).
+    pub fn state_size(&self) -> i64 {
+        match (self.arch, self.shared_trunk) {
+            (Arch::Mlp, _) => 0,
+            (Arch::Gru, true) => self.hidden_size,
+            (Arch::Gru, false) => 2 * self.hidden_size,
+        }
+    }
+}
+
+/// Encoder plus optional GRU.
+#[derive(Debug)]
+struct Trunk {
+    layers: Vec<nn::Linear>,
+    gru: Option<nn::GRU>,
+    activation: Activation,
+    out_dim: i64,
+}
+
+impl Trunk {
+    fn new(p: nn::Path, spec: &PolicySpec) -> Self {
+        let gain = match spec.activation {
+            Activation::Tanh => 5.0 / 3.0,
+            Activation::Elu => 2f64.sqrt(),
+        };
+        let mut layers = Vec::new();
+        let mut dim = spec.obs_dim;
+        for (i, &n) in spec.encoder_layers.iter().enumerate() {
+            layers.push(orthogonal_linear(&p / format!("enc{i}"), dim, n, gain));
+            dim = n;
+        }
+        let gru = (spec.arch == Arch::Gru).then(|| {
+            let g = nn::gru(
+                &p / "gru",
+                dim,
+                spec.hidden_size,
+                nn::RNNConfig {
+                    // Time-major `[L, M, D]` everywhere; tch defaults to batch-first.
+                    batch_first: false,
+                    w_ih_init: nn::Init::Orthogonal { gain: 1.0 },
+                    w_hh_init: nn::Init::Orthogonal { gain: 1.0 },
+                    b_ih_init: Some(nn::Init::Const(0.0)),
+                    b_hh_init: Some(nn::Init::Const(0.0)),
+                    ..Default::default()
+                },
+            );
+            dim = spec.hidden_size;
+            g
+        });
+        Self {
+            layers,
+            gru,
+            activation: spec.activation,
+            out_dim: dim,
+        }
+    }
+
+    /// `x`: `[L, M, obs_dim]`; `h0`: `[1, M, H]`; `keep`: `[L, M, 1]` = 1 − episode start.
+    fn forward(&self, x: &Tensor, h0: &Tensor, keep: &Tensor, inner_reset: bool) -> (Tensor, Tensor) {
+        let mut y = x.shallow_clone();
+        for l in &self.layers {
+            y = l.forward(&y);
+            y = match self.activation {
+                Activation::Tanh => y.tanh(),
+                Activation::Elu => y.elu(),
+            };
+        }
+        let Some(gru) = &self.gru else {
+            return (y, h0.shallow_clone());
+        };
+        // The state entering step 0 is zeroed where an episode starts there.
+        let h = h0 * keep.get(0).unsqueeze(0);
+        if !inner_reset {
+            // No episode starts inside the chunk: one fused call over the whole sequence.
+            let (out, s) = gru.seq_init(&y, &nn::GRUState(h));
+            return (out, s.0);
+        }
+        // Masked step loop: zero the state before each step that starts an episode.
+        let len = y.size()[0];
+        let mut state = h;
+        let mut outs = Vec::with_capacity(len as usize);
+        for t in 0..len {
+            if t > 0 {
+                state = state * keep.get(t).unsqueeze(0);
+            }
+            let (out, s) = gru.seq_init(&y.narrow(0, t, 1), &nn::GRUState(state));
+            outs.push(out);
+            state = s.0;
+        }
+        (Tensor::cat(&outs, 0), state)
+    }
+}
+
+fn orthogonal_linear(p: nn::Path, i: i64, o: i64, gain: f64) -> nn::Linear {
+    nn::linear(
+        p,
+        i,
+        o,
+        nn::LinearConfig {
+            ws_init: nn::Init::Orthogonal { gain },
+            bs_init: Some(nn::Init::Const(0.0)),
+            bias: true,
+        },
+    )
+}
+
+/// Result of a forward pass.
+#[derive(Debug)]
+pub struct PolicyOut {
+    /// Action mean, `[L, M, act_dim]`.
+    pub mean: Tensor,
+    /// State value, `[L, M]`.
+    pub value: Tensor,
+    /// Recurrent state after the last step, `[1, M, state_size]`.
+    pub state: Tensor,
+}
+
+/// The actor-critic network and its parameters.
+pub struct ActorCritic {
+    /// All parameters (saved with checkpoints).
+    pub vs: nn::VarStore,
+    /// The shape it was built with.
+    pub spec: PolicySpec,
+    actor: Trunk,
+    critic: Option<Trunk>,
+    mean_head: nn::Linear,
+    value_head: nn::Linear,
+    log_std: Tensor,
+}
+
+impl ActorCritic {
+    /// A freshly initialised network (CPU, f32). Uses torch's global RNG for the initial
+    /// weights, so seed it with `tch::manual_seed` first.
+    pub fn new(spec: PolicySpec) -> Self {
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let root = vs.root();
+        let actor = Trunk::new(&root / "actor", &spec);
+        let critic = (!spec.shared_trunk).then(|| Trunk::new(&root / "critic", &spec));
+        let critic_dim = critic.as_ref().map_or(actor.out_dim, |c| c.out_dim);
+        // CleanRL's init: a small actor head keeps initial actions near zero.
+        let mean_head = orthogonal_linear(&root / "mean_head", actor.out_dim, spec.act_dim, 0.01);
+        let value_head = orthogonal_linear(&root / "value_head", critic_dim, 1, 1.0);
+        let log_std = root.var(
+            "log_std",
+            &[spec.act_dim],
+            nn::Init::Const(spec.init_log_std),
+        );
+        Self {
+            vs,
+            spec,
+            actor,
+            critic,
+            mean_head,
+            value_head,
+            log_std,
+        }
+    }
+
+    /// Zero recurrent state for `m` envs, `[1, m, state_size]`.
+    pub fn zero_state(&self, m: i64) -> Tensor {
+        Tensor::zeros([1, m, self.spec.state_size()], (Kind::Float, tch::Device::Cpu))
+    }
+
+    /// Runs a sequence. `starts` (`[L, M]`, 1.0 where an episode starts) resets the state at
+    /// those steps; `inner_reset` must be true when any start lies at `t > 0`, and selects the
+    /// masked step loop over the fused sequence call.
+    pub fn forward(&self, obs: &Tensor, state: &Tensor, starts: &Tensor, inner_reset: bool) -> PolicyOut {
+        let keep = (starts.ones_like() - starts).unsqueeze(-1);
+        let h = self.spec.hidden_size;
+        let (actor_state, critic_state) = match (&self.critic, self.spec.arch) {
+            (Some(_), Arch::Gru) => (state.narrow(2, 0, h), Some(state.narrow(2, h, h))),
+            _ => (state.shallow_clone(), None),
+        };
+        let (a_out, a_state) = self.actor.forward(obs, &actor_state, &keep, inner_reset);
+        let (c_out, new_state) = match &self.critic {
+            Some(c) => {
+                let cs = critic_state.unwrap_or_else(|| state.shallow_clone());
+                let (c_out, c_state) = c.forward(obs, &cs, &keep, inner_reset);
+                let st = if self.spec.arch == Arch::Gru {
+                    Tensor::cat(&[&a_state, &c_state], 2)
+                } else {
+                    a_state
+                };
+                (c_out, st)
+            }
+            None => (a_out.shallow_clone(), a_state),
+        };
+        PolicyOut {
+            mean: self.mean_head.forward(&a_out),
+            value: self.value_head.forward(&c_out).squeeze_dim(-1),
+            state: new_state,
+        }
+    }
+
+    /// The clamped log-std, `[act_dim]`.
+    pub fn log_std(&self) -> Tensor {
+        self.log_std
+            .clamp(self.spec.log_std_range.0, self.spec.log_std_range.1)
+    }
+
+    /// Gaussian log-density of `actions` under `mean` and the clamped std, summed over the
+    /// action dimension: `[..., act_dim]` → `[...]`.
+    pub fn log_prob(&self, mean: &Tensor, actions: &Tensor) -> Tensor {
+        let log_std = self.log_std();
+        let z = (actions - mean) * (-&log_std).exp();
+        (z.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln())
+            .sum_dim_intlist(-1, false, Kind::Float)
+    }
+
+    /// Entropy of the Gaussian (the same for every state), a scalar.
+    pub fn entropy(&self) -> Tensor {
+        (self.log_std() + 0.5 * (1.0 + (2.0 * std::f64::consts::PI).ln())).sum(Kind::Float)
+    }
+
+    /// Parameters in a fixed (name-sorted) order, for the optimizer and for checkpoints.
+    pub fn named_params(&self) -> Vec<(String, Tensor)> {
+        let mut v: Vec<_> = self.vs.variables().into_iter().collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    }
+}
+
+/// Gaussian log-density in plain Rust for one action row, matching [`ActorCritic::log_prob`].
+pub fn gaussian_log_prob(mean: &[f32], log_std: &[f32], action: &[f32]) -> f32 {
+    let half_log_2pi = 0.5 * (2.0 * std::f32::consts::PI).ln();
+    mean.iter()
+        .zip(log_std)
+        .zip(action)
+        .map(|((&m, &ls), &a)| {
+            let z = (a - m) * (-ls).exp();
+            -0.5 * z * z - ls - half_log_2pi
+        })
+        .sum()
+}

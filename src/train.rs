@@ -1,0 +1,326 @@
+//! The training loop: collect a rollout with the current policy, compute GAE, run the PPO
+//! update, then log metrics and write checkpoints. It owns the run's state explicitly so that
+//! a checkpoint captures all of it and a resume continues the same curve.
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::Result;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::Serialize;
+use tch::{Kind, Tensor};
+
+use crate::checkpoint::{self, TrainState};
+use crate::config::Config;
+use crate::env::{self, Task};
+use crate::normalizer::ObsNormalizer;
+use crate::policy::{gaussian_log_prob, ActorCritic, PolicySpec};
+use crate::ppo::{Ppo, UpdateStats};
+use crate::rollout::Rollout;
+use crate::sim::Model;
+use crate::vec_env::{derive_seed, Episode, VecEnv};
+
+/// One line of `metrics.jsonl`.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Metrics {
+    /// Iteration number, from 1.
+    pub iteration: u64,
+    /// Env steps so far.
+    pub global_step: u64,
+    /// Wall-clock seconds since the run started (timing field).
+    pub wall_s: f64,
+    /// Env steps per second while collecting (timing field).
+    pub sps_collect: f64,
+    /// Env steps per second of the update (timing field).
+    pub sps_learn: f64,
+    /// Mean return of episodes finished this iteration.
+    pub episode_return_mean: Option<f64>,
+    /// Mean length of episodes finished this iteration.
+    pub episode_length_mean: Option<f64>,
+    /// Episodes finished this iteration.
+    pub episodes: u64,
+    /// Clipped surrogate loss.
+    pub policy_loss: f64,
+    /// Value loss.
+    pub value_loss: f64,
+    /// Policy entropy.
+    pub entropy: f64,
+    /// Approximate KL.
+    pub approx_kl: f64,
+    /// Fraction of clipped ratios.
+    pub clip_frac: f64,
+    /// Explained variance of the values.
+    pub explained_variance: Option<f64>,
+    /// Learning rate.
+    pub lr: f64,
+    /// Mean action std.
+    pub action_std_mean: f64,
+    /// Minibatch updates skipped for non-finite loss or gradients.
+    pub nan_skips: u64,
+}
+
+/// A training run in progress.
+pub struct Trainer {
+    /// The resolved config.
+    pub cfg: Config,
+    task: Arc<dyn Task>,
+    venv: VecEnv,
+    /// The policy being trained.
+    pub policy: ActorCritic,
+    ppo: Ppo,
+    normalizer: ObsNormalizer,
+    rng: ChaCha8Rng,
+    state: Tensor,
+    starts: Vec<bool>,
+    rollout: Rollout,
+    /// Env steps so far.
+    pub global_step: u64,
+    /// Iterations completed.
+    pub iteration: u64,
+    wall_offset_s: f64,
+    started: Instant,
+}
+
+fn to_vec(t: &Tensor) -> Vec<f32> {
+    let t = t.to_kind(Kind::Float).contiguous().view([-1]);
+    let n = t.numel();
+    let mut v = vec![0f32; n];
+    t.copy_data(&mut v, n);
+    v
+}
+
+impl Trainer {
+    /// A fresh run: envs reset with seeds derived from `cfg.seed`, weights from torch's RNG
+    /// seeded with it.
+    pub fn new(cfg: Config, model: Option<Model>) -> Result<Self> {
+        tch::set_num_threads(1);
+        tch::manual_seed(cfg.seed as i64);
+        let task = env::task(&cfg.task)?;
+        let model = match model {
+            Some(m) => m,
+            None => env::default_model(task.as_ref())?,
+        };
+        let spec = task.spec().clone();
+        let mut venv = VecEnv::new(task.clone(), &model, cfg.num_envs, cfg.threads)?;
+        venv.reset_with(|i| derive_seed(cfg.seed, i as u64));
+        let policy = ActorCritic::new(PolicySpec::from_config(&cfg, spec.obs_dim, spec.act_dim));
+        let ppo = Ppo::new(&policy, &cfg);
+        let state = policy.zero_state(cfg.num_envs as i64);
+        let rollout = Rollout::new(
+            cfg.n_steps,
+            cfg.num_envs,
+            spec.obs_dim,
+            spec.act_dim,
+            policy.spec.state_size() as usize,
+        );
+        Ok(Self {
+            normalizer: ObsNormalizer::new(spec.obs_dim, cfg.obs_clip, cfg.obs_norm),
+            rng: ChaCha8Rng::seed_from_u64(derive_seed(cfg.seed, u64::MAX)),
+            starts: vec![true; cfg.num_envs],
+            task,
+            venv,
+            policy,
+            ppo,
+            state,
+            rollout,
+            global_step: 0,
+            iteration: 0,
+            wall_offset_s: 0.0,
+            started: Instant::now(),
+            cfg,
+        })
+    }
+
+    /// Continues from a checkpoint folder exactly where it was written.
+    pub fn resume(cfg: Config, model: Option<Model>, ckpt: &Path) -> Result<Self> {
+        let mut t = Self::new(cfg, model)?;
+        let st = checkpoint::load_state(ckpt)?;
+        checkpoint::load_policy(ckpt, &st, &t.cfg.task, &t.policy)?;
+        checkpoint::load_optimizer(ckpt, &st, &mut t.ppo.adam)?;
+        t.venv.restore(&st.envs)?;
+        anyhow::ensure!(
+            st.starts.len() == t.cfg.num_envs,
+            "{}: checkpoint has {} envs, config has num_envs = {}",
+            ckpt.display(),
+            st.starts.len(),
+            t.cfg.num_envs
+        );
+        t.starts = st.starts;
+        let s = t.policy.spec.state_size();
+        anyhow::ensure!(
+            st.recurrent_state.len() as i64 == t.cfg.num_envs as i64 * s,
+            "{}: recurrent state size does not match the policy",
+            ckpt.display()
+        );
+        t.state = Tensor::from_slice(&st.recurrent_state).view([1, t.cfg.num_envs as i64, s]);
+        t.normalizer = st.normalizer;
+        t.rng = st.rng;
+        t.ppo.lr = st.lr;
+        t.global_step = st.global_step;
+        t.iteration = st.iteration;
+        t.wall_offset_s = st.wall_s;
+        Ok(t)
+    }
+
+    /// True once `total_steps` have been taken.
+    pub fn done(&self) -> bool {
+        self.global_step >= self.cfg.total_steps
+    }
+
+    fn wall_s(&self) -> f64 {
+        self.wall_offset_s + self.started.elapsed().as_secs_f64()
+    }
+
+    /// Collects one rollout; returns the episodes that finished during it.
+    fn collect(&mut self) -> Result<Vec<Episode>> {
+        let _guard = tch::no_grad_guard();
+        let (b, d, a) = (self.cfg.num_envs, self.rollout.obs_dim, self.rollout.act_dim);
+        let s = self.rollout.state_size;
+        let log_std = to_vec(&self.policy.log_std());
+        let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
+        let mut episodes = Vec::new();
+        let mut actions = vec![0f32; b * a];
+        let mut final_norm = vec![0f32; b * d];
+        for t in 0..self.cfg.n_steps {
+            let i0 = t * b;
+            self.normalizer.update(&self.venv.obs);
+            let obs_row = &mut self.rollout.obs[i0 * d..(i0 + b) * d];
+            self.normalizer.normalize_into(&self.venv.obs, obs_row);
+            self.rollout.starts[i0..i0 + b].copy_from_slice(&self.starts);
+            if s > 0 {
+                self.state
+                    .view([-1])
+                    .copy_data(&mut self.rollout.states[i0 * s..(i0 + b) * s], b * s);
+            }
+            let obs_t = Tensor::from_slice(obs_row).view([1, b as i64, d as i64]);
+            let starts_t = starts_tensor(&self.starts);
+            let out = self.policy.forward(&obs_t, &self.state, &starts_t, false);
+            let mean = to_vec(&out.mean);
+            let value = to_vec(&out.value);
+            for e in 0..b {
+                let row = e * a..(e + 1) * a;
+                for k in 0..a {
+                    let eps: f32 = StandardNormal.sample(&mut self.rng);
+                    actions[e * a + k] = mean[e * a + k] + std[k] * eps;
+                }
+                self.rollout.log_probs[i0 + e] =
+                    gaussian_log_prob(&mean[row.clone()], &log_std, &actions[row.clone()]);
+                self.rollout.actions[(i0 + e) * a..(i0 + e + 1) * a].copy_from_slice(&actions[row]);
+                self.rollout.values[i0 + e] = value[e];
+            }
+            self.venv.step(&actions)?;
+            let mut any_truncated = false;
+            for e in 0..b {
+                let st = self.venv.last_step(e);
+                self.rollout.rewards[i0 + e] = (st.reward * self.cfg.reward_scale) as f32;
+                self.rollout.terminated[i0 + e] = st.terminated;
+                self.rollout.truncated[i0 + e] = st.truncated;
+                self.rollout.final_values[i0 + e] = 0.0;
+                any_truncated |= st.truncated;
+                self.starts[e] = st.terminated || st.truncated;
+                if let Some(ep) = self.venv.finished(e) {
+                    episodes.push(ep);
+                }
+            }
+            if any_truncated {
+                // Bootstrap a time-limit end from the value of the true final observation,
+                // seen with the memory the episode built up.
+                self.normalizer
+                    .normalize_into(&self.venv.final_obs, &mut final_norm);
+                let fin = Tensor::from_slice(&final_norm).view([1, b as i64, d as i64]);
+                let no_start = Tensor::zeros([1, b as i64], (Kind::Float, tch::Device::Cpu));
+                let v = to_vec(&self.policy.forward(&fin, &out.state, &no_start, false).value);
+                for e in 0..b {
+                    if self.rollout.truncated[i0 + e] {
+                        self.rollout.final_values[i0 + e] = v[e];
+                    }
+                }
+            }
+            self.state = out.state;
+        }
+        let mut last_norm = vec![0f32; b * d];
+        self.normalizer.normalize_into(&self.venv.obs, &mut last_norm);
+        let obs_t = Tensor::from_slice(&last_norm).view([1, b as i64, d as i64]);
+        let out = self
+            .policy
+            .forward(&obs_t, &self.state, &starts_tensor(&self.starts), false);
+        self.rollout.last_values = to_vec(&out.value);
+        Ok(episodes)
+    }
+
+    /// Runs one collect + update iteration and returns its metrics.
+    pub fn iterate(&mut self) -> Result<Metrics> {
+        let t0 = Instant::now();
+        let episodes = self.collect()?;
+        let collect_s = t0.elapsed().as_secs_f64();
+        self.rollout
+            .compute_returns(self.cfg.gamma, self.cfg.gae_lambda);
+        let t1 = Instant::now();
+        let progress = self.global_step as f64 / self.cfg.total_steps as f64;
+        let stats: UpdateStats =
+            self.ppo
+                .update(&self.policy, &self.rollout, &self.cfg, progress, &mut self.rng);
+        let learn_s = t1.elapsed().as_secs_f64();
+        let steps = self.cfg.steps_per_iter();
+        self.global_step += steps;
+        self.iteration += 1;
+        let n = episodes.len() as f64;
+        let mean = |f: &dyn Fn(&Episode) -> f64| {
+            (!episodes.is_empty()).then(|| episodes.iter().map(f).sum::<f64>() / n)
+        };
+        Ok(Metrics {
+            iteration: self.iteration,
+            global_step: self.global_step,
+            wall_s: self.wall_s(),
+            sps_collect: steps as f64 / collect_s.max(1e-9),
+            sps_learn: steps as f64 / learn_s.max(1e-9),
+            episode_return_mean: mean(&|e| e.ret),
+            episode_length_mean: mean(&|e| e.length as f64),
+            episodes: episodes.len() as u64,
+            policy_loss: stats.policy_loss,
+            value_loss: stats.value_loss,
+            entropy: stats.entropy,
+            approx_kl: stats.approx_kl,
+            clip_frac: stats.clip_frac,
+            explained_variance: stats.explained_variance.is_finite().then_some(stats.explained_variance),
+            lr: stats.lr,
+            action_std_mean: stats.action_std_mean,
+            nan_skips: stats.nan_skips,
+        })
+    }
+
+    /// Writes a checkpoint of the current state into `run`.
+    pub fn save_checkpoint(&self, run: &Path) -> Result<PathBuf> {
+        let spec = self.task.spec();
+        let state = TrainState {
+            gruppo_version: env!("CARGO_PKG_VERSION").to_string(),
+            task: self.cfg.task.clone(),
+            obs_dim: spec.obs_dim,
+            act_dim: spec.act_dim,
+            global_step: self.global_step,
+            iteration: self.iteration,
+            wall_s: self.wall_s(),
+            lr: self.ppo.lr,
+            adam_t: self.ppo.adam.t,
+            rng: self.rng.clone(),
+            normalizer: self.normalizer.clone(),
+            envs: self.venv.snapshot(),
+            starts: self.starts.clone(),
+            recurrent_state: to_vec(&self.state),
+        };
+        checkpoint::save(run, &state, &self.policy, &self.ppo.adam, &self.cfg.to_toml())
+    }
+
+    /// The observation normalizer (for evaluation after training).
+    pub fn normalizer(&self) -> &ObsNormalizer {
+        &self.normalizer
+    }
+}
+
+/// Episode-start flags as a `[1, B]` float tensor.
+pub fn starts_tensor(starts: &[bool]) -> Tensor {
+    let v: Vec<f32> = starts.iter().map(|&s| s as u8 as f32).collect();
+    Tensor::from_slice(&v).view([1, starts.len() as i64])
+}

@@ -1,0 +1,225 @@
+//! N environments stepped together, optionally on a persistent thread pool. Observations are
+//! written straight into one contiguous `[N, obs_dim]` buffer. Finished episodes auto-reset; the
+//! true final observation is kept so that a truncated episode can be bootstrapped.
+use std::sync::Arc;
+
+use anyhow::Result;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::env::{Env, EnvState, Step, Task};
+use crate::sim::Model;
+
+/// Return and length of one finished episode.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Episode {
+    /// Undiscounted sum of rewards.
+    pub ret: f64,
+    /// Number of env steps.
+    pub length: u32,
+    /// Ended in a terminal state (rather than a time limit).
+    pub terminated: bool,
+}
+
+struct Slot {
+    env: Env,
+    ep_return: f64,
+    ep_len: u32,
+    last: Step,
+    finished: Option<Episode>,
+}
+
+/// Snapshot of one env slot, including the running episode statistics.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SlotState {
+    /// The env itself.
+    pub env: EnvState,
+    /// Return accumulated so far in the current episode.
+    pub ep_return: f64,
+    /// Steps so far in the current episode.
+    pub ep_len: u32,
+}
+
+/// A set of environments stepped in lockstep.
+pub struct VecEnv {
+    slots: Vec<Slot>,
+    pool: Option<rayon::ThreadPool>,
+    obs_dim: usize,
+    act_dim: usize,
+    /// Current observations, `[N, obs_dim]`.
+    pub obs: Vec<f32>,
+    /// Final observation of each episode that ended on the last step, `[N, obs_dim]`; only
+    /// rows where that env finished are meaningful.
+    pub final_obs: Vec<f32>,
+}
+
+/// Derives a well-mixed 64-bit seed for stream `index` of a run seed (splitmix64).
+pub fn derive_seed(seed: u64, index: u64) -> u64 {
+    let mut z = seed
+        .wrapping_add(0x9E37_79B9_7F4A_7C15u64.wrapping_mul(index.wrapping_add(1)));
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+fn step_slot(slot: &mut Slot, action: &[f32], obs: &mut [f32], final_obs: &mut [f32]) -> Result<()> {
+    let s = slot.env.step_into(action, obs)?;
+    slot.ep_return += s.reward;
+    slot.ep_len += 1;
+    slot.last = s;
+    slot.finished = None;
+    if s.terminated || s.truncated {
+        final_obs.copy_from_slice(obs);
+        slot.finished = Some(Episode {
+            ret: slot.ep_return,
+            length: slot.ep_len,
+            terminated: s.terminated,
+        });
+        slot.ep_return = 0.0;
+        slot.ep_len = 0;
+        slot.env.reset_into(None, obs);
+    }
+    Ok(())
+}
+
+impl VecEnv {
+    /// `n` envs of `task` on `model`, stepped on `threads` worker threads (1 = inline).
+    pub fn new(task: Arc<dyn Task>, model: &Model, n: usize, threads: usize) -> Result<Self> {
+        let spec = task.spec().clone();
+        let slots = (0..n)
+            .map(|_| {
+                Ok(Slot {
+                    env: Env::new(task.clone(), model)?,
+                    ep_return: 0.0,
+                    ep_len: 0,
+                    last: Step {
+                        reward: 0.0,
+                        terminated: false,
+                        truncated: false,
+                    },
+                    finished: None,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let pool = if threads > 1 {
+            Some(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .thread_name(|i| format!("env-worker-{i}"))
+                    .build()?,
+            )
+        } else {
+            None
+        };
+        Ok(Self {
+            slots,
+            pool,
+            obs_dim: spec.obs_dim,
+            act_dim: spec.act_dim,
+            obs: vec![0.0; n * spec.obs_dim],
+            final_obs: vec![0.0; n * spec.obs_dim],
+        })
+    }
+
+    /// Number of envs.
+    pub fn len(&self) -> usize {
+        self.slots.len()
+    }
+
+    /// True when there are no envs.
+    pub fn is_empty(&self) -> bool {
+        self.slots.is_empty()
+    }
+
+    /// Resets env `i` with seed `seeds(i)` and clears the episode statistics.
+    pub fn reset_with(&mut self, seeds: impl Fn(usize) -> u64) {
+        let d = self.obs_dim;
+        for (i, (slot, obs)) in self
+            .slots
+            .iter_mut()
+            .zip(self.obs.chunks_mut(d))
+            .enumerate()
+        {
+            slot.env.reset_into(Some(seeds(i)), obs);
+            slot.ep_return = 0.0;
+            slot.ep_len = 0;
+            slot.finished = None;
+        }
+    }
+
+    /// Steps every env with its row of `actions` (`[N, act_dim]`).
+    pub fn step(&mut self, actions: &[f32]) -> Result<()> {
+        let (d, a) = (self.obs_dim, self.act_dim);
+        anyhow::ensure!(
+            actions.len() == self.slots.len() * a,
+            "expected {} action values, got {}",
+            self.slots.len() * a,
+            actions.len()
+        );
+        match &self.pool {
+            None => self
+                .slots
+                .iter_mut()
+                .zip(self.obs.chunks_mut(d))
+                .zip(self.final_obs.chunks_mut(d))
+                .zip(actions.chunks(a))
+                .try_for_each(|(((s, o), f), act)| step_slot(s, act, o, f)),
+            Some(pool) => {
+                let (slots, obs, final_obs) = (&mut self.slots, &mut self.obs, &mut self.final_obs);
+                pool.install(|| {
+                    slots
+                        .par_iter_mut()
+                        .zip(obs.par_chunks_mut(d))
+                        .zip(final_obs.par_chunks_mut(d))
+                        .zip(actions.par_chunks(a))
+                        .try_for_each(|(((s, o), f), act)| step_slot(s, act, o, f))
+                })
+            }
+        }
+    }
+
+    /// Outcome of the last step of env `i`.
+    pub fn last_step(&self, i: usize) -> Step {
+        self.slots[i].last
+    }
+
+    /// The episode env `i` finished on the last step, if any.
+    pub fn finished(&self, i: usize) -> Option<Episode> {
+        self.slots[i].finished
+    }
+
+    /// Env `i`, read-only.
+    pub fn env(&self, i: usize) -> &Env {
+        &self.slots[i].env
+    }
+
+    /// Snapshots every env for an exact resume.
+    pub fn snapshot(&self) -> Vec<SlotState> {
+        self.slots
+            .iter()
+            .map(|s| SlotState {
+                env: s.env.snapshot(),
+                ep_return: s.ep_return,
+                ep_len: s.ep_len,
+            })
+            .collect()
+    }
+
+    /// Restores a snapshot taken by [`VecEnv::snapshot`] with the same number of envs.
+    pub fn restore(&mut self, states: &[SlotState]) -> Result<()> {
+        anyhow::ensure!(
+            states.len() == self.slots.len(),
+            "checkpoint holds {} envs, this run has {}",
+            states.len(),
+            self.slots.len()
+        );
+        let d = self.obs_dim;
+        for ((slot, st), obs) in self.slots.iter_mut().zip(states).zip(self.obs.chunks_mut(d)) {
+            slot.env.restore(&st.env, obs)?;
+            slot.ep_return = st.ep_return;
+            slot.ep_len = st.ep_len;
+            slot.finished = None;
+        }
+        Ok(())
+    }
+}
