@@ -7,8 +7,7 @@ fn main() {
     println!("cargo:rerun-if-env-changed=LIBTORCH");
     println!("cargo:rerun-if-env-changed=MUJOCO_DYNAMIC_LINK_DIR");
     let hint = "run `make deps` (it runs .ci/fetch-deps), or build through `make build`";
-    let torch = std::env::var("LIBTORCH")
-        .unwrap_or_else(|_| panic!("LIBTORCH is not set: {hint}"));
+    let torch = std::env::var("LIBTORCH").unwrap_or_else(|_| panic!("LIBTORCH is not set: {hint}"));
     let mujoco = std::env::var("MUJOCO_DYNAMIC_LINK_DIR")
         .unwrap_or_else(|_| panic!("MUJOCO_DYNAMIC_LINK_DIR is not set: {hint}"));
     let torch_lib = Path::new(&torch).join("lib");

@@ -54,7 +54,13 @@ pub fn checkpoints_dir(run: &Path) -> PathBuf {
 }
 
 /// Writes a checkpoint for `state.global_step` and points `latest` at it.
-pub fn save(run: &Path, state: &TrainState, policy: &ActorCritic, adam: &Adam, config_toml: &str) -> Result<PathBuf> {
+pub fn save(
+    run: &Path,
+    state: &TrainState,
+    policy: &ActorCritic,
+    adam: &Adam,
+    config_toml: &str,
+) -> Result<PathBuf> {
     let dir = checkpoints_dir(run);
     fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let name = format!("step_{}", state.global_step);
@@ -102,9 +108,8 @@ pub fn load_state(ckpt: &Path) -> Result<TrainState> {
     let file = ckpt.join("state.json");
     let bytes = fs::read(&file)
         .map_err(|e| input_error(format!("{}: cannot read checkpoint: {e}", file.display())))?;
-    serde_json::from_slice(&bytes).map_err(|e| {
-        input_error(format!("{}: corrupt checkpoint state: {e}", file.display()))
-    })
+    serde_json::from_slice(&bytes)
+        .map_err(|e| input_error(format!("{}: corrupt checkpoint state: {e}", file.display())))
 }
 
 fn read_tensors(file: &Path) -> Result<Vec<(String, Tensor)>> {
@@ -121,9 +126,9 @@ fn copy_named(file: &Path, dst: &[(String, Tensor)], src: Vec<(String, Tensor)>)
     let _guard = tch::no_grad_guard();
     let src: std::collections::HashMap<_, _> = src.into_iter().collect();
     for (name, t) in dst {
-        let s = src.get(name).ok_or_else(|| {
-            input_error(format!("{}: missing tensor '{name}'", file.display()))
-        })?;
+        let s = src
+            .get(name)
+            .ok_or_else(|| input_error(format!("{}: missing tensor '{name}'", file.display())))?;
         if s.size() != t.size() {
             return Err(input_error(format!(
                 "{}: tensor '{name}' has shape {:?}, this policy expects {:?}",
@@ -138,7 +143,12 @@ fn copy_named(file: &Path, dst: &[(String, Tensor)], src: Vec<(String, Tensor)>)
 }
 
 /// Loads weights into `policy`, after checking that the checkpoint matches its sizes.
-pub fn load_policy(ckpt: &Path, state: &TrainState, task: &str, policy: &ActorCritic) -> Result<()> {
+pub fn load_policy(
+    ckpt: &Path,
+    state: &TrainState,
+    task: &str,
+    policy: &ActorCritic,
+) -> Result<()> {
     if state.task != task {
         return Err(input_error(format!(
             "{}: checkpoint was trained on task '{}', not '{task}'",
@@ -185,7 +195,11 @@ pub struct LoadedPolicy {
 }
 
 /// Loads the policy of a run: `checkpoint` if given, else the one `latest` names.
-pub fn load_run_policy(run: &Path, checkpoint: Option<&Path>, overrides: &[String]) -> Result<LoadedPolicy> {
+pub fn load_run_policy(
+    run: &Path,
+    checkpoint: Option<&Path>,
+    overrides: &[String],
+) -> Result<LoadedPolicy> {
     let cfg_file = run.join("config.toml");
     if !cfg_file.is_file() {
         return Err(input_error(format!(

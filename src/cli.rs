@@ -152,7 +152,10 @@ fn tasks(json: bool) -> Result<i32> {
     } else {
         for t in all {
             let s = t.spec();
-            println!("{:<18} obs {:>3}  act {:>2}  {}", s.name, s.obs_dim, s.act_dim, s.description);
+            println!(
+                "{:<18} obs {:>3}  act {:>2}  {}",
+                s.name, s.obs_dim, s.act_dim, s.description
+            );
         }
     }
     Ok(0)
@@ -212,7 +215,10 @@ fn prepare_run_dir(dir: &Path, resume: bool, force: bool) -> Result<()> {
         return Ok(());
     }
     if dir.exists() && !dir.is_dir() {
-        return Err(input_error(format!("{}: exists and is not a directory", dir.display())));
+        return Err(input_error(format!(
+            "{}: exists and is not a directory",
+            dir.display()
+        )));
     }
     if nonempty {
         if !is_run_dir(dir) {
@@ -328,7 +334,10 @@ fn train(a: TrainArgs) -> Result<i32> {
         .append(true)
         .open(&metrics_file)
         .with_context(|| format!("opening {}", metrics_file.display()))?;
-    for (sig, code) in [(signal_hook::consts::SIGINT, 130), (signal_hook::consts::SIGTERM, 143)] {
+    for (sig, code) in [
+        (signal_hook::consts::SIGINT, 130),
+        (signal_hook::consts::SIGTERM, 143),
+    ] {
         // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
         unsafe {
             signal_hook::low_level::register(sig, move || SIGNAL.store(code, Ordering::SeqCst))
@@ -347,7 +356,10 @@ fn train(a: TrainArgs) -> Result<i32> {
         match &bar {
             Some(b) => {
                 b.set_position(m.global_step.min(cfg.total_steps));
-                b.set_message(format!("return {ret}  sps {:.0}", m.global_step as f64 / m.wall_s));
+                b.set_message(format!(
+                    "return {ret}  sps {:.0}",
+                    m.global_step as f64 / m.wall_s
+                ));
             }
             None if m.iteration % log_every == 0 => eprintln!(
                 "step {:>9}  return {:>8}  sps {:>6.0}  wall {:>6.1}s",

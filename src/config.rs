@@ -153,9 +153,8 @@ impl ConfigBuilder {
                 crate::env::task_names().join(", ")
             ))
         })?;
-        let table: toml::Table = toml::from_str(text).map_err(|e| {
-            toml_error(&format!("assets/configs/{task}.toml"), Some(text), &e)
-        })?;
+        let table: toml::Table = toml::from_str(text)
+            .map_err(|e| toml_error(&format!("assets/configs/{task}.toml"), Some(text), &e))?;
         Ok(Self { table })
     }
 
@@ -188,9 +187,9 @@ impl ConfigBuilder {
 
     /// Applies one `key=value` override; the value is parsed as TOML, or taken as a string.
     pub fn set(mut self, assignment: &str) -> Result<Self> {
-        let (key, raw) = assignment.split_once('=').ok_or_else(|| {
-            input_error(format!("--set '{assignment}': expected key=value"))
-        })?;
+        let (key, raw) = assignment
+            .split_once('=')
+            .ok_or_else(|| input_error(format!("--set '{assignment}': expected key=value")))?;
         let key = key.trim();
         let known = known_keys();
         if !known.contains(&key) {
@@ -285,9 +284,13 @@ impl Config {
     }
 
     /// Checks every range and divisibility rule; the error names the key and what is valid.
+    // `!(x > 0.0)` is deliberate: it also rejects NaN.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     pub fn validate(&self) -> Result<()> {
         let bad = |key: &str, want: &str, got: String| {
-            Err(input_error(format!("config key '{key}' = {got}: expected {want}")))
+            Err(input_error(format!(
+                "config key '{key}' = {got}: expected {want}"
+            )))
         };
         crate::env::task(&self.task)?;
         if self.num_envs == 0 {
@@ -309,28 +312,48 @@ impl Config {
             return bad("gamma", "a value in (0, 1]", self.gamma.to_string());
         }
         if !(0.0..=1.0).contains(&self.gae_lambda) {
-            return bad("gae_lambda", "a value in [0, 1]", self.gae_lambda.to_string());
+            return bad(
+                "gae_lambda",
+                "a value in [0, 1]",
+                self.gae_lambda.to_string(),
+            );
         }
         if !(self.clip_eps > 0.0) {
             return bad("clip_eps", "a value > 0", self.clip_eps.to_string());
         }
         if self.clip_value < 0.0 {
-            return bad("clip_value", "a value >= 0 (0 disables)", self.clip_value.to_string());
+            return bad(
+                "clip_value",
+                "a value >= 0 (0 disables)",
+                self.clip_value.to_string(),
+            );
         }
         if !(self.target_kl > 0.0) {
             return bad("target_kl", "a value > 0", self.target_kl.to_string());
         }
         if !(self.max_grad_norm > 0.0) {
-            return bad("max_grad_norm", "a value > 0", self.max_grad_norm.to_string());
+            return bad(
+                "max_grad_norm",
+                "a value > 0",
+                self.max_grad_norm.to_string(),
+            );
         }
         if !(self.obs_clip > 0.0) {
             return bad("obs_clip", "a value > 0", self.obs_clip.to_string());
         }
         if !(self.reward_scale > 0.0 && self.reward_scale.is_finite()) {
-            return bad("reward_scale", "a finite value > 0", self.reward_scale.to_string());
+            return bad(
+                "reward_scale",
+                "a finite value > 0",
+                self.reward_scale.to_string(),
+            );
         }
         if !(self.log_std_min < self.log_std_max) {
-            return bad("log_std_min", "less than log_std_max", self.log_std_min.to_string());
+            return bad(
+                "log_std_min",
+                "less than log_std_max",
+                self.log_std_min.to_string(),
+            );
         }
         if !(self.log_std_min..=self.log_std_max).contains(&self.init_log_std) {
             return bad(
@@ -340,15 +363,27 @@ impl Config {
             );
         }
         if self.hidden_size <= 0 && self.arch == Arch::Gru {
-            return bad("hidden_size", "at least 1 for arch = \"gru\"", self.hidden_size.to_string());
+            return bad(
+                "hidden_size",
+                "at least 1 for arch = \"gru\"",
+                self.hidden_size.to_string(),
+            );
         }
         if self.encoder_layers.iter().any(|&n| n <= 0) {
-            return bad("encoder_layers", "positive layer sizes", format!("{:?}", self.encoder_layers));
+            return bad(
+                "encoder_layers",
+                "positive layer sizes",
+                format!("{:?}", self.encoder_layers),
+            );
         }
         if self.arch == Arch::Mlp && self.encoder_layers.is_empty() {
-            return bad("encoder_layers", "at least one layer for arch = \"mlp\"", "[]".into());
+            return bad(
+                "encoder_layers",
+                "at least one layer for arch = \"mlp\"",
+                "[]".into(),
+            );
         }
-        if self.n_steps == 0 || self.seq_len == 0 || self.n_steps % self.seq_len != 0 {
+        if self.n_steps == 0 || self.seq_len == 0 || !self.n_steps.is_multiple_of(self.seq_len) {
             return bad(
                 "seq_len",
                 &format!("a positive divisor of n_steps ({})", self.n_steps),
@@ -358,7 +393,7 @@ impl Config {
         if self.epochs == 0 {
             return bad("epochs", "at least 1", "0".into());
         }
-        if self.minibatches == 0 || self.num_chunks() % self.minibatches != 0 {
+        if self.minibatches == 0 || !self.num_chunks().is_multiple_of(self.minibatches) {
             return bad(
                 "minibatches",
                 &format!(

@@ -67,7 +67,13 @@ pub struct EvalReport {
 }
 
 /// Runs `episodes` episodes in parallel envs, episode k reset with seed `seed + k`.
-pub fn evaluate(task: Arc<dyn Task>, model: &Model, actor: &Actor, episodes: usize, seed: u64) -> Result<EvalReport> {
+pub fn evaluate(
+    task: Arc<dyn Task>,
+    model: &Model,
+    actor: &Actor,
+    episodes: usize,
+    seed: u64,
+) -> Result<EvalReport> {
     tch::set_num_threads(1);
     let _guard = tch::no_grad_guard();
     let spec = task.spec().clone();

@@ -106,7 +106,13 @@ impl Trunk {
     }
 
     /// `x`: `[L, M, obs_dim]`; `h0`: `[1, M, H]`; `keep`: `[L, M, 1]` = 1 − episode start.
-    fn forward(&self, x: &Tensor, h0: &Tensor, keep: &Tensor, inner_reset: bool) -> (Tensor, Tensor) {
+    fn forward(
+        &self,
+        x: &Tensor,
+        h0: &Tensor,
+        keep: &Tensor,
+        inner_reset: bool,
+    ) -> (Tensor, Tensor) {
         let mut y = x.shallow_clone();
         for l in &self.layers {
             y = l.forward(&y);
@@ -131,7 +137,7 @@ impl Trunk {
         let mut outs = Vec::with_capacity(len as usize);
         for t in 0..len {
             if t > 0 {
-                state = state * keep.get(t).unsqueeze(0);
+                state *= keep.get(t).unsqueeze(0);
             }
             let (out, s) = gru.seq_init(&y.narrow(0, t, 1), &nn::GRUState(state));
             outs.push(out);
@@ -208,13 +214,22 @@ impl ActorCritic {
 
     /// Zero recurrent state for `m` envs, `[1, m, state_size]`.
     pub fn zero_state(&self, m: i64) -> Tensor {
-        Tensor::zeros([1, m, self.spec.state_size()], (Kind::Float, tch::Device::Cpu))
+        Tensor::zeros(
+            [1, m, self.spec.state_size()],
+            (Kind::Float, tch::Device::Cpu),
+        )
     }
 
     /// Runs a sequence. `starts` (`[L, M]`, 1.0 where an episode starts) resets the state at
     /// those steps; `inner_reset` must be true when any start lies at `t > 0`, and selects the
     /// masked step loop over the fused sequence call.
-    pub fn forward(&self, obs: &Tensor, state: &Tensor, starts: &Tensor, inner_reset: bool) -> PolicyOut {
+    pub fn forward(
+        &self,
+        obs: &Tensor,
+        state: &Tensor,
+        starts: &Tensor,
+        inner_reset: bool,
+    ) -> PolicyOut {
         let keep = (starts.ones_like() - starts).unsqueeze(-1);
         let h = self.spec.hidden_size;
         let (actor_state, critic_state) = match (&self.critic, self.spec.arch) {
@@ -253,8 +268,11 @@ impl ActorCritic {
     pub fn log_prob(&self, mean: &Tensor, actions: &Tensor) -> Tensor {
         let log_std = self.log_std();
         let z = (actions - mean) * (-&log_std).exp();
-        (z.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln())
-            .sum_dim_intlist(-1, false, Kind::Float)
+        (z.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(
+            -1,
+            false,
+            Kind::Float,
+        )
     }
 
     /// Entropy of the Gaussian (the same for every state), a scalar.

@@ -40,18 +40,37 @@ pub struct LossTerms {
     pub clip_frac: Tensor,
 }
 
-/// PPO loss from new log-probs and values against the collected ones; all inputs share one
-/// shape. Advantages are normalized here, per minibatch.
-pub fn ppo_loss(
-    new_log_prob: &Tensor,
-    old_log_prob: &Tensor,
-    advantages: &Tensor,
-    new_values: &Tensor,
-    old_values: &Tensor,
-    returns: &Tensor,
-    entropy: &Tensor,
-    c: LossCoefs,
-) -> LossTerms {
+/// The tensors of one minibatch that the loss compares; all share one shape except the
+/// scalar `entropy`.
+pub struct LossInputs<'a> {
+    /// Log-probs of the stored actions under the current policy.
+    pub new_log_prob: &'a Tensor,
+    /// Log-probs at collection.
+    pub old_log_prob: &'a Tensor,
+    /// GAE advantages (normalized inside the loss).
+    pub advantages: &'a Tensor,
+    /// Current value estimates.
+    pub new_values: &'a Tensor,
+    /// Values at collection.
+    pub old_values: &'a Tensor,
+    /// Value targets.
+    pub returns: &'a Tensor,
+    /// Policy entropy (scalar).
+    pub entropy: &'a Tensor,
+}
+
+/// PPO loss from new log-probs and values against the collected ones. Advantages are
+/// normalized here, per minibatch.
+pub fn ppo_loss(x: &LossInputs, c: LossCoefs) -> LossTerms {
+    let LossInputs {
+        new_log_prob,
+        old_log_prob,
+        advantages,
+        new_values,
+        old_values,
+        returns,
+        entropy,
+    } = *x;
     let adv = (advantages - advantages.mean(Kind::Float)) / (advantages.std(true) + 1e-8);
     let log_ratio = new_log_prob - old_log_prob;
     let ratio = log_ratio.exp();
@@ -61,7 +80,9 @@ pub fn ppo_loss(
     let v_err = (new_values - returns).square();
     let value_loss = if c.clip_value > 0.0 {
         let clipped = old_values + (new_values - old_values).clamp(-c.clip_value, c.clip_value);
-        0.5 * v_err.maximum(&(clipped - returns).square()).mean(Kind::Float)
+        0.5 * v_err
+            .maximum(&(clipped - returns).square())
+            .mean(Kind::Float)
     } else {
         0.5 * v_err.mean(Kind::Float)
     };
@@ -179,7 +200,11 @@ pub fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
     let mean = |x: &mut dyn Iterator<Item = f64>| x.sum::<f64>() / n;
     let mr = mean(&mut returns.iter().map(|&r| r as f64));
     let var_r = mean(&mut returns.iter().map(|&r| (r as f64 - mr).powi(2)));
-    let diffs: Vec<f64> = returns.iter().zip(values).map(|(&r, &v)| (r - v) as f64).collect();
+    let diffs: Vec<f64> = returns
+        .iter()
+        .zip(values)
+        .map(|(&r, &v)| (r - v) as f64)
+        .collect();
     let md = mean(&mut diffs.iter().copied());
     let var_d = mean(&mut diffs.iter().map(|d| (d - md).powi(2)));
     if var_r == 0.0 {
@@ -238,13 +263,15 @@ impl Ppo {
                 );
                 let new_log_prob = policy.log_prob(&out.mean, &pick(&chunks.actions));
                 let terms = ppo_loss(
-                    &new_log_prob,
-                    &pick(&chunks.log_probs),
-                    &pick(&chunks.advantages),
-                    &out.value,
-                    &pick(&chunks.values),
-                    &pick(&chunks.returns),
-                    &policy.entropy(),
+                    &LossInputs {
+                        new_log_prob: &new_log_prob,
+                        old_log_prob: &pick(&chunks.log_probs),
+                        advantages: &pick(&chunks.advantages),
+                        new_values: &out.value,
+                        old_values: &pick(&chunks.values),
+                        returns: &pick(&chunks.returns),
+                        entropy: &policy.entropy(),
+                    },
                     coefs,
                 );
                 let loss = terms.loss.double_value(&[]);

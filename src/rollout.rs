@@ -45,7 +45,13 @@ pub struct Rollout {
 
 impl Rollout {
     /// Zeroed storage.
-    pub fn new(steps: usize, envs: usize, obs_dim: usize, act_dim: usize, state_size: usize) -> Self {
+    pub fn new(
+        steps: usize,
+        envs: usize,
+        obs_dim: usize,
+        act_dim: usize,
+        state_size: usize,
+    ) -> Self {
         let tb = steps * envs;
         Self {
             steps,

@@ -176,7 +176,11 @@ impl Trainer {
     /// Collects one rollout; returns the episodes that finished during it.
     fn collect(&mut self) -> Result<Vec<Episode>> {
         let _guard = tch::no_grad_guard();
-        let (b, d, a) = (self.cfg.num_envs, self.rollout.obs_dim, self.rollout.act_dim);
+        let (b, d, a) = (
+            self.cfg.num_envs,
+            self.rollout.obs_dim,
+            self.rollout.act_dim,
+        );
         let s = self.rollout.state_size;
         let log_std = to_vec(&self.policy.log_std());
         let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
@@ -231,17 +235,23 @@ impl Trainer {
                     .normalize_into(&self.venv.final_obs, &mut final_norm);
                 let fin = Tensor::from_slice(&final_norm).view([1, b as i64, d as i64]);
                 let no_start = Tensor::zeros([1, b as i64], (Kind::Float, tch::Device::Cpu));
-                let v = to_vec(&self.policy.forward(&fin, &out.state, &no_start, false).value);
-                for e in 0..b {
+                let v = to_vec(
+                    &self
+                        .policy
+                        .forward(&fin, &out.state, &no_start, false)
+                        .value,
+                );
+                for (e, &ve) in v.iter().enumerate() {
                     if self.rollout.truncated[i0 + e] {
-                        self.rollout.final_values[i0 + e] = v[e];
+                        self.rollout.final_values[i0 + e] = ve;
                     }
                 }
             }
             self.state = out.state;
         }
         let mut last_norm = vec![0f32; b * d];
-        self.normalizer.normalize_into(&self.venv.obs, &mut last_norm);
+        self.normalizer
+            .normalize_into(&self.venv.obs, &mut last_norm);
         let obs_t = Tensor::from_slice(&last_norm).view([1, b as i64, d as i64]);
         let out = self
             .policy
@@ -259,9 +269,13 @@ impl Trainer {
             .compute_returns(self.cfg.gamma, self.cfg.gae_lambda);
         let t1 = Instant::now();
         let progress = self.global_step as f64 / self.cfg.total_steps as f64;
-        let stats: UpdateStats =
-            self.ppo
-                .update(&self.policy, &self.rollout, &self.cfg, progress, &mut self.rng);
+        let stats: UpdateStats = self.ppo.update(
+            &self.policy,
+            &self.rollout,
+            &self.cfg,
+            progress,
+            &mut self.rng,
+        );
         let learn_s = t1.elapsed().as_secs_f64();
         let steps = self.cfg.steps_per_iter();
         self.global_step += steps;
@@ -284,7 +298,10 @@ impl Trainer {
             entropy: stats.entropy,
             approx_kl: stats.approx_kl,
             clip_frac: stats.clip_frac,
-            explained_variance: stats.explained_variance.is_finite().then_some(stats.explained_variance),
+            explained_variance: stats
+                .explained_variance
+                .is_finite()
+                .then_some(stats.explained_variance),
             lr: stats.lr,
             action_std_mean: stats.action_std_mean,
             nan_skips: stats.nan_skips,
@@ -310,7 +327,13 @@ impl Trainer {
             starts: self.starts.clone(),
             recurrent_state: to_vec(&self.state),
         };
-        checkpoint::save(run, &state, &self.policy, &self.ppo.adam, &self.cfg.to_toml())
+        checkpoint::save(
+            run,
+            &state,
+            &self.policy,
+            &self.ppo.adam,
+            &self.cfg.to_toml(),
+        )
     }
 
     /// The observation normalizer (for evaluation after training).

@@ -55,14 +55,18 @@ pub struct VecEnv {
 
 /// Derives a well-mixed 64-bit seed for stream `index` of a run seed (splitmix64).
 pub fn derive_seed(seed: u64, index: u64) -> u64 {
-    let mut z = seed
-        .wrapping_add(0x9E37_79B9_7F4A_7C15u64.wrapping_mul(index.wrapping_add(1)));
+    let mut z = seed.wrapping_add(0x9E37_79B9_7F4A_7C15u64.wrapping_mul(index.wrapping_add(1)));
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
 }
 
-fn step_slot(slot: &mut Slot, action: &[f32], obs: &mut [f32], final_obs: &mut [f32]) -> Result<()> {
+fn step_slot(
+    slot: &mut Slot,
+    action: &[f32],
+    obs: &mut [f32],
+    final_obs: &mut [f32],
+) -> Result<()> {
     let s = slot.env.step_into(action, obs)?;
     slot.ep_return += s.reward;
     slot.ep_len += 1;
@@ -214,7 +218,12 @@ impl VecEnv {
             self.slots.len()
         );
         let d = self.obs_dim;
-        for ((slot, st), obs) in self.slots.iter_mut().zip(states).zip(self.obs.chunks_mut(d)) {
+        for ((slot, st), obs) in self
+            .slots
+            .iter_mut()
+            .zip(states)
+            .zip(self.obs.chunks_mut(d))
+        {
             slot.env.restore(&st.env, obs)?;
             slot.ep_return = st.ep_return;
             slot.ep_len = st.ep_len;

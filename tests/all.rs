@@ -1,1 +1,8 @@
-
+//! All integration tests, linked into one binary so that libtorch is linked once.
+mod cli;
+mod config;
+mod env;
+mod gae;
+mod policy;
+mod ppo;
+mod train;

@@ -60,7 +60,8 @@ pub(super) fn all() -> Vec<Arc<dyn Task>> {
         Arc::new(CartPole {
             spec: TaskSpec {
                 name: "cartpole-swingup",
-                description: "swing a hanging pole up and balance it; smooth reward in [0, 1] per step",
+                description:
+                    "swing a hanging pole up and balance it; smooth reward in [0, 1] per step",
                 obs_dim: 5,
                 act_dim: 1,
                 max_steps: 1000,

@@ -1,0 +1,41 @@
+//! Config layering and validation.
+use gruppo::config::{known_keys, ConfigBuilder};
+use gruppo::env;
+
+#[test]
+fn every_task_has_a_complete_builtin_config() {
+    for task in env::task_names() {
+        let cfg = ConfigBuilder::for_task(task).unwrap().build(task).unwrap();
+        assert_eq!(cfg.task, task);
+        // The file sets every key: the typed config round-trips to the same key set.
+        let table: toml::Table = toml::from_str(&cfg.to_toml()).unwrap();
+        assert_eq!(table.len(), known_keys().len());
+    }
+}
+
+#[test]
+fn set_overrides_and_rejects_bad_values() {
+    let b = || ConfigBuilder::for_task("cartpole").unwrap();
+    let cfg = b()
+        .set("lr=0.01")
+        .unwrap()
+        .set("arch=mlp")
+        .unwrap()
+        .build("t")
+        .unwrap();
+    assert_eq!(cfg.lr, 0.01);
+    assert_eq!(cfg.arch, gruppo::config::Arch::Mlp);
+    let err = |r: anyhow::Result<gruppo::config::Config>| format!("{:#}", r.err().unwrap());
+    let e = format!("{:#}", b().set("nope=1").err().unwrap());
+    assert!(
+        e.contains("unknown key 'nope'") && e.contains("gae_lambda"),
+        "{e}"
+    );
+    assert!(err(b().set("lr=0").unwrap().build("t")).contains("'lr'"));
+    assert!(err(b().set("num_envs=0").unwrap().build("t")).contains("'num_envs'"));
+    assert!(err(b().set("gamma=1.5").unwrap().build("t")).contains("'gamma'"));
+    assert!(err(b().set("seq_len=7").unwrap().build("t")).contains("'seq_len'"));
+    let e = err(b().set("lr=\"fast\"").unwrap().build("t"));
+    assert!(e.contains("lr") || e.contains("invalid type"), "{e}");
+    assert!(!e.contains('\n'));
+}

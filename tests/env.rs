@@ -1,0 +1,191 @@
+//! Environment semantics and determinism.
+use gruppo::env::{self, Env};
+use gruppo::sim::Model;
+use gruppo::vec_env::VecEnv;
+
+fn cartpole_env(task: &str) -> Env {
+    let t = env::task(task).unwrap();
+    let m = env::default_model(t.as_ref()).unwrap();
+    Env::new(t, &m).unwrap()
+}
+
+/// A fixed, state-dependent action sequence so that trajectories are non-trivial.
+fn action(obs: &[f32], k: usize) -> Vec<f32> {
+    vec![((k as f32) * 0.37).sin() * 2.0 - obs[1]]
+}
+
+fn trajectory(task: &str, seed: u64, steps: usize) -> Vec<(Vec<f32>, f64, bool, bool)> {
+    let mut e = cartpole_env(task);
+    let mut obs = e.reset(Some(seed));
+    let mut out = vec![];
+    for k in 0..steps {
+        let t = e.step(&action(&obs, k)).unwrap();
+        out.push((t.obs.clone(), t.reward, t.terminated, t.truncated));
+        obs = if t.terminated || t.truncated {
+            e.reset(None)
+        } else {
+            t.obs
+        };
+    }
+    out
+}
+
+#[test]
+fn same_seed_same_trajectory_bitwise() {
+    for task in env::task_names() {
+        let a = trajectory(task, 7, 300);
+        let b = trajectory(task, 7, 300);
+        let bits = |v: &[(Vec<f32>, f64, bool, bool)]| -> Vec<u32> {
+            v.iter()
+                .flat_map(|s| s.0.iter().map(|x| x.to_bits()))
+                .collect()
+        };
+        assert_eq!(bits(&a), bits(&b), "{task}");
+        assert_eq!(a, b);
+        let c = trajectory(task, 8, 300);
+        assert_ne!(bits(&a), bits(&c), "{task}: a different seed must differ");
+    }
+}
+
+#[test]
+fn reset_noise_is_within_bounds_and_seeded() {
+    let mut e = cartpole_env("cartpole");
+    let o1 = e.reset(Some(3));
+    let o2 = e.reset(Some(3));
+    assert_eq!(o1, o2);
+    assert!(o1.iter().all(|x| x.abs() <= 0.01 + 1e-7), "{o1:?}");
+    assert!(o1.iter().any(|x| *x != 0.0));
+}
+
+#[test]
+fn cartpole_terminates_on_pole_angle_and_truncates_at_1000() {
+    let mut e = cartpole_env("cartpole");
+    e.reset(Some(0));
+    // Full push: the pole falls past 0.2 rad within a few dozen steps.
+    let mut steps = 0;
+    loop {
+        let t = e.step(&[3.0]).unwrap();
+        steps += 1;
+        if t.terminated {
+            assert!(t.obs[1].abs() > 0.2);
+            assert_eq!(t.reward, 0.0, "the terminating step earns nothing (v5)");
+            break;
+        }
+        assert_eq!(t.reward, 1.0);
+        assert!(steps < 200);
+    }
+    // The positions-only variant has the same dynamics with 2 observations.
+    let mut p = cartpole_env("cartpole-pomdp");
+    assert_eq!(p.reset(Some(0)).len(), 2);
+    // Swing-up never terminates on angle and truncates at 1000 steps.
+    let mut s = cartpole_env("cartpole-swingup");
+    let o = s.reset(Some(0));
+    assert!(o[1] < -0.99, "pole starts hanging down (cos θ ≈ −1): {o:?}");
+    for k in 1..=1000 {
+        let t = s.step(&[0.0]).unwrap();
+        assert!(!t.terminated);
+        assert!((0.0..=1.0).contains(&t.reward));
+        assert_eq!(t.truncated, k == 1000);
+    }
+}
+
+#[test]
+fn actions_are_clipped_and_non_finite_actions_rejected() {
+    let mut a = cartpole_env("cartpole");
+    let mut b = cartpole_env("cartpole");
+    a.reset(Some(1));
+    b.reset(Some(1));
+    let ta = a.step(&[100.0]).unwrap();
+    let tb = b.step(&[3.0]).unwrap();
+    assert_eq!(ta.obs, tb.obs, "ctrlrange is [-3, 3]");
+    assert!(a.step(&[f32::NAN]).is_err());
+    assert!(a.step(&[1.0, 2.0]).is_err());
+}
+
+#[test]
+fn snapshot_restore_continues_bitwise() {
+    let mut e = cartpole_env("cartpole");
+    let mut obs = e.reset(Some(5));
+    for k in 0..10 {
+        obs = e.step(&action(&obs, k)).unwrap().obs;
+    }
+    let snap = e.snapshot();
+    let cont: Vec<_> = (0..20)
+        .map(|k| e.step(&[k as f32 * 0.1]).unwrap().obs)
+        .collect();
+    let mut f = cartpole_env("cartpole");
+    let mut o = vec![0.0; 4];
+    f.restore(&snap, &mut o).unwrap();
+    assert_eq!(o, obs);
+    let again: Vec<_> = (0..20)
+        .map(|k| f.step(&[k as f32 * 0.1]).unwrap().obs)
+        .collect();
+    assert_eq!(cont, again);
+}
+
+#[test]
+fn vec_env_auto_resets_and_keeps_the_final_observation() {
+    let t = env::task("cartpole").unwrap();
+    let m = env::default_model(t.as_ref()).unwrap();
+    for threads in [1, 2] {
+        let mut v = VecEnv::new(t.clone(), &m, 3, threads).unwrap();
+        v.reset_with(|i| 100 + i as u64);
+        let mut ended = 0;
+        for _ in 0..200 {
+            v.step(&[3.0, -3.0, 0.0]).unwrap();
+            for i in 0..3 {
+                if let Some(ep) = v.finished(i) {
+                    ended += 1;
+                    let fin = &v.final_obs[i * 4..i * 4 + 4];
+                    assert!(fin[1].abs() > 0.2, "final obs is the terminal one: {fin:?}");
+                    let now = &v.obs[i * 4..i * 4 + 4];
+                    assert!(
+                        now.iter().all(|x| x.abs() <= 0.01 + 1e-7),
+                        "reset obs: {now:?}"
+                    );
+                    assert!(ep.terminated && ep.length as f64 == ep.ret + 1.0);
+                }
+            }
+        }
+        assert!(ended >= 3);
+    }
+}
+
+#[test]
+fn threaded_and_inline_vec_envs_agree() {
+    let t = env::task("cartpole-swingup").unwrap();
+    let m = env::default_model(t.as_ref()).unwrap();
+    let run = |threads| {
+        let mut v = VecEnv::new(t.clone(), &m, 4, threads).unwrap();
+        v.reset_with(|i| i as u64);
+        for k in 0..50 {
+            let a: Vec<f32> = (0..4).map(|i| ((k * 4 + i) as f32).sin()).collect();
+            v.step(&a).unwrap();
+        }
+        v.obs.clone()
+    };
+    assert_eq!(run(1), run(2));
+}
+
+#[test]
+fn bad_model_input_is_an_error_not_a_crash() {
+    let e = Model::from_xml_str(
+        "inline",
+        "<mujoco><worldbody><body><geom type='nonsense'/></body></worldbody></mujoco>",
+    );
+    let msg = format!("{:#}", e.err().unwrap());
+    assert!(msg.starts_with("inline:"), "{msg}");
+    let e = Model::load(std::path::Path::new("/no/such/model.xml"))
+        .err()
+        .unwrap();
+    assert!(format!("{e:#}").contains("/no/such/model.xml"));
+    // A model without actuators is refused for a control task.
+    let m = Model::from_xml_str(
+        "noact",
+        "<mujoco><worldbody><body><joint/><geom size='.1'/></body></worldbody></mujoco>",
+    )
+    .unwrap();
+    let t = env::task("cartpole").unwrap();
+    let msg = format!("{:#}", Env::new(t, &m).err().unwrap());
+    assert!(msg.contains("no actuators"), "{msg}");
+}

@@ -1,0 +1,109 @@
+//! The masked GRU path against the fused one, and resets against a fresh state.
+use gruppo::config::{Activation, Arch};
+use gruppo::policy::{gaussian_log_prob, ActorCritic, PolicySpec};
+use tch::{Kind, Tensor};
+
+fn spec(shared: bool) -> PolicySpec {
+    PolicySpec {
+        obs_dim: 3,
+        act_dim: 2,
+        arch: Arch::Gru,
+        encoder_layers: vec![8],
+        hidden_size: 6,
+        shared_trunk: shared,
+        activation: Activation::Elu,
+        init_log_std: -0.5,
+        log_std_range: (-5.0, 2.0),
+    }
+}
+
+fn max_diff(a: &Tensor, b: &Tensor) -> f64 {
+    (a - b).abs().max().double_value(&[])
+}
+
+#[test]
+fn masked_loop_equals_fused_gru_without_resets() {
+    tch::manual_seed(0);
+    for shared in [true, false] {
+        let p = ActorCritic::new(spec(shared));
+        let obs = Tensor::randn([7, 4, 3], (Kind::Float, tch::Device::Cpu));
+        let h0 = Tensor::randn([1, 4, p.spec.state_size()], (Kind::Float, tch::Device::Cpu));
+        let starts = Tensor::zeros([7, 4], (Kind::Float, tch::Device::Cpu));
+        let fused = p.forward(&obs, &h0, &starts, false);
+        let looped = p.forward(&obs, &h0, &starts, true);
+        assert!(max_diff(&fused.mean, &looped.mean) < 1e-6);
+        assert!(max_diff(&fused.value, &looped.value) < 1e-6);
+        assert!(max_diff(&fused.state, &looped.state) < 1e-6);
+    }
+}
+
+#[test]
+fn reset_inside_a_chunk_equals_a_fresh_state() {
+    tch::manual_seed(1);
+    for shared in [true, false] {
+        let p = ActorCritic::new(spec(shared));
+        let (l, m, k) = (6, 3, 4); // an episode starts at t = k for env 1
+        let obs = Tensor::randn([l, m, 3], (Kind::Float, tch::Device::Cpu));
+        let h0 = Tensor::randn([1, m, p.spec.state_size()], (Kind::Float, tch::Device::Cpu));
+        let starts = Tensor::zeros([l, m], (Kind::Float, tch::Device::Cpu));
+        let _ = starts.get(k).get(1).fill_(1.0);
+        let out = p.forward(&obs, &h0, &starts, true);
+        // The tail of env 1 from t = k, run alone from a zero state.
+        let tail = obs.narrow(0, k, l - k).narrow(1, 1, 1);
+        let fresh = p.forward(
+            &tail,
+            &p.zero_state(1),
+            &Tensor::zeros([l - k, 1], (Kind::Float, tch::Device::Cpu)),
+            false,
+        );
+        let got = out.mean.narrow(0, k, l - k).narrow(1, 1, 1);
+        assert!(max_diff(&got, &fresh.mean) < 1e-6, "shared={shared}");
+        let got_v = out.value.narrow(0, k, l - k).narrow(1, 1, 1);
+        assert!(max_diff(&got_v, &fresh.value) < 1e-6);
+        // Env 0 had no reset: its outputs match the fused run.
+        let fused = p.forward(
+            &obs,
+            &h0,
+            &Tensor::zeros([l, m], (Kind::Float, tch::Device::Cpu)),
+            false,
+        );
+        assert!(max_diff(&out.mean.narrow(1, 0, 1), &fused.mean.narrow(1, 0, 1)) < 1e-6);
+        // And the reset really changed env 1 (the test can fail).
+        assert!(max_diff(&got, &fused.mean.narrow(0, k, l - k).narrow(1, 1, 1)) > 1e-4);
+    }
+}
+
+#[test]
+fn start_flag_at_step_zero_ignores_the_incoming_state() {
+    tch::manual_seed(2);
+    let p = ActorCritic::new(spec(true));
+    let obs = Tensor::randn([3, 2, 3], (Kind::Float, tch::Device::Cpu));
+    let h0 = Tensor::randn([1, 2, 6], (Kind::Float, tch::Device::Cpu));
+    let mut starts = Tensor::zeros([3, 2], (Kind::Float, tch::Device::Cpu));
+    let _ = starts.get(0).fill_(1.0);
+    let a = p.forward(&obs, &h0, &starts, false);
+    let b = p.forward(&obs, &p.zero_state(2), &starts, false);
+    assert!(max_diff(&a.mean, &b.mean) < 1e-7);
+    starts = starts.zeros_like();
+    let c = p.forward(&obs, &h0, &starts, false);
+    assert!(max_diff(&a.mean, &c.mean) > 1e-5);
+}
+
+#[test]
+fn rust_log_prob_matches_tensor_log_prob() {
+    tch::manual_seed(3);
+    let p = ActorCritic::new(spec(true));
+    let mean = Tensor::from_slice(&[0.3f32, -1.0]).view([1, 2]);
+    let act = Tensor::from_slice(&[0.1f32, 0.5]).view([1, 2]);
+    let want = p.log_prob(&mean, &act).double_value(&[0]);
+    let ls = vec![-0.5f32, -0.5];
+    let got = gaussian_log_prob(&[0.3, -1.0], &ls, &[0.1, 0.5]);
+    // By hand: Σ −½((a−μ)/σ)² − log σ − ½ log 2π with σ = e^−0.5.
+    let s = (-0.5f64).exp();
+    let by_hand: f64 = [(0.1 - 0.3f64), (0.5 + 1.0)]
+        .iter()
+        .map(|d| -0.5 * (d / s).powi(2) + 0.5 - 0.5 * (2.0 * std::f64::consts::PI).ln())
+        .sum();
+    assert!((want - by_hand).abs() < 1e-5, "{want} vs {by_hand}");
+    assert!((got as f64 - by_hand).abs() < 1e-5);
+}

@@ -1,0 +1,122 @@
+//! Training: exact resume from a checkpoint, and a smoke run that must beat random actions.
+use gruppo::checkpoint;
+use gruppo::config::ConfigBuilder;
+use gruppo::env;
+use gruppo::eval::{evaluate, Actor, Baseline};
+use gruppo::train::{Metrics, Trainer};
+
+fn small_config(task: &str, extra: &[&str]) -> gruppo::config::Config {
+    let mut b = ConfigBuilder::for_task(task).unwrap();
+    for s in [
+        "num_envs=4",
+        "n_steps=32",
+        "seq_len=8",
+        "minibatches=2",
+        "epochs=2",
+        "total_steps=1024",
+    ]
+    .iter()
+    .chain(extra)
+    {
+        b = b.set(s).unwrap();
+    }
+    b.build("test").unwrap()
+}
+
+/// Metrics without the timing fields.
+fn untimed(m: &Metrics) -> Metrics {
+    Metrics {
+        wall_s: 0.0,
+        sps_collect: 0.0,
+        sps_learn: 0.0,
+        ..m.clone()
+    }
+}
+
+#[test]
+fn resume_gives_the_same_next_iterations() {
+    let dir = super::cli::tempdir("resume");
+    for arch in ["gru", "mlp"] {
+        let cfg = small_config("cartpole", &[&format!("arch={arch}")]);
+        let mut straight = Trainer::new(cfg.clone(), None).unwrap();
+        let mut first = Trainer::new(cfg.clone(), None).unwrap();
+        for _ in 0..3 {
+            straight.iterate().unwrap();
+            first.iterate().unwrap();
+        }
+        let run = dir.join(arch);
+        let ckpt = first.save_checkpoint(&run).unwrap();
+        assert_eq!(checkpoint::latest(&run).unwrap(), ckpt);
+        drop(first);
+        let mut resumed = Trainer::resume(cfg.clone(), None, &ckpt).unwrap();
+        for _ in 0..2 {
+            let a = straight.iterate().unwrap();
+            let b = resumed.iterate().unwrap();
+            assert_eq!(untimed(&a), untimed(&b), "{arch}");
+        }
+        // And the weights agree bitwise afterwards.
+        for ((n, p), (_, q)) in straight
+            .policy
+            .named_params()
+            .iter()
+            .zip(resumed.policy.named_params())
+        {
+            assert!(p.equal(&q), "{arch}: parameter {n} diverged");
+        }
+    }
+}
+
+#[test]
+fn corrupt_checkpoint_is_an_input_error() {
+    let dir = super::cli::tempdir("corrupt");
+    let cfg = small_config("cartpole", &[]);
+    let mut t = Trainer::new(cfg.clone(), None).unwrap();
+    t.iterate().unwrap();
+    let ckpt = t.save_checkpoint(&dir).unwrap();
+    let f = ckpt.join("policy.safetensors");
+    let bytes = std::fs::read(&f).unwrap();
+    std::fs::write(&f, &bytes[..bytes.len() / 2]).unwrap();
+    let e = Trainer::resume(cfg.clone(), None, &ckpt).err().unwrap();
+    assert_eq!(gruppo::error::exit_code(&e), 2, "{e:#}");
+    assert!(format!("{e:#}").contains("policy.safetensors"));
+    // A checkpoint from a task with other sizes names both sizes.
+    let other = small_config("cartpole-pomdp", &[]);
+    let mut o = Trainer::new(other, None).unwrap();
+    o.iterate().unwrap();
+    let ockpt = o.save_checkpoint(&dir.join("pomdp")).unwrap();
+    let e = Trainer::resume(cfg, None, &ockpt).err().unwrap();
+    assert!(format!("{e:#}").contains("cartpole-pomdp"), "{e:#}");
+}
+
+#[test]
+fn short_training_beats_the_random_baseline() {
+    // 20k steps of the default cartpole config: far from solved, but clearly learning.
+    let mut b = ConfigBuilder::for_task("cartpole").unwrap();
+    b = b.set("total_steps=20480").unwrap();
+    let cfg = b.build("smoke").unwrap();
+    let mut t = Trainer::new(cfg, None).unwrap();
+    while !t.done() {
+        t.iterate().unwrap();
+    }
+    let task = env::task("cartpole").unwrap();
+    let model = env::default_model(task.as_ref()).unwrap();
+    let trained = evaluate(
+        task.clone(),
+        &model,
+        &Actor::Policy {
+            policy: &t.policy,
+            normalizer: t.normalizer(),
+            stochastic: false,
+        },
+        10,
+        1000,
+    )
+    .unwrap();
+    let random = evaluate(task, &model, &Actor::Baseline(Baseline::Random), 10, 1000).unwrap();
+    assert!(
+        trained.mean_return > 10.0 * random.mean_return.max(5.0),
+        "trained {} vs random {}",
+        trained.mean_return,
+        random.mean_return
+    );
+}
