@@ -9,6 +9,7 @@ task=$1 threshold=$2 seeds=$3; shift 3
 BIN=${BIN:-target/release/gruppo}
 OUT=${OUT:-runs/bench}
 EVERY=${EVERY:-2}
+mkdir -p "$OUT"
 for seed in $seeds; do
   run="$OUT/$task-s$seed$(printf '%s' "$*" | tr -c 'a-z0-9' '_' | sed 's/^_*//;s/_*$//' | sed 's/^./-&/')"
   start=$(date +%s.%N)

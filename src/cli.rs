@@ -346,13 +346,13 @@ fn train(a: TrainArgs) -> Result<i32> {
     let bar = progress_bar(cfg.total_steps, trainer.global_step);
     let log_every = (cfg.num_iters() / 20).max(1);
     let mut last: Option<Metrics> = None;
+    let mut last_return: Option<f64> = None;
     while !trainer.done() {
         let m = trainer.iterate()?;
         writeln!(metrics_out, "{}", serde_json::to_string(&m)?)?;
         metrics_out.flush()?;
-        let ret = m
-            .episode_return_mean
-            .map_or("-".to_string(), |r| format!("{r:.1}"));
+        last_return = m.episode_return_mean.or(last_return);
+        let ret = last_return.map_or("-".to_string(), |r| format!("{r:.1}"));
         match &bar {
             Some(b) => {
                 b.set_position(m.global_step.min(cfg.total_steps));
@@ -391,12 +391,11 @@ fn train(a: TrainArgs) -> Result<i32> {
     }
     if let Some(m) = last {
         eprintln!(
-            "trained {} to step {} in {:.1}s; last episode return {}",
+            "trained {} to step {} in {:.1}s; latest training episode return {}",
             cfg.task,
             m.global_step,
             m.wall_s,
-            m.episode_return_mean
-                .map_or("-".to_string(), |r| format!("{r:.1}"))
+            last_return.map_or("-".to_string(), |r| format!("{r:.1}"))
         );
     }
     Ok(0)
