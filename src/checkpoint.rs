@@ -217,7 +217,7 @@ pub fn load_run_policy(
         None => latest(run)?,
     };
     let state = load_state(&ckpt)?;
-    let task = crate::env::task(&config.task)?;
+    let task = crate::env::task_with(&config.task, config.task_params())?;
     let spec = task.spec();
     let policy = ActorCritic::new(crate::policy::PolicySpec::from_config(
         &config,

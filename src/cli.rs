@@ -302,7 +302,7 @@ fn train(a: TrainArgs) -> Result<i32> {
             )));
         }
     }
-    let task = env::task(&cfg.task)?;
+    let task = env::task_with(&cfg.task, cfg.task_params())?;
     let model = match &a.model {
         Some(p) => {
             let m = Model::load(p)?;
@@ -421,7 +421,7 @@ fn eval(a: EvalArgs) -> Result<i32> {
     let report = match (&a.run, &a.task, a.policy) {
         (Some(run), _, _) => {
             let loaded = checkpoint::load_run_policy(run, a.checkpoint.as_deref(), &a.set)?;
-            let task = env::task(&loaded.config.task)?;
+            let task = env::task_with(&loaded.config.task, loaded.config.task_params())?;
             let model = load_model(&task, a.model.as_deref())?;
             let actor = Actor::Policy {
                 policy: &loaded.policy,
@@ -431,7 +431,12 @@ fn eval(a: EvalArgs) -> Result<i32> {
             evaluate(task, &model, &actor, a.episodes, a.seed)?
         }
         (None, Some(t), Some(p)) => {
-            let task = env::task(t)?;
+            let mut builder = ConfigBuilder::for_task(t)?;
+            for s in &a.set {
+                builder = builder.set(s)?;
+            }
+            let cfg = builder.build("--set")?;
+            let task = env::task_with(t, cfg.task_params())?;
             let model = load_model(&task, a.model.as_deref())?;
             evaluate(task, &model, &Actor::Baseline(p), a.episodes, a.seed)?
         }

@@ -54,6 +54,9 @@ pub struct Config {
     pub num_envs: usize,
     /// Threads for stepping envs (torch always uses 1 so that the two never compete).
     pub threads: usize,
+    /// Half-width of the uniform reset noise on qpos and qvel; 0 starts exactly at qpos0
+    /// (for exact comparisons with other simulators).
+    pub reset_noise_scale: f64,
 
     /// Policy network family.
     pub arch: Arch,
@@ -135,6 +138,9 @@ pub fn builtin_config_text(task: &str) -> Option<&'static str> {
         "cartpole" => Some(include_str!("../assets/configs/cartpole.toml")),
         "cartpole-pomdp" => Some(include_str!("../assets/configs/cartpole-pomdp.toml")),
         "cartpole-swingup" => Some(include_str!("../assets/configs/cartpole-swingup.toml")),
+        "humanoid" => Some(include_str!("../assets/configs/humanoid.toml")),
+        "humanoid-pomdp" => Some(include_str!("../assets/configs/humanoid-pomdp.toml")),
+        "walker" => Some(include_str!("../assets/configs/walker.toml")),
         _ => None,
     }
 }
@@ -235,6 +241,7 @@ pub fn known_keys() -> Vec<&'static str> {
         "total_steps",
         "num_envs",
         "threads",
+        "reset_noise_scale",
         "arch",
         "encoder_layers",
         "hidden_size",
@@ -268,6 +275,13 @@ pub fn known_keys() -> Vec<&'static str> {
 }
 
 impl Config {
+    /// The task options this config sets.
+    pub fn task_params(&self) -> crate::env::TaskParams {
+        crate::env::TaskParams {
+            reset_noise_scale: self.reset_noise_scale,
+        }
+    }
+
     /// Training chunks per rollout: `num_envs · n_steps / seq_len`.
     pub fn num_chunks(&self) -> usize {
         self.num_envs * self.n_steps / self.seq_len
@@ -295,6 +309,13 @@ impl Config {
         crate::env::task(&self.task)?;
         if self.num_envs == 0 {
             return bad("num_envs", "at least 1", self.num_envs.to_string());
+        }
+        if !(self.reset_noise_scale >= 0.0 && self.reset_noise_scale.is_finite()) {
+            return bad(
+                "reset_noise_scale",
+                "a finite value >= 0",
+                self.reset_noise_scale.to_string(),
+            );
         }
         if self.threads == 0 {
             return bad("threads", "at least 1", self.threads.to_string());

@@ -123,6 +123,10 @@ impl Model {
     pub fn timestep_s(&self) -> f64 {
         self.inner.ffi().opt.timestep
     }
+    /// Mass of each body, world first.
+    pub fn body_mass(&self) -> &[f64] {
+        self.inner.body_mass()
+    }
     /// Default joint configuration `qpos0`.
     pub fn qpos0(&self) -> &[f64] {
         self.inner.qpos0()
@@ -247,6 +251,44 @@ impl Sim {
     /// Simulation time in seconds.
     pub fn time_s(&self) -> f64 {
         self.data.time()
+    }
+    /// Body centre-of-mass positions, `[nbody, 3]` flattened.
+    pub fn xipos(&self) -> &[f64] {
+        self.data.xipos().as_flattened()
+    }
+    /// Body frame positions, `[nbody, 3]` flattened.
+    pub fn xpos(&self) -> &[f64] {
+        self.data.xpos().as_flattened()
+    }
+    /// Body orientations as quaternions (w, x, y, z), `[nbody, 4]` flattened.
+    pub fn xquat(&self) -> &[f64] {
+        self.data.xquat().as_flattened()
+    }
+    /// Com-based body inertia and mass, `[nbody, 10]` flattened.
+    pub fn cinert(&self) -> &[f64] {
+        self.data.cinert().as_flattened()
+    }
+    /// Com-based body velocity (rot:lin), `[nbody, 6]` flattened.
+    pub fn cvel(&self) -> &[f64] {
+        self.data.cvel().as_flattened()
+    }
+    /// Actuator force in joint space, `[nv]`.
+    pub fn qfrc_actuator(&self) -> &[f64] {
+        self.data.qfrc_actuator()
+    }
+    /// Com-based external force on each body, `[nbody, 6]` flattened; valid after
+    /// [`Sim::rne_post_constraint`].
+    pub fn cfrc_ext(&self) -> &[f64] {
+        self.data.cfrc_ext().as_flattened()
+    }
+    /// Sensor readings, `[nsensordata]`.
+    pub fn sensordata(&self) -> &[f64] {
+        self.data.sensordata()
+    }
+    /// Computes `cacc`, `cfrc_int` and `cfrc_ext` (contact forces per body), as Gymnasium does
+    /// after every step.
+    pub fn rne_post_constraint(&mut self) {
+        self.data.rne_post_constraint();
     }
 
     /// Copies out the full integration state.

@@ -97,7 +97,7 @@ impl Trainer {
     pub fn new(cfg: Config, model: Option<Model>) -> Result<Self> {
         tch::set_num_threads(1);
         tch::manual_seed(cfg.seed as i64);
-        let task = env::task(&cfg.task)?;
+        let task = env::task_with(&cfg.task, cfg.task_params())?;
         let model = match model {
             Some(m) => m,
             None => env::default_model(task.as_ref())?,

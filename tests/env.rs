@@ -3,23 +3,26 @@ use gruppo::env::{self, Env};
 use gruppo::sim::Model;
 use gruppo::vec_env::VecEnv;
 
-fn cartpole_env(task: &str) -> Env {
+fn make_env(task: &str) -> Env {
     let t = env::task(task).unwrap();
     let m = env::default_model(t.as_ref()).unwrap();
     Env::new(t, &m).unwrap()
 }
 
 /// A fixed, state-dependent action sequence so that trajectories are non-trivial.
-fn action(obs: &[f32], k: usize) -> Vec<f32> {
-    vec![((k as f32) * 0.37).sin() * 2.0 - obs[1]]
+fn action(obs: &[f32], k: usize, act_dim: usize) -> Vec<f32> {
+    (0..act_dim)
+        .map(|j| ((k + 3 * j) as f32 * 0.37).sin() * 0.5 - 0.1 * obs[1])
+        .collect()
 }
 
 fn trajectory(task: &str, seed: u64, steps: usize) -> Vec<(Vec<f32>, f64, bool, bool)> {
-    let mut e = cartpole_env(task);
+    let mut e = make_env(task);
     let mut obs = e.reset(Some(seed));
+    let act_dim = e.spec().act_dim;
     let mut out = vec![];
     for k in 0..steps {
-        let t = e.step(&action(&obs, k)).unwrap();
+        let t = e.step(&action(&obs, k, act_dim)).unwrap();
         out.push((t.obs.clone(), t.reward, t.terminated, t.truncated));
         obs = if t.terminated || t.truncated {
             e.reset(None)
@@ -49,7 +52,7 @@ fn same_seed_same_trajectory_bitwise() {
 
 #[test]
 fn reset_noise_is_within_bounds_and_seeded() {
-    let mut e = cartpole_env("cartpole");
+    let mut e = make_env("cartpole");
     let o1 = e.reset(Some(3));
     let o2 = e.reset(Some(3));
     assert_eq!(o1, o2);
@@ -59,7 +62,7 @@ fn reset_noise_is_within_bounds_and_seeded() {
 
 #[test]
 fn cartpole_terminates_on_pole_angle_and_truncates_at_1000() {
-    let mut e = cartpole_env("cartpole");
+    let mut e = make_env("cartpole");
     e.reset(Some(0));
     // Full push: the pole falls past 0.2 rad within a few dozen steps.
     let mut steps = 0;
@@ -75,10 +78,10 @@ fn cartpole_terminates_on_pole_angle_and_truncates_at_1000() {
         assert!(steps < 200);
     }
     // The positions-only variant has the same dynamics with 2 observations.
-    let mut p = cartpole_env("cartpole-pomdp");
+    let mut p = make_env("cartpole-pomdp");
     assert_eq!(p.reset(Some(0)).len(), 2);
     // Swing-up never terminates on angle and truncates at 1000 steps.
-    let mut s = cartpole_env("cartpole-swingup");
+    let mut s = make_env("cartpole-swingup");
     let o = s.reset(Some(0));
     assert!(o[1] < -0.99, "pole starts hanging down (cos θ ≈ −1): {o:?}");
     for k in 1..=1000 {
@@ -91,8 +94,8 @@ fn cartpole_terminates_on_pole_angle_and_truncates_at_1000() {
 
 #[test]
 fn actions_are_clipped_and_non_finite_actions_rejected() {
-    let mut a = cartpole_env("cartpole");
-    let mut b = cartpole_env("cartpole");
+    let mut a = make_env("cartpole");
+    let mut b = make_env("cartpole");
     a.reset(Some(1));
     b.reset(Some(1));
     let ta = a.step(&[100.0]).unwrap();
@@ -104,16 +107,16 @@ fn actions_are_clipped_and_non_finite_actions_rejected() {
 
 #[test]
 fn snapshot_restore_continues_bitwise() {
-    let mut e = cartpole_env("cartpole");
+    let mut e = make_env("cartpole");
     let mut obs = e.reset(Some(5));
     for k in 0..10 {
-        obs = e.step(&action(&obs, k)).unwrap().obs;
+        obs = e.step(&action(&obs, k, 1)).unwrap().obs;
     }
     let snap = e.snapshot();
     let cont: Vec<_> = (0..20)
         .map(|k| e.step(&[k as f32 * 0.1]).unwrap().obs)
         .collect();
-    let mut f = cartpole_env("cartpole");
+    let mut f = make_env("cartpole");
     let mut o = vec![0.0; 4];
     f.restore(&snap, &mut o).unwrap();
     assert_eq!(o, obs);

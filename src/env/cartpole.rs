@@ -26,10 +26,12 @@ enum Variant {
 struct CartPole {
     spec: TaskSpec,
     variant: Variant,
+    reset_noise: f64,
 }
 
 /// Every cart-pole task, in listing order.
-pub(super) fn all() -> Vec<Arc<dyn Task>> {
+pub(super) fn all(params: Option<super::TaskParams>) -> Vec<Arc<dyn Task>> {
+    let reset_noise = params.map_or(RESET_NOISE, |p| p.reset_noise_scale);
     let balance = |name, description, obs_dim, variant| -> Arc<dyn Task> {
         Arc::new(CartPole {
             spec: TaskSpec {
@@ -40,8 +42,10 @@ pub(super) fn all() -> Vec<Arc<dyn Task>> {
                 max_steps: 1000,
                 frame_skip: 2,
                 reward_terms: &["alive"],
+                info_terms: &[],
             },
             variant,
+            reset_noise,
         })
     };
     vec![
@@ -67,18 +71,25 @@ pub(super) fn all() -> Vec<Arc<dyn Task>> {
                 max_steps: 1000,
                 frame_skip: 1,
                 reward_terms: &["upright", "centered", "small_control", "small_velocity"],
+                info_terms: &[],
             },
             variant: Variant::Swingup,
+            reset_noise,
         }),
     ]
 }
 
-/// The built-in model of a cart-pole task.
-pub(super) fn default_model(task: &str) -> Result<Model> {
-    if task == "cartpole-swingup" {
-        Model::from_xml_str("models/cartpole_swingup.xml", SWINGUP_XML)
-    } else {
-        Model::from_xml_str("models/cartpole.xml", CARTPOLE_XML)
+/// The built-in model of a cart-pole task (`None` for other tasks).
+pub(super) fn default_model(task: &str) -> Option<Result<Model>> {
+    match task {
+        "cartpole-swingup" => Some(Model::from_xml_str(
+            "models/cartpole_swingup.xml",
+            SWINGUP_XML,
+        )),
+        "cartpole" | "cartpole-pomdp" => {
+            Some(Model::from_xml_str("models/cartpole.xml", CARTPOLE_XML))
+        }
+        _ => None,
     }
 }
 
@@ -91,10 +102,10 @@ impl Task for CartPole {
         sim.reset();
         let qpos0 = sim.model().qpos0().to_vec();
         for (q, q0) in sim.qpos_mut().iter_mut().zip(&qpos0) {
-            *q = q0 + uniform(rng, RESET_NOISE);
+            *q = q0 + uniform(rng, self.reset_noise);
         }
         for v in sim.qvel_mut() {
-            *v = uniform(rng, RESET_NOISE);
+            *v = uniform(rng, self.reset_noise);
         }
         if self.variant == Variant::Swingup {
             sim.qpos_mut()[1] += std::f64::consts::PI;
@@ -125,7 +136,13 @@ impl Task for CartPole {
         }
     }
 
-    fn reward(&self, sim: &Sim, terms: &mut [f64]) -> (f64, bool) {
+    fn reward(
+        &self,
+        sim: &Sim,
+        _before: &[f64; 3],
+        _action: &[f32],
+        terms: &mut [f64],
+    ) -> (f64, bool) {
         let (q, v) = (sim.qpos(), sim.qvel());
         let finite = all_finite(q) && all_finite(v);
         match self.variant {

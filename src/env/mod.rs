@@ -2,6 +2,7 @@
 //! and actions are plain `f32` slices, so that the vectorized envs can write them straight into
 //! the rollout buffers.
 mod cartpole;
+mod locomotion;
 
 use std::sync::Arc;
 
@@ -30,6 +31,15 @@ pub struct TaskSpec {
     pub frame_skip: usize,
     /// Names of the reward terms reported in `info`, in order.
     pub reward_terms: &'static [&'static str],
+    /// Names of extra per-step diagnostics (e.g. `x_velocity`), written after the terms.
+    pub info_terms: &'static [&'static str],
+}
+
+/// Task options that come from the run's config.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TaskParams {
+    /// Half-width of the uniform reset noise on qpos and qvel (0 = start exactly at qpos0).
+    pub reset_noise_scale: f64,
 }
 
 /// Task logic: how a simulation is reset, observed and rewarded. Stateless, shared by all envs.
@@ -40,9 +50,20 @@ pub trait Task: Send + Sync {
     fn reset(&self, sim: &mut Sim, rng: &mut ChaCha8Rng);
     /// Writes the observation (length `obs_dim`).
     fn observe(&self, sim: &Sim, obs: &mut [f32]);
-    /// Scores the step just taken: writes each reward term and returns the total reward and
-    /// whether the episode terminated (a terminal state, not a time limit).
-    fn reward(&self, sim: &Sim, terms: &mut [f64]) -> (f64, bool);
+    /// Records what the reward needs from the state before the step (e.g. the centre of mass).
+    fn pre_step(&self, _sim: &Sim) -> [f64; 3] {
+        [0.0; 3]
+    }
+    /// Scores the step just taken from `action` (as given, before clipping): writes each
+    /// reward term, then each info term, and returns the total reward and whether the episode
+    /// terminated (a terminal state, not a time limit).
+    fn reward(
+        &self,
+        sim: &Sim,
+        before: &[f64; 3],
+        action: &[f32],
+        terms: &mut [f64],
+    ) -> (f64, bool);
 }
 
 /// Outcome of one env step.
@@ -87,14 +108,30 @@ pub fn task_names() -> Vec<&'static str> {
     all_tasks().iter().map(|t| t.spec().name).collect()
 }
 
-/// Every task, in listing order.
+/// Every task with its default parameters, in listing order.
 pub fn all_tasks() -> Vec<Arc<dyn Task>> {
-    cartpole::all()
+    all_with(None)
 }
 
-/// Looks a task up by name; an unknown name is an input error that lists the valid ones.
+fn all_with(params: Option<TaskParams>) -> Vec<Arc<dyn Task>> {
+    let mut v = cartpole::all(params);
+    v.extend(locomotion::all(params));
+    v
+}
+
+/// Looks a task up by name with its default parameters; an unknown name is an input error
+/// that lists the valid ones.
 pub fn task(name: &str) -> Result<Arc<dyn Task>> {
-    all_tasks()
+    find(name, None)
+}
+
+/// Looks a task up by name with parameters from a config.
+pub fn task_with(name: &str, params: TaskParams) -> Result<Arc<dyn Task>> {
+    find(name, Some(params))
+}
+
+fn find(name: &str, params: Option<TaskParams>) -> Result<Arc<dyn Task>> {
+    all_with(params)
         .into_iter()
         .find(|t| t.spec().name == name)
         .ok_or_else(|| {
@@ -107,7 +144,11 @@ pub fn task(name: &str) -> Result<Arc<dyn Task>> {
 
 /// The model a task runs by default.
 pub fn default_model(task: &dyn Task) -> Result<Model> {
-    cartpole::default_model(task.spec().name)
+    let name = task.spec().name;
+    match cartpole::default_model(name) {
+        Some(m) => m,
+        None => locomotion::default_model(name),
+    }
 }
 
 /// Checks that a (possibly user-supplied) model fits a task before any env is built.
@@ -145,7 +186,7 @@ impl Env {
     /// A new env; call [`Env::reset`] before stepping.
     pub fn new(task: Arc<dyn Task>, model: &Model) -> Result<Self> {
         check_model(task.as_ref(), model)?;
-        let nterms = task.spec().reward_terms.len();
+        let nterms = task.spec().reward_terms.len() + task.spec().info_terms.len();
         Ok(Self {
             sim: Sim::new(model)?,
             ctrl_range: model.ctrl_range(),
@@ -208,9 +249,14 @@ impl Env {
         {
             *c = (a as f64).clamp(r[0], r[1]);
         }
+        let before = self.task.pre_step(&self.sim);
         self.sim.step(spec.frame_skip);
+        // Gymnasium's MujocoEnv does the same after every step; without it cfrc_ext stays 0.
+        self.sim.rne_post_constraint();
         self.elapsed += 1;
-        let (reward, terminated) = self.task.reward(&self.sim, &mut self.terms);
+        let (reward, terminated) = self
+            .task
+            .reward(&self.sim, &before, action, &mut self.terms);
         self.task.observe(&self.sim, obs);
         let truncated = !terminated && self.elapsed >= spec.max_steps;
         Ok(Step {
@@ -241,6 +287,24 @@ impl Env {
             .copied()
             .zip(self.terms.iter().copied())
             .collect()
+    }
+
+    /// The named info values (diagnostics such as `x_velocity`) of the last step.
+    pub fn info_terms(&self) -> Vec<(&'static str, f64)> {
+        let n = self.spec().reward_terms.len();
+        self.spec()
+            .info_terms
+            .iter()
+            .copied()
+            .zip(self.terms[n..].iter().copied())
+            .collect()
+    }
+
+    /// The value of one info term of the last step, if the task has it.
+    pub fn info(&self, name: &str) -> Option<f64> {
+        let spec = self.spec();
+        let i = spec.info_terms.iter().position(|t| *t == name)?;
+        Some(self.terms[spec.reward_terms.len() + i])
     }
 
     /// Steps taken in the current episode.
