@@ -41,10 +41,73 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Convert a URDF robot to MJCF (with actuators, floor, free base and IMU).
+    Convert(ConvertArgs),
     /// Train a policy.
     Train(TrainArgs),
     /// Evaluate a trained run or a baseline policy.
     Eval(EvalArgs),
+}
+
+#[derive(Debug, Args)]
+struct ConvertArgs {
+    /// URDF file.
+    urdf: PathBuf,
+    /// MJCF file to write.
+    #[arg(short = 'o', long = "out")]
+    out: PathBuf,
+    /// Resolve package://NAME/... under DIR (repeatable).
+    #[arg(long = "package-path", value_name = "NAME=DIR")]
+    package_path: Vec<String>,
+    /// Actuator for each non-fixed joint: motor (gear = effort limit, ctrl ±1) or position.
+    #[arg(long, default_value = "motor", value_parser = ["motor", "position"])]
+    actuator: String,
+    /// Stiffness of position actuators.
+    #[arg(long, default_value_t = 50.0)]
+    kp: f64,
+    /// Replace an existing output file.
+    #[arg(long)]
+    force: bool,
+}
+
+/// Parses `--package-path NAME=DIR` values.
+fn package_paths(raw: &[String]) -> Result<Vec<(String, PathBuf)>> {
+    raw.iter()
+        .map(|s| {
+            s.split_once('=')
+                .map(|(n, d)| (n.to_string(), PathBuf::from(d)))
+                .ok_or_else(|| input_error(format!("--package-path '{s}': expected NAME=DIR")))
+        })
+        .collect()
+}
+
+fn convert(a: ConvertArgs) -> Result<i32> {
+    let opts = crate::urdf::UrdfOptions {
+        package_paths: package_paths(&a.package_path)?,
+        actuator: if a.actuator == "position" {
+            crate::urdf::ActuatorKind::Position { kp: a.kp }
+        } else {
+            crate::urdf::ActuatorKind::Motor
+        },
+        ..Default::default()
+    };
+    if a.out.exists() && !a.force {
+        return Err(input_error(format!(
+            "{}: already exists; pass --force to replace it",
+            a.out.display()
+        )));
+    }
+    let conv = crate::urdf::convert_file(&a.urdf, &opts)?;
+    for note in &conv.notes {
+        eprintln!("{note}");
+    }
+    // Compile it once so that a broken result is reported here, not at training time.
+    Model::from_xml_str(&a.urdf.display().to_string(), &conv.mjcf)?;
+    let tmp = a.out.with_extension("xml.tmp");
+    fs::write(&tmp, &conv.mjcf).with_context(|| format!("writing {}", tmp.display()))?;
+    fs::rename(&tmp, &a.out)?;
+    eprintln!("wrote {}", a.out.display());
+    Ok(0)
 }
 
 #[derive(Debug, Args)]
@@ -130,6 +193,7 @@ pub fn run(cli: Cli) -> Result<i32> {
     match cli.command {
         Command::Tasks { json } => tasks(json),
         Command::Inspect { model, json } => inspect(&model, json),
+        Command::Convert(a) => convert(a),
         Command::Train(a) => train(a),
         Command::Eval(a) => eval(a),
     }

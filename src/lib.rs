@@ -15,4 +15,5 @@ pub mod ppo;
 pub mod rollout;
 pub mod sim;
 pub mod train;
+pub mod urdf;
 pub mod vec_env;

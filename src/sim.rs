@@ -65,15 +65,32 @@ impl ObjKind {
 }
 
 impl Model {
-    /// Loads an MJCF (or MuJoCo-importable URDF) file; a bad file is an input error that names
-    /// the file and carries MuJoCo's own message.
+    /// Loads an MJCF file, or a URDF file (`.urdf`) through [`crate::urdf`] with default
+    /// options; a bad file is an input error that names the file and carries the reason.
     pub fn load(path: &Path) -> Result<Self> {
+        Self::load_with(path, &crate::urdf::UrdfOptions::default())
+    }
+
+    /// [`Model::load`] with URDF conversion options.
+    pub fn load_with(path: &Path, urdf: &crate::urdf::UrdfOptions) -> Result<Self> {
         install_log_hook();
         if !path.is_file() {
             return Err(input_error(format!(
                 "{}: model file not found",
                 path.display()
             )));
+        }
+        if path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("urdf"))
+        {
+            let conv = crate::urdf::convert_file(path, urdf)?;
+            for note in &conv.notes {
+                eprintln!("{note}");
+            }
+            let mut m = Self::from_xml_str(&path.display().to_string(), &conv.mjcf)?;
+            m.source = path.display().to_string();
+            return Ok(m);
         }
         let inner = MjModel::from_xml(path).map_err(|e| {
             input_error(format!("{}: {}", path.display(), one_line(&e.to_string())))

@@ -1,0 +1,665 @@
+//! URDF → MJCF conversion (with `urdf-rs` and `nalgebra`), for robots MuJoCo's bare URDF
+//! import would leave without actuators, floor or free base.
+//!
+//! What it does:
+//! - every link becomes a body with its `<inertial>` (mass, origin, full inertia); fixed
+//!   joints keep their child link as a body welded to the parent (nothing is merged away);
+//! - revolute → hinge with range, continuous → unlimited hinge, prismatic → slide, floating
+//!   → free joint, planar → two slides and a hinge; axes, limits, `<dynamics>` damping and
+//!   friction (as `frictionloss`) are kept;
+//! - collision geometry (box, cylinder, sphere, capsule, mesh) collides; visual geometry is
+//!   drawn only (no contacts, no mass);
+//! - `package://NAME/...` resolves against `--package-path NAME=DIR`, then any ancestor folder
+//!   of the URDF named NAME, then the URDF's folder and its parent; relative paths resolve
+//!   against the URDF's folder;
+//! - a floating base (the root link) gets a free joint, placed so the robot starts just above
+//!   a floor plane that is added;
+//! - every non-fixed joint gets an actuator: by default a motor with `gear` = the URDF effort
+//!   limit and ctrlrange ±1 (so actions are normalized torques), or a position servo;
+//! - an IMU site on the base with `framequat`, `gyro` and `accelerometer` sensors
+//!   (`imu_quat`, `imu_gyro`, `imu_accel`).
+//!
+//! What it ignores, with one summary line: `<gazebo>`, `<transmission>`, `<mimic>`,
+//! `<safety_controller>` and `<calibration>`; joint velocity limits (MuJoCo actuators have
+//! none); material textures. Visual meshes in formats MuJoCo cannot load (anything but STL,
+//! OBJ and MSH, e.g. `.dae`) are skipped with one warning naming the file.
+use std::collections::HashMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::Result;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+
+use crate::error::input_error;
+
+/// Actuator family for the converted joints.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ActuatorKind {
+    /// Torque motor, `gear` = effort limit, ctrlrange ±1.
+    Motor,
+    /// Position servo with this stiffness; ctrlrange = the joint range, force limited to the
+    /// effort limit.
+    Position {
+        /// Proportional gain.
+        kp: f64,
+    },
+}
+
+/// Conversion options (all have defaults).
+#[derive(Debug, Clone)]
+pub struct UrdfOptions {
+    /// `NAME=DIR` pairs for `package://NAME/...` paths.
+    pub package_paths: Vec<(String, PathBuf)>,
+    /// Actuator for every non-fixed joint.
+    pub actuator: ActuatorKind,
+    /// Effort limit used when the URDF gives none (or 0).
+    pub default_effort: f64,
+}
+
+impl Default for UrdfOptions {
+    fn default() -> Self {
+        Self {
+            package_paths: Vec::new(),
+            actuator: ActuatorKind::Motor,
+            default_effort: 1.0,
+        }
+    }
+}
+
+/// A converted model.
+#[derive(Debug, Clone)]
+pub struct Conversion {
+    /// The MJCF text.
+    pub mjcf: String,
+    /// Warnings (skipped visual meshes) and the summary of ignored elements.
+    pub notes: Vec<String>,
+}
+
+const JOINT_TYPES: [&str; 7] = [
+    "revolute",
+    "continuous",
+    "prismatic",
+    "fixed",
+    "floating",
+    "planar",
+    "spherical",
+];
+const IGNORED: [&str; 5] = [
+    "gazebo",
+    "transmission",
+    "mimic",
+    "safety_controller",
+    "calibration",
+];
+
+/// Converts a URDF file.
+pub fn convert_file(path: &Path, opts: &UrdfOptions) -> Result<Conversion> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| input_error(format!("{}: cannot read: {e}", path.display())))?;
+    let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+    let dir = if dir.as_os_str().is_empty() {
+        PathBuf::from(".")
+    } else {
+        dir
+    };
+    convert_str(&text, &dir, &path.display().to_string(), opts)
+}
+
+/// Attribute value of `name` inside one XML start tag.
+fn attr<'a>(tag: &'a str, name: &str) -> Option<&'a str> {
+    for quote in ['"', '\''] {
+        let pat = format!("{name}={quote}");
+        if let Some(i) = tag
+            .find(&pat)
+            .filter(|&i| i == 0 || tag.as_bytes()[i - 1].is_ascii_whitespace())
+        {
+            let rest = &tag[i + pat.len()..];
+            return rest.find(quote).map(|j| &rest[..j]);
+        }
+    }
+    None
+}
+
+/// Start tags `<name ...>` in document order.
+fn start_tags<'a>(text: &'a str, name: &str) -> Vec<&'a str> {
+    let open = format!("<{name}");
+    let mut out = Vec::new();
+    let mut rest = text;
+    while let Some(i) = rest.find(&open) {
+        let after = &rest[i + open.len()..];
+        if after.starts_with(|c: char| c.is_whitespace() || c == '>' || c == '/') {
+            let end = after.find('>').unwrap_or(after.len());
+            out.push(&after[..end]);
+        }
+        rest = after;
+    }
+    out
+}
+
+/// Converts URDF text; `dir` resolves relative paths and `source` names it in errors.
+pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> Result<Conversion> {
+    let err = |msg: String| input_error(format!("{source}: {msg}"));
+    let text = &strip_comments(text);
+    // urdf-rs reports an unknown joint type without the joint's name; check first.
+    for tag in start_tags(text, "joint") {
+        if let (Some(name), Some(ty)) = (attr(tag, "name"), attr(tag, "type")) {
+            if !JOINT_TYPES.contains(&ty) {
+                return Err(err(format!(
+                    "joint '{name}': unknown joint type '{ty}' (expected one of {})",
+                    JOINT_TYPES.join(", ")
+                )));
+            }
+            if ty == "spherical" {
+                return Err(err(format!(
+                    "joint '{name}': type 'spherical' is not supported"
+                )));
+            }
+        }
+    }
+    let robot = urdf_rs::read_from_string(text).map_err(|e| {
+        err(format!(
+            "invalid URDF: {}",
+            e.to_string().replace('\n', " ")
+        ))
+    })?;
+    let mut notes = Vec::new();
+    let ignored: Vec<String> = IGNORED
+        .iter()
+        .filter_map(|t| {
+            let n = start_tags(text, t).len();
+            (n > 0).then(|| format!("{n} <{t}>"))
+        })
+        .collect();
+    if !ignored.is_empty() {
+        notes.push(format!("{source}: ignored {}", ignored.join(", ")));
+    }
+
+    // The link tree: each child has one parent, one root, no cycles.
+    let link_ix: HashMap<&str, usize> = robot
+        .links
+        .iter()
+        .enumerate()
+        .map(|(i, l)| (l.name.as_str(), i))
+        .collect();
+    let mut parent_joint: Vec<Option<usize>> = vec![None; robot.links.len()];
+    let mut children: Vec<Vec<usize>> = vec![Vec::new(); robot.links.len()];
+    for (j, joint) in robot.joints.iter().enumerate() {
+        let p = *link_ix.get(joint.parent.link.as_str()).ok_or_else(|| {
+            err(format!(
+                "joint '{}': parent link '{}' does not exist",
+                joint.name, joint.parent.link
+            ))
+        })?;
+        let c = *link_ix.get(joint.child.link.as_str()).ok_or_else(|| {
+            err(format!(
+                "joint '{}': child link '{}' does not exist",
+                joint.name, joint.child.link
+            ))
+        })?;
+        if let Some(other) = parent_joint[c] {
+            return Err(err(format!(
+                "link '{}' is the child of two joints ('{}' and '{}')",
+                joint.child.link, robot.joints[other].name, joint.name
+            )));
+        }
+        parent_joint[c] = Some(j);
+        children[p].push(j);
+        let axis = Vector3::from(joint.axis.xyz.0);
+        let moving = !matches!(
+            joint.joint_type,
+            urdf_rs::JointType::Fixed | urdf_rs::JointType::Floating
+        );
+        if moving && axis.norm() < 1e-9 {
+            return Err(err(format!("joint '{}': axis has zero length", joint.name)));
+        }
+    }
+    let roots: Vec<usize> = (0..robot.links.len())
+        .filter(|&i| parent_joint[i].is_none())
+        .collect();
+    let root = match roots.as_slice() {
+        [r] => *r,
+        [] => {
+            return Err(err(format!(
+                "the link graph has a cycle (every link has a parent, e.g. '{}')",
+                robot.links.first().map_or("", |l| l.name.as_str())
+            )))
+        }
+        many => {
+            return Err(err(format!(
+                "the link graph has {} roots ({}); expected one",
+                many.len(),
+                many.iter()
+                    .map(|&i| robot.links[i].name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )))
+        }
+    };
+    // A cycle elsewhere leaves links unreachable from the root.
+    let mut seen = vec![false; robot.links.len()];
+    let mut stack = vec![root];
+    while let Some(l) = stack.pop() {
+        seen[l] = true;
+        for &j in &children[l] {
+            let c = link_ix[robot.joints[j].child.link.as_str()];
+            if !seen[c] {
+                stack.push(c);
+            }
+        }
+    }
+    if let Some(i) = seen.iter().position(|s| !s) {
+        return Err(err(format!(
+            "the link graph has a cycle through link '{}'",
+            robot.links[i].name
+        )));
+    }
+
+    let materials: HashMap<&str, [f64; 4]> = robot
+        .materials
+        .iter()
+        .filter_map(|m| m.color.as_ref().map(|c| (m.name.as_str(), c.rgba.0)))
+        .collect();
+    let mut conv = Emitter {
+        robot: &robot,
+        dir,
+        opts,
+        source,
+        materials,
+        link_ix: &link_ix,
+        children: &children,
+        assets: String::new(),
+        mesh_names: HashMap::new(),
+        notes: &mut notes,
+        actuators: Vec::new(),
+        min_z: f64::INFINITY,
+    };
+    let mut body = String::new();
+    conv.link(root, Isometry3::identity(), None, 2, &mut body)?;
+    let base_z = if conv.min_z.is_finite() {
+        0.01 - conv.min_z
+    } else {
+        0.0
+    };
+    let actuators = std::mem::take(&mut conv.actuators);
+    let assets = std::mem::take(&mut conv.assets);
+    let root_name = &robot.links[root].name;
+
+    let mut x = String::new();
+    writeln!(x, "<!-- Converted from {source} by gruppo convert. -->")?;
+    writeln!(x, "<mujoco model=\"{}\">", xml_escape(&robot.name))?;
+    writeln!(
+        x,
+        "  <compiler angle=\"radian\" autolimits=\"true\" inertiafromgeom=\"auto\"/>"
+    )?;
+    writeln!(
+        x,
+        "  <option timestep=\"0.002\" integrator=\"implicitfast\"/>"
+    )?;
+    writeln!(x, "  <default>\n    <geom condim=\"3\" friction=\"1 0.05 0.01\"/>\n    <joint armature=\"0.01\"/>\n  </default>")?;
+    if !assets.is_empty() {
+        writeln!(x, "  <asset>\n{assets}  </asset>")?;
+    }
+    writeln!(x, "  <worldbody>")?;
+    writeln!(
+        x,
+        "    <light name=\"sun\" pos=\"0 0 4\" dir=\"0 0 -1\" directional=\"true\"/>"
+    )?;
+    writeln!(
+        x,
+        "    <geom name=\"floor\" type=\"plane\" size=\"0 0 0.05\" rgba=\"0.8 0.9 0.8 1\"/>"
+    )?;
+    // The root body carries the free joint and the IMU.
+    let body = body.replacen(
+        &format!("<body name=\"{}\" pos=\"0 0 0\">", xml_escape(root_name)),
+        &format!(
+            "<body name=\"{}\" pos=\"0 0 {base_z:.4}\">\n      <freejoint name=\"root\"/>\n      <site name=\"imu\" size=\"0.01\"/>",
+            xml_escape(root_name)
+        ),
+        1,
+    );
+    x.push_str(&body);
+    writeln!(x, "  </worldbody>")?;
+    writeln!(x, "  <actuator>")?;
+    for a in &actuators {
+        writeln!(x, "    {a}")?;
+    }
+    writeln!(x, "  </actuator>")?;
+    writeln!(x, "  <sensor>\n    <framequat name=\"imu_quat\" objtype=\"site\" objname=\"imu\"/>\n    <gyro name=\"imu_gyro\" site=\"imu\"/>\n    <accelerometer name=\"imu_accel\" site=\"imu\"/>\n  </sensor>")?;
+    writeln!(x, "</mujoco>")?;
+    Ok(Conversion { mjcf: x, notes })
+}
+
+struct Emitter<'a> {
+    robot: &'a urdf_rs::Robot,
+    dir: &'a Path,
+    opts: &'a UrdfOptions,
+    source: &'a str,
+    materials: HashMap<&'a str, [f64; 4]>,
+    link_ix: &'a HashMap<&'a str, usize>,
+    children: &'a [Vec<usize>],
+    assets: String,
+    mesh_names: HashMap<String, String>,
+    notes: &'a mut Vec<String>,
+    actuators: Vec<String>,
+    /// Lowest point of the collision geometry at the zero pose (bounding spheres).
+    min_z: f64,
+}
+
+/// The text with every `<!-- ... -->` comment removed.
+fn strip_comments(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    let mut rest = text;
+    while let Some(i) = rest.find("<!--") {
+        out.push_str(&rest[..i]);
+        rest = rest[i..].find("-->").map_or("", |j| &rest[i + j + 3..]);
+    }
+    out.push_str(rest);
+    out
+}
+
+fn xml_escape(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('"', "&quot;")
+        .replace('<', "&lt;")
+}
+
+fn pose(p: &urdf_rs::Pose) -> Isometry3<f64> {
+    let [x, y, z] = p.xyz.0;
+    let [r, pi, yaw] = p.rpy.0;
+    Isometry3::from_parts(
+        Translation3::new(x, y, z),
+        UnitQuaternion::from_euler_angles(r, pi, yaw),
+    )
+}
+
+fn pos_quat(iso: &Isometry3<f64>) -> String {
+    let t = iso.translation.vector;
+    let q = iso.rotation.quaternion();
+    format!(
+        "pos=\"{} {} {}\" quat=\"{} {} {} {}\"",
+        t.x, t.y, t.z, q.w, q.i, q.j, q.k
+    )
+}
+
+impl Emitter<'_> {
+    fn err(&self, msg: String) -> anyhow::Error {
+        input_error(format!("{}: {msg}", self.source))
+    }
+
+    fn resolve(&self, link: &str, filename: &str) -> Result<PathBuf> {
+        if let Some(rest) = filename.strip_prefix("package://") {
+            let (pkg, sub) = rest.split_once('/').unwrap_or((rest, ""));
+            let mut candidates: Vec<PathBuf> = self
+                .opts
+                .package_paths
+                .iter()
+                .filter(|(n, _)| n == pkg)
+                .map(|(_, d)| d.join(sub))
+                .collect();
+            let abs = std::fs::canonicalize(self.dir).unwrap_or_else(|_| self.dir.to_path_buf());
+            candidates.extend(
+                abs.ancestors()
+                    .filter(|a| a.file_name().is_some_and(|n| n == pkg))
+                    .map(|a| a.join(sub)),
+            );
+            candidates.push(self.dir.join(sub));
+            candidates.push(self.dir.join("..").join(sub));
+            return candidates.into_iter().find(|c| c.is_file()).ok_or_else(|| {
+                self.err(format!(
+                    "link '{link}': cannot resolve '{filename}'; pass --package-path {pkg}=DIR"
+                ))
+            });
+        }
+        let p = Path::new(filename.strip_prefix("file://").unwrap_or(filename));
+        let p = if p.is_absolute() {
+            p.to_path_buf()
+        } else {
+            self.dir.join(p)
+        };
+        if p.is_file() {
+            Ok(p)
+        } else {
+            Err(self.err(format!(
+                "link '{link}': mesh file '{}' not found",
+                p.display()
+            )))
+        }
+    }
+
+    /// The `type=... size=...` attributes of a geometry, or `None` for a skipped visual mesh.
+    fn geometry(
+        &mut self,
+        link: &str,
+        g: &urdf_rs::Geometry,
+        visual: bool,
+    ) -> Result<Option<(String, f64)>> {
+        use urdf_rs::Geometry as G;
+        Ok(Some(match g {
+            G::Box { size } => {
+                let [a, b, c] = size.0;
+                (
+                    format!("type=\"box\" size=\"{} {} {}\"", a / 2.0, b / 2.0, c / 2.0),
+                    (a * a + b * b + c * c).sqrt() / 2.0,
+                )
+            }
+            G::Cylinder { radius, length } => (
+                format!("type=\"cylinder\" size=\"{radius} {}\"", length / 2.0),
+                (radius * radius + length * length / 4.0).sqrt(),
+            ),
+            G::Capsule { radius, length } => (
+                format!("type=\"capsule\" size=\"{radius} {}\"", length / 2.0),
+                radius + length / 2.0,
+            ),
+            G::Sphere { radius } => (format!("type=\"sphere\" size=\"{radius}\""), *radius),
+            G::Mesh { filename, scale } => {
+                let path = self.resolve(link, filename)?;
+                let ext = path
+                    .extension()
+                    .and_then(|e| e.to_str())
+                    .map(str::to_ascii_lowercase)
+                    .unwrap_or_default();
+                if !["stl", "obj", "msh"].contains(&ext.as_str()) {
+                    if visual {
+                        self.notes.push(format!(
+                            "warning: {}: link '{link}': skipped visual mesh '{}' (MuJoCo loads STL, OBJ and MSH)",
+                            self.source,
+                            path.display()
+                        ));
+                        return Ok(None);
+                    }
+                    return Err(self.err(format!(
+                        "link '{link}': collision mesh '{}' is not STL, OBJ or MSH",
+                        path.display()
+                    )));
+                }
+                let abs = std::fs::canonicalize(&path).unwrap_or(path);
+                let s = scale.as_ref().map_or([1.0; 3], |s| s.0);
+                // One asset per (file, scale): MuJoCo scales meshes per asset.
+                let key = format!("{} {} {} {}", abs.display(), s[0], s[1], s[2]);
+                let name = match self.mesh_names.get(&key) {
+                    Some(n) => n.clone(),
+                    None => {
+                        let n = format!("mesh_{}", self.mesh_names.len());
+                        let _ = writeln!(
+                            self.assets,
+                            "    <mesh name=\"{n}\" file=\"{}\" scale=\"{} {} {}\"/>",
+                            xml_escape(&abs.display().to_string()),
+                            s[0],
+                            s[1],
+                            s[2]
+                        );
+                        self.mesh_names.insert(key, n.clone());
+                        n
+                    }
+                };
+                (format!("type=\"mesh\" mesh=\"{name}\""), 0.0)
+            }
+        }))
+    }
+
+    fn joint_elements(&mut self, j: &urdf_rs::Joint, indent: &str, out: &mut String) -> Result<()> {
+        use urdf_rs::JointType as T;
+        let name = xml_escape(&j.name);
+        let [ax, ay, az] = j.axis.xyz.0;
+        let dynamics = j.dynamics.as_ref().map_or(String::new(), |d| {
+            format!(" damping=\"{}\" frictionloss=\"{}\"", d.damping, d.friction)
+        });
+        let (lo, hi) = (j.limit.lower, j.limit.upper);
+        let range = if hi > lo {
+            format!(" range=\"{lo} {hi}\"")
+        } else {
+            String::new()
+        };
+        match j.joint_type {
+            T::Fixed => return Ok(()),
+            T::Floating => {
+                writeln!(out, "{indent}<freejoint name=\"{name}\"/>")?;
+                return Ok(());
+            }
+            T::Revolute => writeln!(out, "{indent}<joint name=\"{name}\" type=\"hinge\" axis=\"{ax} {ay} {az}\"{range}{dynamics}/>")?,
+            T::Continuous => writeln!(out, "{indent}<joint name=\"{name}\" type=\"hinge\" axis=\"{ax} {ay} {az}\" limited=\"false\"{dynamics}/>")?,
+            T::Prismatic => writeln!(out, "{indent}<joint name=\"{name}\" type=\"slide\" axis=\"{ax} {ay} {az}\"{range}{dynamics}/>")?,
+            T::Planar => {
+                // Two slides spanning the plane normal to the axis, and a hinge about it.
+                let n = Vector3::new(ax, ay, az).normalize();
+                let u = n.cross(&if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() }).normalize();
+                let v = n.cross(&u);
+                for (suffix, a) in [("x", u), ("y", v)] {
+                    writeln!(out, "{indent}<joint name=\"{name}_{suffix}\" type=\"slide\" axis=\"{} {} {}\"{dynamics}/>", a.x, a.y, a.z)?;
+                }
+                writeln!(out, "{indent}<joint name=\"{name}\" type=\"hinge\" axis=\"{ax} {ay} {az}\" limited=\"false\"{dynamics}/>")?;
+                return Ok(());
+            }
+            T::Spherical => return Err(self.err(format!("joint '{}': type 'spherical' is not supported", j.name))),
+        }
+        let effort = if j.limit.effort > 0.0 {
+            j.limit.effort
+        } else {
+            self.opts.default_effort
+        };
+        self.actuators.push(match self.opts.actuator {
+            ActuatorKind::Motor => format!(
+                "<motor name=\"{name}\" joint=\"{name}\" gear=\"{effort}\" ctrlrange=\"-1 1\"/>"
+            ),
+            ActuatorKind::Position { kp } => {
+                let ctrl = if hi > lo { format!("{lo} {hi}") } else { "-3.1416 3.1416".into() };
+                format!(
+                    "<position name=\"{name}\" joint=\"{name}\" kp=\"{kp}\" ctrlrange=\"{ctrl}\" forcerange=\"-{effort} {effort}\"/>"
+                )
+            }
+        });
+        Ok(())
+    }
+
+    /// Emits link `l` as a body at `local` (its pose in the parent body), recursing into its
+    /// children; `world` is its pose at the zero configuration.
+    fn link(
+        &mut self,
+        l: usize,
+        world: Isometry3<f64>,
+        joint: Option<usize>,
+        depth: usize,
+        out: &mut String,
+    ) -> Result<()> {
+        let robot = self.robot;
+        let link = &robot.links[l];
+        let ind = "  ".repeat(depth);
+        let inner = "  ".repeat(depth + 1);
+        let local = joint.map_or(Isometry3::identity(), |j| pose(&robot.joints[j].origin));
+        if joint.is_none() {
+            writeln!(
+                out,
+                "{ind}<body name=\"{}\" pos=\"0 0 0\">",
+                xml_escape(&link.name)
+            )?;
+        } else {
+            writeln!(
+                out,
+                "{ind}<body name=\"{}\" {}>",
+                xml_escape(&link.name),
+                pos_quat(&local)
+            )?;
+        }
+        if let Some(j) = joint {
+            self.joint_elements(&robot.joints[j], &inner, out)?;
+        }
+        let inertial = &link.inertial;
+        if inertial.mass.value > 0.0 {
+            // MJCF takes `fullinertia` only in the body frame: rotate the tensor, I' = R I Rᵀ.
+            let i = &inertial.inertia;
+            let tensor = nalgebra::Matrix3::new(
+                i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz,
+            );
+            let at = pose(&inertial.origin);
+            let r = at.rotation.to_rotation_matrix();
+            let t = r.matrix() * tensor * r.matrix().transpose();
+            let p = at.translation.vector;
+            writeln!(
+                out,
+                "{inner}<inertial pos=\"{} {} {}\" mass=\"{}\" fullinertia=\"{} {} {} {} {} {}\"/>",
+                p.x,
+                p.y,
+                p.z,
+                inertial.mass.value,
+                t[(0, 0)],
+                t[(1, 1)],
+                t[(2, 2)],
+                t[(0, 1)],
+                t[(0, 2)],
+                t[(1, 2)]
+            )?;
+        }
+        for (k, c) in link.collision.iter().enumerate() {
+            if let Some((g, radius)) = self.geometry(&link.name, &c.geometry, false)? {
+                let at = pose(&c.origin);
+                let z = (world * at).translation.vector.z;
+                self.min_z = self.min_z.min(z - radius);
+                let name = c
+                    .name
+                    .clone()
+                    .unwrap_or_else(|| format!("{}_collision_{k}", link.name));
+                writeln!(
+                    out,
+                    "{inner}<geom name=\"{}\" {g} {} group=\"3\" rgba=\"0.5 0.5 0.5 0.4\"/>",
+                    xml_escape(&name),
+                    pos_quat(&at)
+                )?;
+            }
+        }
+        for (k, v) in link.visual.iter().enumerate() {
+            if let Some((g, _)) = self.geometry(&link.name, &v.geometry, true)? {
+                let rgba = v
+                    .material
+                    .as_ref()
+                    .and_then(|m| {
+                        m.color
+                            .as_ref()
+                            .map(|c| c.rgba.0)
+                            .or_else(|| self.materials.get(m.name.as_str()).copied())
+                    })
+                    .unwrap_or([0.7, 0.7, 0.7, 1.0]);
+                let name = v
+                    .name
+                    .clone()
+                    .unwrap_or_else(|| format!("{}_visual_{k}", link.name));
+                writeln!(
+                    out,
+                    "{inner}<geom name=\"{}\" {g} {} contype=\"0\" conaffinity=\"0\" density=\"0\" group=\"1\" rgba=\"{} {} {} {}\"/>",
+                    xml_escape(&name),
+                    pos_quat(&pose(&v.origin)),
+                    rgba[0],
+                    rgba[1],
+                    rgba[2],
+                    rgba[3]
+                )?;
+            }
+        }
+        for &j in &self.children[l] {
+            let c = self.link_ix[robot.joints[j].child.link.as_str()];
+            let child_world = world * pose(&robot.joints[j].origin);
+            self.link(c, child_world, Some(j), depth + 1, out)?;
+        }
+        writeln!(out, "{ind}</body>")?;
+        Ok(())
+    }
+}
