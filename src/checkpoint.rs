@@ -218,6 +218,8 @@ pub fn load_run_policy(
     };
     let state = load_state(&ckpt)?;
     let task = crate::env::task_with(&config.task, config.task_params())?;
+    let model = crate::env::default_model(task.as_ref())?;
+    crate::env::check_model(task.as_ref(), &model)?;
     let spec = task.spec();
     let policy = ActorCritic::new(crate::policy::PolicySpec::from_config(
         &config,

@@ -57,6 +57,8 @@ pub struct Config {
     /// Half-width of the uniform reset noise on qpos and qvel; 0 starts exactly at qpos0
     /// (for exact comparisons with other simulators).
     pub reset_noise_scale: f64,
+    /// Forward velocity target of the `quadruped` tasks, in m/s (unused by other tasks).
+    pub target_velocity: f64,
 
     /// Policy network family.
     pub arch: Arch,
@@ -141,6 +143,8 @@ pub fn builtin_config_text(task: &str) -> Option<&'static str> {
         "humanoid" => Some(include_str!("../assets/configs/humanoid.toml")),
         "humanoid-pomdp" => Some(include_str!("../assets/configs/humanoid-pomdp.toml")),
         "walker" => Some(include_str!("../assets/configs/walker.toml")),
+        "quadruped" => Some(include_str!("../assets/configs/quadruped.toml")),
+        "quadruped-pomdp" => Some(include_str!("../assets/configs/quadruped-pomdp.toml")),
         _ => None,
     }
 }
@@ -242,6 +246,7 @@ pub fn known_keys() -> Vec<&'static str> {
         "num_envs",
         "threads",
         "reset_noise_scale",
+        "target_velocity",
         "arch",
         "encoder_layers",
         "hidden_size",
@@ -279,6 +284,7 @@ impl Config {
     pub fn task_params(&self) -> crate::env::TaskParams {
         crate::env::TaskParams {
             reset_noise_scale: self.reset_noise_scale,
+            target_velocity: self.target_velocity,
         }
     }
 

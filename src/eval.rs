@@ -64,6 +64,9 @@ pub struct EvalReport {
     pub seed: u64,
     /// Returns of each episode, in seed order.
     pub returns: Vec<f64>,
+    /// Locomotion tasks: mean over episodes of the per-episode mean forward (x) velocity, m/s.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mean_forward_velocity: Option<f64>,
 }
 
 /// Runs `episodes` episodes in parallel envs, episode k reset with seed `seed + k`.
@@ -76,6 +79,7 @@ pub fn evaluate(
 ) -> Result<EvalReport> {
     tch::set_num_threads(1);
     let _guard = tch::no_grad_guard();
+    crate::env::check_model(task.as_ref(), model)?;
     let spec = task.spec().clone();
     let (b, d, a) = (episodes, spec.obs_dim, spec.act_dim);
     let mut venv = VecEnv::new(task, model, b, 1)?;
@@ -86,6 +90,8 @@ pub fn evaluate(
     let mut actions = vec![0f32; b * a];
     let mut norm = vec![0f32; b * d];
     let mut starts = vec![true; b];
+    let has_velocity = spec.info_terms.contains(&"x_velocity");
+    let mut vel_sum = vec![0.0f64; b];
     let mut state = match actor {
         Actor::Policy { policy, .. } => policy.zero_state(b as i64),
         Actor::Baseline(_) => Tensor::zeros([1, b as i64, 0], (Kind::Float, tch::Device::Cpu)),
@@ -127,6 +133,9 @@ pub fn evaluate(
         for (e, r) in results.iter_mut().enumerate() {
             let st = venv.last_step(e);
             starts[e] = st.terminated || st.truncated;
+            if r.is_none() && has_velocity {
+                vel_sum[e] += venv.env(e).info("x_velocity").unwrap_or(0.0);
+            }
             if r.is_none() {
                 if let Some(ep) = venv.finished(e) {
                     *r = Some((ep.ret, ep.length, ep.terminated));
@@ -149,6 +158,13 @@ pub fn evaluate(
         mean_length: done.iter().map(|r| r.1 as f64).sum::<f64>() / n,
         terminated_frac: done.iter().filter(|r| r.2).count() as f64 / n,
         seed,
+        mean_forward_velocity: has_velocity.then(|| {
+            done.iter()
+                .zip(&vel_sum)
+                .map(|(r, v)| v / r.1 as f64)
+                .sum::<f64>()
+                / n
+        }),
         returns,
     })
 }

@@ -195,6 +195,51 @@ impl Model {
     }
 }
 
+/// Kind of joint.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum JointKind {
+    /// 6-DoF free joint (7 qpos: position and quaternion).
+    Free,
+    /// 3-DoF ball joint (4 qpos: quaternion).
+    Ball,
+    /// 1-DoF translation.
+    Slide,
+    /// 1-DoF rotation.
+    Hinge,
+}
+
+impl Model {
+    /// Kind of joint `j`.
+    pub fn joint_kind(&self, j: usize) -> JointKind {
+        match self.inner.jnt_type()[j] {
+            MjtJoint::mjJNT_FREE => JointKind::Free,
+            MjtJoint::mjJNT_BALL => JointKind::Ball,
+            MjtJoint::mjJNT_SLIDE => JointKind::Slide,
+            MjtJoint::mjJNT_HINGE => JointKind::Hinge,
+        }
+    }
+
+    /// Body that joint `j` moves.
+    pub fn joint_body(&self, j: usize) -> usize {
+        self.inner.jnt_bodyid()[j] as usize
+    }
+
+    /// Address and width of a named sensor in `sensordata`.
+    pub fn sensor(&self, name: &str) -> Option<(usize, usize)> {
+        let id = self.id(ObjKind::Sensor, name)?;
+        Some((
+            self.inner.sensor_adr()[id] as usize,
+            self.inner.sensor_dim()[id] as usize,
+        ))
+    }
+
+    /// `qpos` of keyframe `k`, if the model has it.
+    pub fn key_qpos(&self, k: usize) -> Option<&[f64]> {
+        let nq = self.nq();
+        self.inner.key_qpos().get(k * nq..(k + 1) * nq)
+    }
+}
+
 /// The `mjtState` components that determine the future of a simulation exactly.
 const STATE_SPEC: u32 = MjtState::mjSTATE_INTEGRATION as u32;
 
@@ -268,6 +313,10 @@ impl Sim {
     /// Simulation time in seconds.
     pub fn time_s(&self) -> f64 {
         self.data.time()
+    }
+    /// Generalized accelerations of the last step, `[nv]`.
+    pub fn qacc(&self) -> &[f64] {
+        self.data.qacc()
     }
     /// Body centre-of-mass positions, `[nbody, 3]` flattened.
     pub fn xipos(&self) -> &[f64] {

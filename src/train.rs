@@ -102,6 +102,7 @@ impl Trainer {
             Some(m) => m,
             None => env::default_model(task.as_ref())?,
         };
+        env::check_model(task.as_ref(), &model)?;
         let spec = task.spec().clone();
         let mut venv = VecEnv::new(task.clone(), &model, cfg.num_envs, cfg.threads)?;
         venv.reset_with(|i| derive_seed(cfg.seed, i as u64));

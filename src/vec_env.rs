@@ -7,7 +7,7 @@ use anyhow::Result;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::env::{Env, EnvState, Step, Task};
+use crate::env::{self, Env, EnvState, Step, Task};
 use crate::sim::Model;
 
 /// Return and length of one finished episode.
@@ -89,7 +89,6 @@ fn step_slot(
 impl VecEnv {
     /// `n` envs of `task` on `model`, stepped on `threads` worker threads (1 = inline).
     pub fn new(task: Arc<dyn Task>, model: &Model, n: usize, threads: usize) -> Result<Self> {
-        let spec = task.spec().clone();
         let slots = (0..n)
             .map(|_| {
                 Ok(Slot {
@@ -105,6 +104,9 @@ impl VecEnv {
                 })
             })
             .collect::<Result<Vec<_>>>()?;
+        // Read after the envs exist: building one binds the task to the model.
+        env::check_model(task.as_ref(), model)?;
+        let spec = task.spec().clone();
         let pool = if threads > 1 {
             Some(
                 rayon::ThreadPoolBuilder::new()

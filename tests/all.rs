@@ -5,4 +5,6 @@ mod env;
 mod gae;
 mod policy;
 mod ppo;
+mod tasks;
 mod train;
+mod urdf;

@@ -3,6 +3,7 @@
 //! the rollout buffers.
 mod cartpole;
 mod locomotion;
+mod quadruped;
 
 use std::sync::Arc;
 
@@ -40,12 +41,19 @@ pub struct TaskSpec {
 pub struct TaskParams {
     /// Half-width of the uniform reset noise on qpos and qvel (0 = start exactly at qpos0).
     pub reset_noise_scale: f64,
+    /// Forward velocity the `quadruped` tasks track, in m/s.
+    pub target_velocity: f64,
 }
 
 /// Task logic: how a simulation is reset, observed and rewarded. Stateless, shared by all envs.
 pub trait Task: Send + Sync {
     /// Sizes, limits and names.
     fn spec(&self) -> &TaskSpec;
+    /// Checks that `model` fits the task and resolves what the task reads from it (joint
+    /// order, base body, sensors); called once per env before anything else.
+    fn bind(&self, _model: &Model) -> Result<()> {
+        Ok(())
+    }
     /// Puts the simulation into a fresh initial state, drawing any noise from `rng`.
     fn reset(&self, sim: &mut Sim, rng: &mut ChaCha8Rng);
     /// Writes the observation (length `obs_dim`).
@@ -116,6 +124,7 @@ pub fn all_tasks() -> Vec<Arc<dyn Task>> {
 fn all_with(params: Option<TaskParams>) -> Vec<Arc<dyn Task>> {
     let mut v = cartpole::all(params);
     v.extend(locomotion::all(params));
+    v.extend(quadruped::all(params));
     v
 }
 
@@ -145,14 +154,25 @@ fn find(name: &str, params: Option<TaskParams>) -> Result<Arc<dyn Task>> {
 /// The model a task runs by default.
 pub fn default_model(task: &dyn Task) -> Result<Model> {
     let name = task.spec().name;
-    match cartpole::default_model(name) {
-        Some(m) => m,
-        None => locomotion::default_model(name),
+    if let Some(m) = cartpole::default_model(name) {
+        return m;
     }
+    if let Some(m) = quadruped::default_model(name) {
+        return m;
+    }
+    locomotion::default_model(name)
 }
 
 /// Checks that a (possibly user-supplied) model fits a task before any env is built.
 pub fn check_model(task: &dyn Task, model: &Model) -> Result<()> {
+    if model.nu() == 0 {
+        return Err(input_error(format!(
+            "{}: model has no actuators, but task '{}' needs them",
+            model.source,
+            task.spec().name
+        )));
+    }
+    task.bind(model)?;
     let spec = task.spec();
     if model.nu() == 0 {
         return Err(input_error(format!(

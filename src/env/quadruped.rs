@@ -1,0 +1,289 @@
+//! `quadruped`: forward-velocity tracking for a legged robot with a free base, and
+//! `quadruped-pomdp` (IMU orientation and joint angles only). Joint order, the base body, the
+//! IMU and the nominal height come from the model, so `--model` works on other legged robots.
+use std::sync::{Arc, OnceLock};
+
+use anyhow::Result;
+use rand_chacha::ChaCha8Rng;
+
+use super::{all_finite, uniform, Task, TaskParams, TaskSpec};
+use crate::error::input_error;
+use crate::sim::{JointKind, Model, Sim};
+use crate::urdf::{ActuatorKind, UrdfOptions};
+
+const URDF_PATH: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/models/quadruped/quadruped.urdf"
+);
+/// Stiffness of the built-in quadruped's position servos.
+const BUILTIN_KP: f64 = 40.0;
+/// Physics steps per control step (0.002 s × 10 = 50 Hz control).
+const FRAME_SKIP: usize = 10;
+/// Width of the velocity-tracking kernel exp(−err² / σ²).
+const TRACKING_SIGMA_SQ: f64 = 0.25;
+const UPRIGHT_WEIGHT: f64 = 0.5;
+const TORQUE_WEIGHT: f64 = 1e-4;
+const JOINT_ACC_WEIGHT: f64 = 2.5e-7;
+/// A fall: base below this fraction of the nominal height, or tilted past 60°.
+const FALL_HEIGHT_FRACTION: f64 = 0.5;
+const FALL_UP_Z: f64 = 0.5;
+
+/// Where the task finds things in a bound model.
+#[derive(Debug, Clone)]
+struct Layout {
+    spec: TaskSpec,
+    /// qpos address of the free joint (x, y, z, qw, qx, qy, qz).
+    base_qpos: usize,
+    /// qvel address of the free joint (vx, vy, vz in world; wx, wy, wz in the body frame).
+    base_qvel: usize,
+    /// (qpos, qvel) address of each actuated 1-DoF joint, in model order.
+    joints: Vec<(usize, usize)>,
+    /// sensordata ranges of the IMU (quat, gyro, accel), if the model has them.
+    imu: Option<[(usize, usize); 3]>,
+    nominal_height: f64,
+}
+
+struct Quadruped {
+    default_spec: TaskSpec,
+    positions_only: bool,
+    reset_noise: f64,
+    target_velocity: f64,
+    layout: OnceLock<Layout>,
+}
+
+const TERMS: &[&str] = &["tracking", "upright", "torque", "joint_acc"];
+
+/// The quadruped tasks, in listing order.
+pub(super) fn all(params: Option<TaskParams>) -> Vec<Arc<dyn Task>> {
+    let make = |name, description, positions_only, obs_dim| -> Arc<dyn Task> {
+        Arc::new(Quadruped {
+            default_spec: TaskSpec {
+                name,
+                description,
+                obs_dim,
+                act_dim: 12,
+                max_steps: 1000,
+                frame_skip: FRAME_SKIP,
+                reward_terms: TERMS,
+                info_terms: &["x_velocity"],
+            },
+            positions_only,
+            reset_noise: params.map_or(0.01, |p| p.reset_noise_scale),
+            target_velocity: params.map_or(1.0, |p| p.target_velocity),
+            layout: OnceLock::new(),
+        })
+    };
+    vec![
+        make(
+            "quadruped",
+            "legged robot with a free base tracking a forward velocity (URDF quadruped by default)",
+            false,
+            10 + 3 * 12,
+        ),
+        make(
+            "quadruped-pomdp",
+            "quadruped observing only the IMU orientation and the joint angles",
+            true,
+            4 + 12,
+        ),
+    ]
+}
+
+/// The built-in quadruped: `models/quadruped/quadruped.urdf` converted with position servos.
+pub(super) fn default_model(task: &str) -> Option<Result<Model>> {
+    task.starts_with("quadruped").then(|| {
+        let opts = UrdfOptions {
+            actuator: ActuatorKind::Position { kp: BUILTIN_KP },
+            ..Default::default()
+        };
+        Model::load_with(std::path::Path::new(URDF_PATH), &opts)
+    })
+}
+
+impl Quadruped {
+    fn layout(&self) -> &Layout {
+        self.layout
+            .get()
+            .expect("Task::bind runs before the task is used (Env::new calls it)")
+    }
+
+    fn resolve(&self, model: &Model) -> Result<Layout> {
+        let bad = |what: &str| {
+            input_error(format!(
+                "{}: task '{}' needs {what}",
+                model.source, self.default_spec.name
+            ))
+        };
+        let free = (0..model.njnt())
+            .find(|&j| model.joint_kind(j) == JointKind::Free)
+            .ok_or_else(|| bad("a free-floating base (a free joint)"))?;
+        let (base_qpos, base_qvel) = model.joint_addr(free);
+        let joints: Vec<(usize, usize)> = (0..model.njnt())
+            .filter(|&j| matches!(model.joint_kind(j), JointKind::Hinge | JointKind::Slide))
+            .map(|j| model.joint_addr(j))
+            .collect();
+        if joints.len() != model.nu() {
+            return Err(bad(&format!(
+                "one actuator per 1-DoF joint (the model has {} such joints and {} actuators)",
+                joints.len(),
+                model.nu()
+            )));
+        }
+        let imu = match (
+            model.sensor("imu_quat"),
+            model.sensor("imu_gyro"),
+            model.sensor("imu_accel"),
+        ) {
+            (Some(q), Some(g), Some(a)) if q.1 == 4 && g.1 == 3 && a.1 == 3 => Some([q, g, a]),
+            _ => None,
+        };
+        let nominal_height = model
+            .key_qpos(0)
+            .unwrap_or(model.qpos0())
+            .get(base_qpos + 2)
+            .copied()
+            .unwrap_or(0.0);
+        if nominal_height <= 0.0 {
+            return Err(bad("a base that starts above the floor (z > 0)"));
+        }
+        let n = joints.len();
+        let mut spec = self.default_spec.clone();
+        spec.act_dim = n;
+        spec.obs_dim = if self.positions_only {
+            4 + n
+        } else {
+            10 + 3 * n
+        };
+        Ok(Layout {
+            spec,
+            base_qpos,
+            base_qvel,
+            joints,
+            imu,
+            nominal_height,
+        })
+    }
+
+    /// Base orientation, body angular velocity and linear acceleration (zeros without an IMU).
+    fn imu(&self, sim: &Sim) -> [f64; 10] {
+        let l = self.layout();
+        let mut out = [0.0; 10];
+        match l.imu {
+            Some(ranges) => {
+                let d = sim.sensordata();
+                let mut k = 0;
+                for (adr, dim) in ranges {
+                    out[k..k + dim].copy_from_slice(&d[adr..adr + dim]);
+                    k += dim;
+                }
+            }
+            None => {
+                out[..4].copy_from_slice(&sim.qpos()[l.base_qpos + 3..l.base_qpos + 7]);
+                out[4..7].copy_from_slice(&sim.qvel()[l.base_qvel + 3..l.base_qvel + 6]);
+            }
+        }
+        out
+    }
+}
+
+/// World z of the body's z axis for a unit quaternion (w, x, y, z): 1 upright, 0 on its side.
+fn up_z(q: &[f64]) -> f64 {
+    1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2])
+}
+
+impl Task for Quadruped {
+    fn spec(&self) -> &TaskSpec {
+        self.layout.get().map_or(&self.default_spec, |l| &l.spec)
+    }
+
+    fn bind(&self, model: &Model) -> Result<()> {
+        let layout = self.resolve(model)?;
+        if let Some(old) = self.layout.get() {
+            anyhow::ensure!(
+                old.joints == layout.joints && old.base_qpos == layout.base_qpos,
+                "task '{}' is already bound to a different model",
+                self.default_spec.name
+            );
+            return Ok(());
+        }
+        let _ = self.layout.set(layout);
+        Ok(())
+    }
+
+    fn reset(&self, sim: &mut Sim, rng: &mut ChaCha8Rng) {
+        sim.reset();
+        let l = self.layout();
+        let qpos0 = sim
+            .model()
+            .key_qpos(0)
+            .unwrap_or(sim.model().qpos0())
+            .to_vec();
+        sim.qpos_mut().copy_from_slice(&qpos0);
+        // Noise on the joints only, so the base starts level at its nominal height.
+        for &(qa, va) in &l.joints {
+            sim.qpos_mut()[qa] += uniform(rng, self.reset_noise);
+            sim.qvel_mut()[va] = uniform(rng, self.reset_noise);
+        }
+        sim.forward();
+    }
+
+    fn observe(&self, sim: &Sim, obs: &mut [f32]) {
+        let l = self.layout();
+        let imu = self.imu(sim);
+        let (q, v) = (sim.qpos(), sim.qvel());
+        let mut at = 0;
+        let mut put = |x: f64| {
+            obs[at] = x as f32;
+            at += 1;
+        };
+        if self.positions_only {
+            imu[..4].iter().for_each(|&x| put(x));
+            l.joints.iter().for_each(|&(qa, _)| put(q[qa]));
+            return;
+        }
+        imu.iter().for_each(|&x| put(x));
+        l.joints.iter().for_each(|&(qa, _)| put(q[qa]));
+        l.joints.iter().for_each(|&(_, va)| put(v[va]));
+        // The previous action is what the actuators hold (ctrl, after clipping).
+        sim.ctrl().iter().for_each(|&x| put(x));
+    }
+
+    fn pre_step(&self, sim: &Sim) -> [f64; 3] {
+        let b = self.layout().base_qpos;
+        let q = sim.qpos();
+        [q[b], q[b + 1], q[b + 2]]
+    }
+
+    fn reward(
+        &self,
+        sim: &Sim,
+        before: &[f64; 3],
+        _action: &[f32],
+        terms: &mut [f64],
+    ) -> (f64, bool) {
+        let l = self.layout();
+        let dt = sim.model().timestep_s() * FRAME_SKIP as f64;
+        let (q, v) = (sim.qpos(), sim.qvel());
+        let b = l.base_qpos;
+        let vx = (q[b] - before[0]) / dt;
+        let vy = (q[b + 1] - before[1]) / dt;
+        let err_sq = (vx - self.target_velocity).powi(2) + vy * vy;
+        let tracking = (-err_sq / TRACKING_SIGMA_SQ).exp();
+        let up = up_z(&q[b + 3..b + 7]);
+        let upright = UPRIGHT_WEIGHT * up.max(0.0);
+        let fq = sim.qfrc_actuator();
+        let torque = -TORQUE_WEIGHT * l.joints.iter().map(|&(_, va)| fq[va] * fq[va]).sum::<f64>();
+        let acc = sim.qacc();
+        let joint_acc = -JOINT_ACC_WEIGHT
+            * l.joints
+                .iter()
+                .map(|&(_, va)| acc[va] * acc[va])
+                .sum::<f64>();
+        let finite = all_finite(q) && all_finite(v);
+        let fallen =
+            !finite || q[b + 2] < FALL_HEIGHT_FRACTION * l.nominal_height || up < FALL_UP_Z;
+        terms.copy_from_slice(&[tracking, upright, torque, joint_acc, vx]);
+        let r = tracking + upright + torque + joint_acc;
+        (if r.is_finite() { r } else { 0.0 }, fallen)
+    }
+}

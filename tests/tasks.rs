@@ -1,0 +1,111 @@
+//! Locomotion tasks: observation sizes, reward terms on known states, and termination.
+use gruppo::config::ConfigBuilder;
+use gruppo::env::{self, Env};
+
+fn env_with(task: &str, noise: f64) -> Env {
+    let cfg = ConfigBuilder::for_task(task)
+        .unwrap()
+        .set(&format!("reset_noise_scale={noise}"))
+        .unwrap()
+        .build("test")
+        .unwrap();
+    let t = env::task_with(task, cfg.task_params()).unwrap();
+    let m = env::default_model(t.as_ref()).unwrap();
+    Env::new(t, &m).unwrap()
+}
+
+#[test]
+fn observation_sizes_and_term_names() {
+    for (task, obs, act, terms) in [
+        (
+            "humanoid",
+            348,
+            17,
+            vec!["forward", "healthy", "ctrl_cost", "contact_cost"],
+        ),
+        (
+            "humanoid-pomdp",
+            152,
+            17,
+            vec!["forward", "healthy", "ctrl_cost", "contact_cost"],
+        ),
+        ("walker", 17, 6, vec!["forward", "healthy", "ctrl_cost"]),
+        (
+            "quadruped",
+            46,
+            12,
+            vec!["tracking", "upright", "torque", "joint_acc"],
+        ),
+        (
+            "quadruped-pomdp",
+            16,
+            12,
+            vec!["tracking", "upright", "torque", "joint_acc"],
+        ),
+    ] {
+        let mut e = env_with(task, 0.01);
+        assert_eq!(e.reset(Some(0)).len(), obs, "{task}");
+        assert_eq!(e.spec().act_dim, act, "{task}");
+        let t = e.step(&vec![0.0; act]).unwrap();
+        let names: Vec<_> = t.info.iter().map(|(n, _)| *n).collect();
+        assert_eq!(names, terms, "{task}");
+        let sum: f64 = t.info.iter().map(|(_, v)| v).sum();
+        assert!(
+            (sum - t.reward).abs() < 1e-9,
+            "{task}: terms sum to the reward"
+        );
+    }
+}
+
+#[test]
+fn humanoid_known_state_observation_and_reward() {
+    let mut e = env_with("humanoid", 0.0);
+    let obs = e.reset(Some(0));
+    // No noise: qpos0 without x, y starts with the torso height 1.4 and a unit quaternion.
+    assert_eq!(&obs[..5], &[1.4, 1.0, 0.0, 0.0, 0.0]);
+    // qvel is zero, and cfrc_ext is zero before the first step.
+    assert!(obs[22..45].iter().all(|&v| v == 0.0));
+    assert!(obs[348 - 78..].iter().all(|&v| v == 0.0));
+    // With action a in every actuator: ctrl cost = 0.1 · 17 · a², from the action as given.
+    let t = e.step(&[0.5; 17]).unwrap();
+    let ctrl = t.info.iter().find(|(n, _)| *n == "ctrl_cost").unwrap().1;
+    assert!((ctrl + 0.1 * 17.0 * 0.25).abs() < 1e-6, "{ctrl}");
+    assert_eq!(t.info[1], ("healthy", 5.0));
+}
+
+#[test]
+fn humanoid_falls_and_terminates_when_the_torso_leaves_the_band() {
+    let mut e = env_with("humanoid", 0.0);
+    e.reset(Some(0));
+    for k in 1..=200 {
+        let t = e.step(&[0.0; 17]).unwrap();
+        let z = e.sim().qpos()[2];
+        let healthy = z > 1.0 && z < 2.0;
+        assert_eq!(t.terminated, !healthy, "step {k}: z = {z}");
+        if t.terminated {
+            assert_eq!(t.info[1], ("healthy", 0.0));
+            assert!(k > 10, "falls after some steps, not at once (step {k})");
+            return;
+        }
+    }
+    panic!("a humanoid with zero torques must fall within 200 steps");
+}
+
+#[test]
+fn walker_terminates_on_angle_and_clips_velocities() {
+    let mut e = env_with("walker", 0.0);
+    let obs = e.reset(Some(0));
+    assert_eq!(obs[0], 1.25, "qpos[1] is the torso height");
+    let mut fell = false;
+    for _ in 0..500 {
+        let t = e.step(&[1.0, -1.0, 1.0, -1.0, 1.0, -1.0]).unwrap();
+        assert!(t.obs[8..].iter().all(|v| v.abs() <= 10.0));
+        if t.terminated {
+            let q = e.sim().qpos();
+            assert!(!(q[1] > 0.8 && q[1] < 2.0 && q[2].abs() < 1.0), "{q:?}");
+            fell = true;
+            break;
+        }
+    }
+    assert!(fell);
+}

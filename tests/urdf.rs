@@ -1,0 +1,166 @@
+//! The URDF converter on small inline robots.
+use gruppo::sim::{JointKind, Model, ObjKind};
+use gruppo::urdf::{convert_str, UrdfOptions};
+
+fn robot(joints: &str, extra_links: &str) -> String {
+    format!(
+        r#"<robot name="r">
+  <link name="base">
+    <inertial><origin xyz="0 0 0.1" rpy="0 0 1.5707963267948966"/><mass value="2"/>
+      <inertia ixx="0.1" ixy="0" ixz="0" iyy="0.2" iyz="0" izz="0.3"/></inertial>
+    <collision><geometry><box size="0.4 0.2 0.1"/></geometry></collision>
+  </link>
+  <link name="a"><inertial><mass value="1"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>
+    <collision><geometry><cylinder radius="0.02" length="0.2"/></geometry></collision></link>
+  <link name="b"><inertial><mass value="1"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>
+    <visual><geometry><sphere radius="0.03"/></geometry></visual></link>
+  <link name="sensor_frame"/>
+  {extra_links}
+  {joints}
+  <gazebo reference="a"><material>Gazebo/Red</material></gazebo>
+</robot>"#
+    )
+}
+
+const JOINTS: &str = r#"
+  <joint name="j_rev" type="revolute"><parent link="base"/><child link="a"/><origin xyz="0.1 0 0"/>
+    <axis xyz="0 1 0"/><limit lower="-0.5" upper="1.0" effort="7" velocity="3"/><dynamics damping="0.3" friction="0.05"/></joint>
+  <joint name="j_slide" type="prismatic"><parent link="a"/><child link="b"/><origin xyz="0 0 -0.2"/>
+    <axis xyz="0 0 1"/><limit lower="-0.1" upper="0.1" effort="20" velocity="1"/></joint>
+  <joint name="j_fixed" type="fixed"><parent link="base"/><child link="sensor_frame"/><origin xyz="0 0 0.05"/></joint>"#;
+
+fn convert(text: &str) -> anyhow::Result<gruppo::urdf::Conversion> {
+    convert_str(
+        text,
+        std::path::Path::new("."),
+        "inline.urdf",
+        &UrdfOptions::default(),
+    )
+}
+
+fn compile(text: &str) -> Model {
+    let c = convert(text).unwrap();
+    Model::from_xml_str("converted", &c.mjcf).unwrap_or_else(|e| panic!("{e:#}\n{}", c.mjcf))
+}
+
+#[test]
+fn joints_limits_actuators_and_fixed_links_survive() {
+    let m = compile(&robot(JOINTS, ""));
+    // root free joint + 2 moving joints; the fixed link stays a body.
+    assert_eq!(m.names(ObjKind::Joint), ["root", "j_rev", "j_slide"]);
+    assert_eq!(m.joint_kind(0), JointKind::Free);
+    assert_eq!(m.joint_kind(1), JointKind::Hinge);
+    assert_eq!(m.joint_kind(2), JointKind::Slide);
+    assert!(m.names(ObjKind::Body).contains(&"sensor_frame".to_string()));
+    assert_eq!(m.names(ObjKind::Actuator), ["j_rev", "j_slide"]);
+    assert_eq!(m.ctrl_range(), vec![[-1.0, 1.0], [-1.0, 1.0]]);
+    assert_eq!(m.nsensor(), 3);
+    assert_eq!(m.sensor("imu_quat").unwrap().1, 4);
+    assert_eq!(m.nq(), 7 + 2);
+}
+
+#[test]
+fn mjcf_keeps_axes_ranges_gears_and_rotated_inertia() {
+    let c = convert(&robot(JOINTS, "")).unwrap();
+    let x = &c.mjcf;
+    assert!(x.contains(r#"name="j_rev" type="hinge" axis="0 1 0" range="-0.5 1" damping="0.3" frictionloss="0.05""#), "{x}");
+    assert!(
+        x.contains(r#"name="j_slide" type="slide" axis="0 0 1" range="-0.1 0.1""#),
+        "{x}"
+    );
+    assert!(x.contains(r#"gear="7""#) && x.contains(r#"gear="20""#));
+    // The inertial frame is yawed by 90°: ixx and iyy swap in the body frame.
+    assert!(x.contains(r#"mass="2" fullinertia="0.2"#), "{x}");
+    assert!(
+        c.notes.iter().any(|n| n.contains("ignored 1 <gazebo>")),
+        "{:?}",
+        c.notes
+    );
+    // The base starts with its lowest collision point just above the floor.
+    assert!(x.contains(r#"<body name="base" pos="0 0 "#));
+}
+
+#[test]
+fn bad_robots_name_the_joint_or_link() {
+    let err = |text: String| format!("{:#}", convert(&text).err().unwrap());
+    let e = err(robot(&JOINTS.replace("prismatic", "screw"), ""));
+    assert!(
+        e.contains("joint 'j_slide'") && e.contains("unknown joint type 'screw'"),
+        "{e}"
+    );
+    let e = err(robot(
+        &JOINTS.replace(r#"<axis xyz="0 1 0"/>"#, r#"<axis xyz="0 0 0"/>"#),
+        "",
+    ));
+    assert!(e.contains("joint 'j_rev': axis has zero length"), "{e}");
+    let e = err(robot(
+        &JOINTS.replace(r#"<parent link="a"/>"#, r#"<parent link="ghost"/>"#),
+        "",
+    ));
+    assert!(
+        e.contains("joint 'j_slide'") && e.contains("'ghost'"),
+        "{e}"
+    );
+    let cycle = format!(
+        "{JOINTS}\n  <joint name=\"back\" type=\"fixed\"><parent link=\"b\"/><child link=\"base\"/></joint>"
+    );
+    let e = err(robot(&cycle, ""));
+    assert!(e.contains("cycle"), "{e}");
+    assert!(e.starts_with("inline.urdf:"), "{e}");
+}
+
+#[test]
+fn meshes_resolve_package_paths_and_skip_unloadable_visuals() {
+    let dir = super::cli::tempdir("urdf-mesh");
+    let pkg = dir.join("my_pkg");
+    std::fs::create_dir_all(pkg.join("meshes")).unwrap();
+    let stl = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/models/quadruped/meshes/head.stl"
+    );
+    std::fs::copy(stl, pkg.join("meshes/part.stl")).unwrap();
+    std::fs::write(pkg.join("meshes/part.dae"), "<COLLADA/>").unwrap();
+    let links = r#"<link name="m"><inertial><mass value="0.5"/><inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/></inertial>
+      <visual><geometry><mesh filename="package://my_pkg/meshes/part.stl"/></geometry></visual>
+      <visual><geometry><mesh filename="package://my_pkg/meshes/part.dae"/></geometry></visual></link>"#;
+    let joints = format!(
+        "{JOINTS}\n  <joint name=\"jm\" type=\"continuous\"><parent link=\"b\"/><child link=\"m\"/><axis xyz=\"1 0 0\"/></joint>"
+    );
+    let text = robot(&joints, links);
+    let elsewhere = std::path::Path::new("/");
+    let opts = UrdfOptions {
+        package_paths: vec![("my_pkg".into(), pkg.clone())],
+        ..Default::default()
+    };
+    let c = convert_str(&text, elsewhere, "pkg.urdf", &opts).unwrap();
+    assert!(c.mjcf.contains("part.stl"), "{}", c.mjcf);
+    assert!(
+        c.notes
+            .iter()
+            .any(|n| n.contains("skipped visual mesh") && n.contains("part.dae")),
+        "{:?}",
+        c.notes
+    );
+    let m = Model::from_xml_str("pkg", &c.mjcf).unwrap();
+    assert_eq!(m.nu(), 3);
+    // Without the package path the reference cannot resolve, and the error says how to fix it.
+    let e = format!(
+        "{:#}",
+        convert_str(&text, elsewhere, "pkg.urdf", &UrdfOptions::default())
+            .err()
+            .unwrap()
+    );
+    assert!(
+        e.contains("link 'm'") && e.contains("--package-path my_pkg=DIR"),
+        "{e}"
+    );
+    // A missing mesh file is an error naming the file.
+    let missing = text.replace("part.stl", "gone.stl");
+    let e = format!(
+        "{:#}",
+        convert_str(&missing, &pkg, "pkg.urdf", &opts)
+            .err()
+            .unwrap()
+    );
+    assert!(e.contains("gone.stl"), "{e}");
+}
