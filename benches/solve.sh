@@ -3,7 +3,8 @@
 # evaluate every checkpoint (10 deterministic episodes, seeds 0..9) and report the first
 # env step (and training wall seconds) at which the eval mean reaches THRESHOLD, plus the
 # final eval. Usage: benches/solve.sh TASK THRESHOLD "SEEDS" [extra train flags...]
-# Env: BIN (default target/release/gruppo), OUT (default runs/bench), EVERY (default 2).
+# Env: BIN (default target/release/gruppo), OUT (default runs/bench), EVERY (default 2),
+# EVAL_ONLY=1 to re-score an existing run without training.
 set -euo pipefail
 task=$1 threshold=$2 seeds=$3; shift 3
 BIN=${BIN:-target/release/gruppo}
@@ -13,7 +14,7 @@ mkdir -p "$OUT"
 for seed in $seeds; do
   run="$OUT/$task-s$seed$(printf '%s' "$*" | tr -c 'a-z0-9' '_' | sed 's/^_*//;s/_*$//' | sed 's/^./-&/')"
   start=$(date +%s.%N)
-  "$BIN" train --task "$task" --seed "$seed" -o "$run" --force --set checkpoint_every="$EVERY" "$@" 2>"$run.train.log" || { echo "train failed: $run" >&2; exit 1; }
+  [ -n "${EVAL_ONLY:-}" ] || "$BIN" train --task "$task" --seed "$seed" -o "$run" --force --set checkpoint_every="$EVERY" "$@" 2>"$run.train.log" || { echo "train failed: $run" >&2; exit 1; }
   train_wall=$(echo "$(date +%s.%N) - $start" | bc)
   first="" first_wall=""
   for ck in $(ls -d "$run"/checkpoints/step_* | sort -t_ -k2 -n); do

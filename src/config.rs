@@ -57,7 +57,9 @@ pub struct Config {
     /// Half-width of the uniform reset noise on qpos and qvel; 0 starts exactly at qpos0
     /// (for exact comparisons with other simulators).
     pub reset_noise_scale: f64,
-    /// Forward velocity target of the `quadruped` tasks, in m/s (unused by other tasks).
+    /// Forward velocity target of the `quadruped` tasks, in m/s (unused by other tasks;
+    /// defaults to 1.0 so that configs written before the key existed still load).
+    #[serde(default = "default_target_velocity")]
     pub target_velocity: f64,
 
     /// Policy network family.
@@ -119,6 +121,10 @@ pub struct Config {
     pub reward_scale: f64,
     /// Write a checkpoint every this many iterations (and at the end).
     pub checkpoint_every: usize,
+}
+
+fn default_target_velocity() -> f64 {
+    1.0
 }
 
 /// One-line form of a TOML error: the message, plus the line where there is one.
