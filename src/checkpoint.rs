@@ -46,6 +46,9 @@ pub struct TrainState {
     pub starts: Vec<bool>,
     /// Recurrent state of every env, `[B, state_size]` flattened.
     pub recurrent_state: Vec<f32>,
+    /// The `--model` file the run trained on (`None`: the task's built-in model).
+    #[serde(default)]
+    pub model_path: Option<String>,
 }
 
 /// Folder holding a run's checkpoints.
@@ -192,13 +195,17 @@ pub struct LoadedPolicy {
     pub normalizer: ObsNormalizer,
     /// The checkpoint folder it came from.
     pub checkpoint: PathBuf,
+    /// The model the run trained on.
+    pub model: crate::sim::Model,
 }
 
-/// Loads the policy of a run: `checkpoint` if given, else the one `latest` names.
+/// Loads the policy of a run: `checkpoint` if given, else the one `latest` names; the model
+/// is `model` if given, else the one the run trained on.
 pub fn load_run_policy(
     run: &Path,
     checkpoint: Option<&Path>,
     overrides: &[String],
+    model: Option<&Path>,
 ) -> Result<LoadedPolicy> {
     let cfg_file = run.join("config.toml");
     if !cfg_file.is_file() {
@@ -218,7 +225,11 @@ pub fn load_run_policy(
     };
     let state = load_state(&ckpt)?;
     let task = crate::env::task_with(&config.task, config.task_params())?;
-    let model = crate::env::default_model(task.as_ref())?;
+    let model = match (model, &state.model_path) {
+        (Some(p), _) => crate::sim::Model::load(p)?,
+        (None, Some(p)) => crate::sim::Model::load(Path::new(p))?,
+        (None, None) => crate::env::default_model(task.as_ref())?,
+    };
     crate::env::check_model(task.as_ref(), &model)?;
     let spec = task.spec();
     let policy = ActorCritic::new(crate::policy::PolicySpec::from_config(
@@ -232,5 +243,6 @@ pub fn load_run_policy(
         policy,
         normalizer: state.normalizer,
         checkpoint: ckpt,
+        model,
     })
 }

@@ -484,9 +484,14 @@ fn eval(a: EvalArgs) -> Result<i32> {
     }
     let report = match (&a.run, &a.task, a.policy) {
         (Some(run), _, _) => {
-            let loaded = checkpoint::load_run_policy(run, a.checkpoint.as_deref(), &a.set)?;
+            let loaded = checkpoint::load_run_policy(
+                run,
+                a.checkpoint.as_deref(),
+                &a.set,
+                a.model.as_deref(),
+            )?;
             let task = env::task_with(&loaded.config.task, loaded.config.task_params())?;
-            let model = load_model(&task, a.model.as_deref())?;
+            let model = loaded.model.clone();
             let actor = Actor::Policy {
                 policy: &loaded.policy,
                 normalizer: &loaded.normalizer,

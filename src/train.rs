@@ -81,6 +81,8 @@ pub struct Trainer {
     pub iteration: u64,
     wall_offset_s: f64,
     started: Instant,
+    /// The `--model` file, when the run does not use the task's built-in model.
+    model_path: Option<String>,
 }
 
 fn to_vec(t: &Tensor) -> Vec<f32> {
@@ -98,6 +100,7 @@ impl Trainer {
         tch::set_num_threads(1);
         tch::manual_seed(cfg.seed as i64);
         let task = env::task_with(&cfg.task, cfg.task_params())?;
+        let model_path = model.as_ref().map(|m| m.source.clone());
         let model = match model {
             Some(m) => m,
             None => env::default_model(task.as_ref())?,
@@ -130,6 +133,7 @@ impl Trainer {
             iteration: 0,
             wall_offset_s: 0.0,
             started: Instant::now(),
+            model_path,
             cfg,
         })
     }
@@ -327,6 +331,7 @@ impl Trainer {
             envs: self.venv.snapshot(),
             starts: self.starts.clone(),
             recurrent_state: to_vec(&self.state),
+            model_path: self.model_path.clone(),
         };
         checkpoint::save(
             run,
