@@ -47,6 +47,98 @@ enum Command {
     Train(TrainArgs),
     /// Evaluate a trained run or a baseline policy.
     Eval(EvalArgs),
+    /// Record an exact step-by-step rollout (JSON or CSV).
+    Rollout(RolloutArgs),
+    /// Pin a policy's behaviour in a golden file and check later runs against it.
+    Regress {
+        #[command(subcommand)]
+        action: RegressAction,
+    },
+}
+
+#[derive(Debug, Args)]
+struct RolloutArgs {
+    /// Task (taken from the run with --run).
+    #[arg(long)]
+    task: Option<String>,
+    /// Model file instead of the task's built-in one.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Baseline actor.
+    #[arg(long, value_enum, conflicts_with_all = ["run", "actions"])]
+    policy: Option<Baseline>,
+    /// Trained run whose latest checkpoint acts (mean action).
+    #[arg(long, conflicts_with = "actions")]
+    run: Option<PathBuf>,
+    /// File of actions, one per line (JSON array or comma-separated).
+    #[arg(long)]
+    actions: Option<PathBuf>,
+    /// Steps to record (episodes reset and continue).
+    #[arg(long)]
+    steps: usize,
+    /// Reset seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Start exactly at qpos0 with zero velocity.
+    #[arg(long)]
+    no_reset_noise: bool,
+    /// Override one config value (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Output: .json or .csv (default: JSON on stdout).
+    #[arg(short = 'o', long = "out")]
+    out: Option<PathBuf>,
+}
+
+#[derive(Debug, Subcommand)]
+enum RegressAction {
+    /// Record a golden trajectory file.
+    Record {
+        /// Trained run to pin.
+        #[arg(long, conflicts_with_all = ["task", "policy"])]
+        run: Option<PathBuf>,
+        /// Task for a baseline actor.
+        #[arg(long, requires = "policy")]
+        task: Option<String>,
+        /// Baseline actor.
+        #[arg(long, value_enum, requires = "task")]
+        policy: Option<Baseline>,
+        /// Model file instead of the built-in one.
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Episodes (episode k resets with seed + k).
+        #[arg(long, default_value_t = 1)]
+        episodes: usize,
+        /// Steps per episode segment.
+        #[arg(long, default_value_t = 200)]
+        steps: usize,
+        /// Seed of episode 0.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Start exactly at qpos0 with zero velocity.
+        #[arg(long)]
+        no_reset_noise: bool,
+        /// Golden file to write.
+        #[arg(short = 'o', long = "out")]
+        out: PathBuf,
+        /// Replace an existing golden.
+        #[arg(long)]
+        force: bool,
+    },
+    /// Re-run a golden's inputs and compare (exit 0 match, 1 divergence).
+    Check {
+        /// Golden file.
+        golden: PathBuf,
+        /// Relative tolerance (default 0).
+        #[arg(long)]
+        rtol: Option<f64>,
+        /// Absolute tolerance (default 1e-9 for physics, 1e-5 for policy actions).
+        #[arg(long)]
+        atol: Option<f64>,
+        /// Rewrite the golden with the re-run.
+        #[arg(long)]
+        bless: bool,
+    },
 }
 
 #[derive(Debug, Args)]
@@ -196,6 +288,8 @@ pub fn run(cli: Cli) -> Result<i32> {
         Command::Convert(a) => convert(a),
         Command::Train(a) => train(a),
         Command::Eval(a) => eval(a),
+        Command::Rollout(a) => rollout(a),
+        Command::Regress { action } => regress(action),
     }
 }
 
@@ -526,4 +620,202 @@ fn load_model(task: &Arc<dyn env::Task>, path: Option<&Path>) -> Result<Model> {
     };
     env::check_model(task.as_ref(), &m)?;
     Ok(m)
+}
+
+fn baseline_config(
+    task: &str,
+    set: &[String],
+    no_reset_noise: bool,
+) -> Result<crate::config::Config> {
+    let mut b = ConfigBuilder::for_task(task)?;
+    for s in set {
+        b = b.set(s)?;
+    }
+    if no_reset_noise {
+        b = b.set_value("reset_noise_scale", 0.0);
+    }
+    b.build("--set")
+}
+
+fn rollout(a: RolloutArgs) -> Result<i32> {
+    use crate::regress::{record, Actor as R};
+    let mut set = a.set.clone();
+    if a.no_reset_noise {
+        set.push("reset_noise_scale=0".into());
+    }
+    let loaded = match &a.run {
+        Some(run) => Some(checkpoint::load_run_policy(
+            run,
+            None,
+            &set,
+            a.model.as_deref(),
+        )?),
+        None => None,
+    };
+    let cfg = match &loaded {
+        Some(l) => l.config.clone(),
+        None => {
+            let t = a
+                .task
+                .as_deref()
+                .ok_or_else(|| input_error("rollout: give --task T (or --run RUN_DIR)"))?;
+            baseline_config(t, &a.set, a.no_reset_noise)?
+        }
+    };
+    let task = env::task_with(&cfg.task, cfg.task_params())?;
+    let model = match &loaded {
+        Some(l) => l.model.clone(),
+        None => load_model(&task, a.model.as_deref())?,
+    };
+    let rows;
+    let actor = match (&loaded, &a.actions, a.policy) {
+        (Some(l), _, _) => R::Policy(l),
+        (None, Some(f), _) => {
+            rows = crate::regress::read_actions(f, task.spec().act_dim)?;
+            if rows.len() < a.steps {
+                return Err(input_error(format!(
+                    "{}: has {} actions, --steps asks for {}",
+                    f.display(),
+                    rows.len(),
+                    a.steps
+                )));
+            }
+            R::Actions(&rows)
+        }
+        (None, None, Some(Baseline::Random)) => R::Random,
+        (None, None, Some(Baseline::Zero)) => R::Zero,
+        (None, None, None) => {
+            return Err(input_error(
+                "rollout: give --policy zero|random, --run RUN_DIR or --actions FILE",
+            ))
+        }
+    };
+    let steps = record(task, &model, &actor, a.seed, a.steps)?;
+    let text = match a
+        .out
+        .as_ref()
+        .and_then(|p| p.extension())
+        .and_then(|e| e.to_str())
+    {
+        Some("csv") => crate::regress::to_csv(&steps),
+        Some("json") | None => {
+            serde_json::to_string(
+                &serde_json::json!({"task": cfg.task, "seed": a.seed, "steps": steps}),
+            )? + "\n"
+        }
+        Some(other) => {
+            return Err(input_error(format!(
+                "-o: unsupported output type '.{other}' (use .json or .csv)"
+            )))
+        }
+    };
+    match &a.out {
+        Some(p) => fs::write(p, text).with_context(|| format!("writing {}", p.display()))?,
+        None => print!("{text}"),
+    }
+    Ok(0)
+}
+
+fn regress(action: RegressAction) -> Result<i32> {
+    use crate::regress::{
+        check_golden, record_golden, write_golden, GoldenInputs, GoldenPolicy, Tolerance,
+    };
+    match action {
+        RegressAction::Record {
+            run,
+            task,
+            policy,
+            model,
+            episodes,
+            steps,
+            seed,
+            no_reset_noise,
+            out,
+            force,
+        } => {
+            if out.exists() && !force {
+                return Err(input_error(format!(
+                    "{}: already exists; pass --force to replace it",
+                    out.display()
+                )));
+            }
+            if episodes == 0 || steps == 0 {
+                return Err(input_error("--episodes and --steps must be at least 1"));
+            }
+            let (config, gp) = match (&run, &task, policy) {
+                (Some(r), _, _) => {
+                    let cfg = ConfigBuilder::from_file(&r.join("config.toml"))?.build("config")?;
+                    (cfg, GoldenPolicy::Run)
+                }
+                (None, Some(t), Some(p)) => (
+                    baseline_config(t, &[], no_reset_noise)?,
+                    if p == Baseline::Zero {
+                        GoldenPolicy::Zero
+                    } else {
+                        GoldenPolicy::Random
+                    },
+                ),
+                _ => {
+                    return Err(input_error(
+                        "regress record: give --run RUN_DIR, or --task T with --policy zero|random",
+                    ))
+                }
+            };
+            let inputs = GoldenInputs {
+                config,
+                model_path: model,
+                seed,
+                steps,
+                episodes,
+                policy: gp,
+                run: run.clone(),
+                checkpoint: None,
+            };
+            let g = record_golden(&inputs, run.map(|r| r.display().to_string()))?;
+            write_golden(&out, &g)?;
+            eprintln!(
+                "recorded {} ({} episodes x {} steps)",
+                out.display(),
+                episodes,
+                steps
+            );
+            Ok(0)
+        }
+        RegressAction::Check {
+            golden,
+            rtol,
+            atol,
+            bless,
+        } => {
+            let tol = (rtol.is_some() || atol.is_some()).then(|| Tolerance {
+                atol: atol.unwrap_or(0.0),
+                rtol: rtol.unwrap_or(0.0),
+            });
+            let report = check_golden(&golden, tol)?;
+            let c = &report.comparison;
+            if bless {
+                write_golden(&golden, &report.fresh)?;
+                eprintln!(
+                    "blessed {}: rewrote it from the current run ({} steps)",
+                    golden.display(),
+                    c.total
+                );
+                return Ok(0);
+            }
+            match &c.first {
+                None => {
+                    println!("regress: {}: all {} steps match", golden.display(), c.total);
+                    Ok(0)
+                }
+                Some(d) => {
+                    println!("regress: {}: first divergence at {d}", golden.display());
+                    for cause in &report.causes {
+                        println!("regress: cause: {cause}");
+                    }
+                    println!("regress: {} of {} steps matched", c.matched, c.total);
+                    Ok(1)
+                }
+            }
+        }
+    }
 }

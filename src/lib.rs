@@ -12,6 +12,7 @@ pub mod eval;
 pub mod normalizer;
 pub mod policy;
 pub mod ppo;
+pub mod regress;
 pub mod rollout;
 pub mod sim;
 pub mod train;

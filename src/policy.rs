@@ -185,9 +185,13 @@ pub struct ActorCritic {
 }
 
 impl ActorCritic {
-    /// A freshly initialised network (CPU, f32). Uses torch's global RNG for the initial
-    /// weights, so seed it with `tch::manual_seed` first.
-    pub fn new(spec: PolicySpec) -> Self {
+    /// A freshly initialised network (CPU, f32) whose initial weights depend only on `seed`.
+    pub fn new(spec: PolicySpec, seed: i64) -> Self {
+        // Torch's init RNG is process-global: hold a lock from seeding to the last draw so
+        // that networks built on other threads cannot interleave their draws with ours.
+        static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+        let _lock = INIT.lock().unwrap_or_else(|e| e.into_inner());
+        tch::manual_seed(seed);
         let vs = nn::VarStore::new(tch::Device::Cpu);
         let root = vs.root();
         let actor = Trunk::new(&root / "actor", &spec);

@@ -38,6 +38,17 @@ pub struct Model {
     inner: Arc<MjModel>,
     /// Where the model came from, for error messages and metadata.
     pub source: String,
+    /// sha256 (hex) of the model text it was compiled from (the URDF for converted robots).
+    pub sha256: String,
+}
+
+/// Hex sha256 of some bytes.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
 }
 
 /// Kind of object in a model, for name lookups.
@@ -90,6 +101,7 @@ impl Model {
             }
             let mut m = Self::from_xml_str(&path.display().to_string(), &conv.mjcf)?;
             m.source = path.display().to_string();
+            m.sha256 = sha256_hex(&std::fs::read(path).unwrap_or_default());
             return Ok(m);
         }
         let inner = MjModel::from_xml(path).map_err(|e| {
@@ -98,6 +110,7 @@ impl Model {
         Ok(Self {
             inner: Arc::new(inner),
             source: path.display().to_string(),
+            sha256: sha256_hex(&std::fs::read(path).unwrap_or_default()),
         })
     }
 
@@ -109,6 +122,7 @@ impl Model {
         Ok(Self {
             inner: Arc::new(inner),
             source: name.to_string(),
+            sha256: sha256_hex(xml.as_bytes()),
         })
     }
 

@@ -98,7 +98,6 @@ impl Trainer {
     /// seeded with it.
     pub fn new(cfg: Config, model: Option<Model>) -> Result<Self> {
         tch::set_num_threads(1);
-        tch::manual_seed(cfg.seed as i64);
         let task = env::task_with(&cfg.task, cfg.task_params())?;
         let model_path = model.as_ref().map(|m| m.source.clone());
         let model = match model {
@@ -109,7 +108,10 @@ impl Trainer {
         let spec = task.spec().clone();
         let mut venv = VecEnv::new(task.clone(), &model, cfg.num_envs, cfg.threads)?;
         venv.reset_with(|i| derive_seed(cfg.seed, i as u64));
-        let policy = ActorCritic::new(PolicySpec::from_config(&cfg, spec.obs_dim, spec.act_dim));
+        let policy = ActorCritic::new(
+            PolicySpec::from_config(&cfg, spec.obs_dim, spec.act_dim),
+            cfg.seed as i64,
+        );
         let ppo = Ppo::new(&policy, &cfg);
         let state = policy.zero_state(cfg.num_envs as i64);
         let rollout = Rollout::new(

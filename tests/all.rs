@@ -3,6 +3,7 @@ mod cli;
 mod config;
 mod env;
 mod gae;
+mod golden;
 mod policy;
 mod ppo;
 mod tasks;

@@ -127,3 +127,63 @@ pub fn tempdir(name: &str) -> std::path::PathBuf {
     std::fs::create_dir_all(&d).unwrap();
     d
 }
+
+#[test]
+fn regress_check_passes_then_names_a_swapped_checkpoint() {
+    let dir = tempdir("regress");
+    let run = dir.join("run");
+    let r = run.to_str().unwrap();
+    let golden = dir.join("g.json");
+    let g = golden.to_str().unwrap();
+    let train = |seed: &str| {
+        let (code, _, err) = gruppo(&[
+            "train", "--task", "cartpole", "--steps", "1024", "--seed", seed, "-o", r, "--force",
+        ]);
+        assert_eq!(code, 0, "{err}");
+    };
+    train("1");
+    let (code, _, err) = gruppo(&[
+        "regress",
+        "record",
+        "--run",
+        r,
+        "--steps",
+        "30",
+        "--episodes",
+        "2",
+        "-o",
+        g,
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let (code, out, _) = gruppo(&["regress", "check", g]);
+    assert_eq!(code, 0, "{out}");
+    assert!(out.contains("all 60 steps match"), "{out}");
+    train("2");
+    let (code, out, _) = gruppo(&["regress", "check", g]);
+    assert_eq!(code, 1, "{out}");
+    assert!(
+        out.contains("first divergence at episode 0, step 0, field action[0]"),
+        "{out}"
+    );
+    assert!(out.contains("the checkpoint changed"), "{out}");
+    assert!(out.contains("of 60 steps matched"), "{out}");
+    let (code, _, err) = gruppo(&["regress", "check", g, "--bless"]);
+    assert_eq!(code, 0);
+    assert!(err.contains("blessed"), "{err}");
+    assert_eq!(gruppo(&["regress", "check", g]).0, 0);
+    // A wrong-width action file is a one-line input error.
+    let actions = dir.join("a.csv");
+    std::fs::write(&actions, "0.1\n0.2, 0.3\n").unwrap();
+    assert_input_error(
+        &[
+            "rollout",
+            "--task",
+            "cartpole",
+            "--actions",
+            actions.to_str().unwrap(),
+            "--steps",
+            "2",
+        ],
+        "a.csv:2",
+    );
+}

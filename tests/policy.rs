@@ -23,9 +23,8 @@ fn max_diff(a: &Tensor, b: &Tensor) -> f64 {
 
 #[test]
 fn masked_loop_equals_fused_gru_without_resets() {
-    tch::manual_seed(0);
     for shared in [true, false] {
-        let p = ActorCritic::new(spec(shared));
+        let p = ActorCritic::new(spec(shared), 0);
         let obs = Tensor::randn([7, 4, 3], (Kind::Float, tch::Device::Cpu));
         let h0 = Tensor::randn([1, 4, p.spec.state_size()], (Kind::Float, tch::Device::Cpu));
         let starts = Tensor::zeros([7, 4], (Kind::Float, tch::Device::Cpu));
@@ -39,9 +38,8 @@ fn masked_loop_equals_fused_gru_without_resets() {
 
 #[test]
 fn reset_inside_a_chunk_equals_a_fresh_state() {
-    tch::manual_seed(1);
     for shared in [true, false] {
-        let p = ActorCritic::new(spec(shared));
+        let p = ActorCritic::new(spec(shared), 0);
         let (l, m, k) = (6, 3, 4); // an episode starts at t = k for env 1
         let obs = Tensor::randn([l, m, 3], (Kind::Float, tch::Device::Cpu));
         let h0 = Tensor::randn([1, m, p.spec.state_size()], (Kind::Float, tch::Device::Cpu));
@@ -75,8 +73,7 @@ fn reset_inside_a_chunk_equals_a_fresh_state() {
 
 #[test]
 fn start_flag_at_step_zero_ignores_the_incoming_state() {
-    tch::manual_seed(2);
-    let p = ActorCritic::new(spec(true));
+    let p = ActorCritic::new(spec(true), 2);
     let obs = Tensor::randn([3, 2, 3], (Kind::Float, tch::Device::Cpu));
     let h0 = Tensor::randn([1, 2, 6], (Kind::Float, tch::Device::Cpu));
     let mut starts = Tensor::zeros([3, 2], (Kind::Float, tch::Device::Cpu));
@@ -91,8 +88,7 @@ fn start_flag_at_step_zero_ignores_the_incoming_state() {
 
 #[test]
 fn rust_log_prob_matches_tensor_log_prob() {
-    tch::manual_seed(3);
-    let p = ActorCritic::new(spec(true));
+    let p = ActorCritic::new(spec(true), 2);
     let mean = Tensor::from_slice(&[0.3f32, -1.0]).view([1, 2]);
     let act = Tensor::from_slice(&[0.1f32, 0.5]).view([1, 2]);
     let want = p.log_prob(&mean, &act).double_value(&[0]);

@@ -120,3 +120,23 @@ fn short_training_beats_the_random_baseline() {
         random.mean_return
     );
 }
+
+#[test]
+fn same_seed_same_metrics_bitwise() {
+    let cfg = small_config("cartpole-swingup", &[]);
+    let run = || {
+        let mut t = Trainer::new(cfg.clone(), None).unwrap();
+        (0..3)
+            .map(|_| untimed(&t.iterate().unwrap()))
+            .collect::<Vec<_>>()
+    };
+    let (a, b) = (run(), run());
+    assert_eq!(a, b);
+    let other = small_config("cartpole-swingup", &["seed=2"]);
+    let mut t = Trainer::new(other, None).unwrap();
+    assert_ne!(
+        untimed(&t.iterate().unwrap()),
+        a[0],
+        "a different seed must differ"
+    );
+}

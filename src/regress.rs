@@ -1,0 +1,614 @@
+//! Scripted rollouts and golden trajectories: `gruppo rollout` records exactly what an actor
+//! did step by step, and `gruppo regress` pins such a trajectory in a golden file and checks
+//! later runs against it, naming the first divergence.
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::Result;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use tch::Tensor;
+
+use crate::checkpoint::LoadedPolicy;
+use crate::env::{Env, Task};
+use crate::error::input_error;
+use crate::sim::Model;
+use crate::train::starts_tensor;
+use crate::vec_env::derive_seed;
+
+/// One env step as recorded.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepRecord {
+    /// Step index within the segment, from 0.
+    pub step: usize,
+    /// Observation the step returned (after an episode end: the final observation).
+    pub obs: Vec<f32>,
+    /// Action given to the env (before clipping).
+    pub action: Vec<f32>,
+    /// Reward.
+    pub reward: f64,
+    /// Named reward terms.
+    pub terms: BTreeMap<String, f64>,
+    /// Terminal state reached.
+    pub terminated: bool,
+    /// Time limit reached.
+    pub truncated: bool,
+}
+
+/// Who acts in a scripted rollout.
+pub enum Actor<'a> {
+    /// All-zero actions.
+    Zero,
+    /// Uniform in each actuator's ctrlrange, from a stream seeded by the rollout seed.
+    Random,
+    /// A trained policy, deterministic (mean action).
+    Policy(&'a LoadedPolicy),
+    /// A fixed action sequence, one row per step.
+    Actions(&'a [Vec<f32>]),
+}
+
+/// Runs `steps` env steps from `reset(seed)`, resetting (without reseeding) after each
+/// episode end, and records every step.
+pub fn record(
+    task: Arc<dyn Task>,
+    model: &Model,
+    actor: &Actor,
+    seed: u64,
+    steps: usize,
+) -> Result<Vec<StepRecord>> {
+    tch::set_num_threads(1);
+    let _guard = tch::no_grad_guard();
+    let mut env = Env::new(task, model)?;
+    let spec = env.spec().clone();
+    let ctrl = model.ctrl_range();
+    let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, 0x0ac7));
+    let mut obs = env.reset(Some(seed));
+    let mut start = true;
+    let mut state = match actor {
+        Actor::Policy(p) => Some(p.policy.zero_state(1)),
+        _ => None,
+    };
+    let mut out = Vec::with_capacity(steps);
+    for step in 0..steps {
+        let action: Vec<f32> = match actor {
+            Actor::Zero => vec![0.0; spec.act_dim],
+            Actor::Random => ctrl
+                .iter()
+                .map(|&[lo, hi]| {
+                    if lo.is_finite() && hi.is_finite() {
+                        rng.random_range(lo..=hi) as f32
+                    } else {
+                        rng.random_range(-1.0..=1.0)
+                    }
+                })
+                .collect(),
+            Actor::Actions(rows) => rows.get(step).cloned().ok_or_else(|| {
+                input_error(format!(
+                    "the action file has {} rows; {steps} steps asked",
+                    rows.len()
+                ))
+            })?,
+            Actor::Policy(p) => {
+                let mut norm = vec![0f32; obs.len()];
+                p.normalizer.normalize_into(&obs, &mut norm);
+                let o = Tensor::from_slice(&norm).view([1, 1, obs.len() as i64]);
+                let h = state.take().expect("policy state");
+                let fwd = p.policy.forward(&o, &h, &starts_tensor(&[start]), false);
+                state = Some(fwd.state);
+                let mean = fwd.mean.contiguous().view([-1]);
+                let mut a = vec![0f32; spec.act_dim];
+                mean.copy_data(&mut a, spec.act_dim);
+                a
+            }
+        };
+        let t = env.step(&action)?;
+        out.push(StepRecord {
+            step,
+            obs: t.obs.clone(),
+            action,
+            reward: t.reward,
+            terms: t.info.iter().map(|(n, v)| (n.to_string(), *v)).collect(),
+            terminated: t.terminated,
+            truncated: t.truncated,
+        });
+        start = t.terminated || t.truncated;
+        obs = if start { env.reset(None) } else { t.obs };
+    }
+    Ok(out)
+}
+
+/// Reads an action file: one action per line, as a JSON array or comma-separated numbers.
+pub fn read_actions(path: &Path, act_dim: usize) -> Result<Vec<Vec<f32>>> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| input_error(format!("{}: cannot read: {e}", path.display())))?;
+    let mut rows = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let row: Option<Vec<f32>> = if line.starts_with('[') {
+            serde_json::from_str(line).ok()
+        } else {
+            line.split(',').map(|x| x.trim().parse().ok()).collect()
+        };
+        let row = row.ok_or_else(|| {
+            input_error(format!(
+                "{}:{}: expected a JSON array or comma-separated numbers",
+                path.display(),
+                i + 1
+            ))
+        })?;
+        if row.len() != act_dim {
+            return Err(input_error(format!(
+                "{}:{}: action has {} values, the task expects {act_dim}",
+                path.display(),
+                i + 1,
+                row.len()
+            )));
+        }
+        rows.push(row);
+    }
+    Ok(rows)
+}
+
+/// Writes steps as CSV: step, obs_*, action_*, reward, one column per term, flags.
+pub fn to_csv(steps: &[StepRecord]) -> String {
+    let Some(first) = steps.first() else {
+        return String::new();
+    };
+    let mut s = String::from("step");
+    (0..first.obs.len()).for_each(|i| s += &format!(",obs_{i}"));
+    (0..first.action.len()).for_each(|i| s += &format!(",action_{i}"));
+    s += ",reward";
+    first.terms.keys().for_each(|k| s += &format!(",{k}"));
+    s += ",terminated,truncated\n";
+    for r in steps {
+        s += &r.step.to_string();
+        r.obs
+            .iter()
+            .chain(&r.action)
+            .for_each(|x| s += &format!(",{x}"));
+        s += &format!(",{}", r.reward);
+        r.terms.values().for_each(|x| s += &format!(",{x}"));
+        s += &format!(",{},{}\n", r.terminated as u8, r.truncated as u8);
+    }
+    s
+}
+
+/// Which actor a golden was recorded with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GoldenPolicy {
+    /// Zero actions.
+    Zero,
+    /// Seeded random actions.
+    Random,
+    /// A trained run's checkpoint.
+    Run,
+}
+
+/// A golden file: the inputs that matter and the trajectories they produced.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Golden {
+    /// File format version.
+    pub format: u32,
+    /// gruppo version that recorded it.
+    pub gruppo_version: String,
+    /// MuJoCo version it ran on.
+    pub mujoco_version: String,
+    /// Task name.
+    pub task: String,
+    /// Model file (`None`: the task's built-in model).
+    pub model_path: Option<String>,
+    /// sha256 of the model text.
+    pub model_sha256: String,
+    /// The resolved config, as TOML.
+    pub config: String,
+    /// Seed of episode 0; segment k is reset with seed + k.
+    pub seed: u64,
+    /// Steps per segment.
+    pub steps: usize,
+    /// The actor.
+    pub policy: GoldenPolicy,
+    /// Run directory (relative paths resolve against the golden's folder first).
+    pub run: Option<String>,
+    /// Checkpoint folder used.
+    pub checkpoint: Option<String>,
+    /// sha256 of the checkpoint's `policy.safetensors`.
+    pub checkpoint_sha256: Option<String>,
+    /// One trajectory per episode.
+    pub episodes: Vec<Vec<StepRecord>>,
+}
+
+/// Absolute/relative tolerance `|got − want| ≤ atol + rtol · |want|`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tolerance {
+    /// Absolute part.
+    pub atol: f64,
+    /// Relative part.
+    pub rtol: f64,
+}
+
+impl Tolerance {
+    /// Physics fields (observations, rewards, terms).
+    pub const PHYSICS: Tolerance = Tolerance {
+        atol: 1e-9,
+        rtol: 0.0,
+    };
+    /// Policy outputs (actions of a trained policy).
+    pub const POLICY: Tolerance = Tolerance {
+        atol: 1e-5,
+        rtol: 0.0,
+    };
+
+    fn ok(&self, want: f64, got: f64) -> bool {
+        (got - want).abs() <= self.atol + self.rtol * want.abs() || (want.is_nan() && got.is_nan())
+    }
+}
+
+/// The first place where a re-run differs from a golden.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Divergence {
+    /// Episode index.
+    pub episode: usize,
+    /// Step index.
+    pub step: usize,
+    /// Field name (`obs`, `action`, `reward`, `terms.<name>`, `terminated`, `truncated`,
+    /// `length`).
+    pub field: String,
+    /// Index within a vector field.
+    pub index: Option<usize>,
+    /// Golden value.
+    pub expected: String,
+    /// Re-run value.
+    pub got: String,
+}
+
+impl std::fmt::Display for Divergence {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let idx = self.index.map_or(String::new(), |i| format!("[{i}]"));
+        write!(
+            f,
+            "episode {}, step {}, field {}{idx}: expected {}, got {}",
+            self.episode, self.step, self.field, self.expected, self.got
+        )
+    }
+}
+
+/// Outcome of comparing trajectories.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Comparison {
+    /// Steps that matched in every field.
+    pub matched: usize,
+    /// Steps in the golden.
+    pub total: usize,
+    /// The first divergence, if any.
+    pub first: Option<Divergence>,
+}
+
+/// Compares re-run trajectories against a golden's; `action_tol` applies to actions,
+/// `physics_tol` to everything else.
+pub fn compare(
+    want: &[Vec<StepRecord>],
+    got: &[Vec<StepRecord>],
+    physics_tol: Tolerance,
+    action_tol: Tolerance,
+) -> Comparison {
+    let total = want.iter().map(Vec::len).sum();
+    let mut matched = 0;
+    let mut first = None;
+    for (e, (w_ep, g_ep)) in want.iter().zip(got).enumerate() {
+        for (k, w) in w_ep.iter().enumerate() {
+            let Some(g) = g_ep.get(k) else {
+                first.get_or_insert(Divergence {
+                    episode: e,
+                    step: k,
+                    field: "length".into(),
+                    index: None,
+                    expected: w_ep.len().to_string(),
+                    got: g_ep.len().to_string(),
+                });
+                break;
+            };
+            match step_divergence(e, w, g, physics_tol, action_tol) {
+                None => matched += 1,
+                Some(d) => {
+                    first.get_or_insert(d);
+                }
+            }
+        }
+    }
+    if first.is_none() && want.len() != got.len() {
+        first = Some(Divergence {
+            episode: want.len().min(got.len()),
+            step: 0,
+            field: "episodes".into(),
+            index: None,
+            expected: want.len().to_string(),
+            got: got.len().to_string(),
+        });
+    }
+    Comparison {
+        matched,
+        total,
+        first,
+    }
+}
+
+fn step_divergence(
+    e: usize,
+    w: &StepRecord,
+    g: &StepRecord,
+    pt: Tolerance,
+    at: Tolerance,
+) -> Option<Divergence> {
+    let d = |field: &str, index: Option<usize>, a: String, b: String| Divergence {
+        episode: e,
+        step: w.step,
+        field: field.to_string(),
+        index,
+        expected: a,
+        got: b,
+    };
+    for (field, wv, gv, tol) in [
+        ("action", &w.action, &g.action, at),
+        ("obs", &w.obs, &g.obs, pt),
+    ] {
+        if wv.len() != gv.len() {
+            return Some(d(
+                &format!("{field}.len"),
+                None,
+                wv.len().to_string(),
+                gv.len().to_string(),
+            ));
+        }
+        if let Some(i) = (0..wv.len()).find(|&i| !tol.ok(wv[i] as f64, gv[i] as f64)) {
+            return Some(d(field, Some(i), wv[i].to_string(), gv[i].to_string()));
+        }
+    }
+    if !pt.ok(w.reward, g.reward) {
+        return Some(d(
+            "reward",
+            None,
+            w.reward.to_string(),
+            g.reward.to_string(),
+        ));
+    }
+    for (name, &wv) in &w.terms {
+        let gv = g.terms.get(name).copied().unwrap_or(f64::NAN);
+        if !pt.ok(wv, gv) {
+            return Some(d(
+                &format!("terms.{name}"),
+                None,
+                wv.to_string(),
+                gv.to_string(),
+            ));
+        }
+    }
+    if w.terminated != g.terminated {
+        return Some(d(
+            "terminated",
+            None,
+            w.terminated.to_string(),
+            g.terminated.to_string(),
+        ));
+    }
+    if w.truncated != g.truncated {
+        return Some(d(
+            "truncated",
+            None,
+            w.truncated.to_string(),
+            g.truncated.to_string(),
+        ));
+    }
+    None
+}
+
+/// Resolves a path stored in a golden: relative to the golden's folder if it exists there.
+pub fn resolve_near(golden: &Path, stored: &str) -> PathBuf {
+    let p = Path::new(stored);
+    if p.is_absolute() {
+        return p.to_path_buf();
+    }
+    let near = golden.parent().unwrap_or(Path::new(".")).join(p);
+    if near.exists() {
+        near
+    } else {
+        p.to_path_buf()
+    }
+}
+
+/// Reads a golden file.
+pub fn read_golden(path: &Path) -> Result<Golden> {
+    let bytes = std::fs::read(path)
+        .map_err(|e| input_error(format!("{}: cannot read golden: {e}", path.display())))?;
+    serde_json::from_slice(&bytes)
+        .map_err(|e| input_error(format!("{}: not a gruppo golden file: {e}", path.display())))
+}
+
+/// Writes a golden file atomically.
+pub fn write_golden(path: &Path, g: &Golden) -> Result<()> {
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, serde_json::to_string(g)?)?;
+    std::fs::rename(&tmp, path)?;
+    Ok(())
+}
+
+/// What a golden re-runs: everything but the trajectories.
+#[derive(Debug, Clone)]
+pub struct GoldenInputs {
+    /// The resolved config (task, reset noise, ...). For `Run` it is the run's config.
+    pub config: crate::config::Config,
+    /// Model file (`None`: built-in).
+    pub model_path: Option<PathBuf>,
+    /// Seed of episode 0.
+    pub seed: u64,
+    /// Steps per episode segment.
+    pub steps: usize,
+    /// Number of segments; segment k resets with seed + k.
+    pub episodes: usize,
+    /// Actor.
+    pub policy: GoldenPolicy,
+    /// Run directory for `Run`.
+    pub run: Option<PathBuf>,
+    /// Checkpoint (default: the run's latest).
+    pub checkpoint: Option<PathBuf>,
+}
+
+/// Trajectories and the hashes of what produced them.
+pub struct Recorded {
+    /// One trajectory per episode.
+    pub episodes: Vec<Vec<StepRecord>>,
+    /// sha256 of the model text.
+    pub model_sha256: String,
+    /// Checkpoint folder used, and the sha256 of its weights.
+    pub checkpoint: Option<(PathBuf, String)>,
+}
+
+/// Re-runs golden inputs.
+pub fn run_inputs(x: &GoldenInputs) -> Result<Recorded> {
+    let loaded = match x.policy {
+        GoldenPolicy::Run => {
+            let run = x
+                .run
+                .as_deref()
+                .ok_or_else(|| input_error("policy 'run' needs a run directory"))?;
+            Some(crate::checkpoint::load_run_policy(
+                run,
+                x.checkpoint.as_deref(),
+                &[],
+                x.model_path.as_deref(),
+            )?)
+        }
+        _ => None,
+    };
+    let cfg = loaded.as_ref().map_or(&x.config, |l| &l.config);
+    let task = crate::env::task_with(&cfg.task, cfg.task_params())?;
+    let model = match (&loaded, &x.model_path) {
+        (Some(l), _) => l.model.clone(),
+        (None, Some(p)) => Model::load(p)?,
+        (None, None) => crate::env::default_model(task.as_ref())?,
+    };
+    let actor = match &loaded {
+        Some(l) => Actor::Policy(l),
+        None if x.policy == GoldenPolicy::Zero => Actor::Zero,
+        None => Actor::Random,
+    };
+    let episodes = (0..x.episodes)
+        .map(|k| record(task.clone(), &model, &actor, x.seed + k as u64, x.steps))
+        .collect::<Result<Vec<_>>>()?;
+    let checkpoint = match &loaded {
+        Some(l) => {
+            let w = std::fs::read(l.checkpoint.join("policy.safetensors"))?;
+            Some((l.checkpoint.clone(), crate::sim::sha256_hex(&w)))
+        }
+        None => None,
+    };
+    Ok(Recorded {
+        episodes,
+        model_sha256: model.sha256.clone(),
+        checkpoint,
+    })
+}
+
+/// Records a golden; `run_label` is how the run path is stored (e.g. relative to the golden).
+pub fn record_golden(x: &GoldenInputs, run_label: Option<String>) -> Result<Golden> {
+    let r = run_inputs(x)?;
+    let config = match x.policy {
+        GoldenPolicy::Run => {
+            let run = x.run.as_deref().expect("checked by run_inputs");
+            std::fs::read_to_string(run.join("config.toml"))?
+        }
+        _ => x.config.to_toml(),
+    };
+    let task = toml::from_str::<crate::config::Config>(&config)
+        .map(|c| c.task)
+        .unwrap_or_default();
+    Ok(Golden {
+        format: 1,
+        gruppo_version: env!("CARGO_PKG_VERSION").to_string(),
+        mujoco_version: crate::sim::MUJOCO_VERSION.to_string(),
+        task,
+        model_path: x.model_path.as_ref().map(|p| p.display().to_string()),
+        model_sha256: r.model_sha256,
+        config,
+        seed: x.seed,
+        steps: x.steps,
+        policy: x.policy,
+        run: run_label,
+        checkpoint: r.checkpoint.as_ref().map(|c| c.0.display().to_string()),
+        checkpoint_sha256: r.checkpoint.map(|c| c.1),
+        episodes: r.episodes,
+    })
+}
+
+/// The inputs stored in a golden at `path`.
+pub fn golden_inputs(path: &Path, g: &Golden) -> Result<GoldenInputs> {
+    let config: crate::config::Config = toml::from_str(&g.config).map_err(|e| {
+        input_error(format!(
+            "{}: stored config is invalid: {}",
+            path.display(),
+            e.message()
+        ))
+    })?;
+    let run = g.run.as_deref().map(|r| resolve_near(path, r));
+    // The checkpoint is the run's latest at check time, so that swapping it is detected.
+    Ok(GoldenInputs {
+        config,
+        model_path: g.model_path.as_deref().map(|m| resolve_near(path, m)),
+        seed: g.seed,
+        steps: g.steps,
+        episodes: g.episodes.len(),
+        policy: g.policy,
+        run,
+        checkpoint: None,
+    })
+}
+
+/// Result of `regress check`.
+pub struct CheckReport {
+    /// Step-by-step comparison.
+    pub comparison: Comparison,
+    /// Likely causes found by hashing the inputs (changed model or checkpoint).
+    pub causes: Vec<String>,
+    /// The re-run, as a golden (for `--bless`).
+    pub fresh: Golden,
+}
+
+/// Re-runs a golden and compares; `tol` overrides both default tolerances.
+pub fn check_golden(path: &Path, tol: Option<Tolerance>) -> Result<CheckReport> {
+    let g = read_golden(path)?;
+    let inputs = golden_inputs(path, &g)?;
+    let fresh = record_golden(&inputs, g.run.clone())?;
+    let (pt, at) = match tol {
+        Some(t) => (t, t),
+        None if g.policy == GoldenPolicy::Run => (Tolerance::PHYSICS, Tolerance::POLICY),
+        None => (Tolerance::PHYSICS, Tolerance::PHYSICS),
+    };
+    let comparison = compare(&g.episodes, &fresh.episodes, pt, at);
+    let mut causes = Vec::new();
+    if fresh.model_sha256 != g.model_sha256 {
+        causes.push(format!(
+            "the model changed: sha256 {} in the golden, {} now ({})",
+            &g.model_sha256[..12.min(g.model_sha256.len())],
+            &fresh.model_sha256[..12],
+            g.model_path.as_deref().unwrap_or("built-in model")
+        ));
+    }
+    if fresh.checkpoint_sha256 != g.checkpoint_sha256 {
+        causes.push(format!(
+            "the checkpoint changed: weights sha256 {} in the golden, {} now ({})",
+            g.checkpoint_sha256.as_deref().map_or("-", |s| &s[..12]),
+            fresh.checkpoint_sha256.as_deref().map_or("-", |s| &s[..12]),
+            fresh.checkpoint.as_deref().unwrap_or("-")
+        ));
+    }
+    Ok(CheckReport {
+        comparison,
+        causes,
+        fresh,
+    })
+}

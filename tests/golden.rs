@@ -1,0 +1,128 @@
+//! The project's own goldens: zero and random actions on every task, and a tiny trained
+//! cartpole policy, 200 steps each. Physics fields must match to 1e-9, policy actions to
+//! 1e-5. Regenerate with `GRUPPO_BLESS=1 make test` after an intended change.
+use std::path::{Path, PathBuf};
+
+use gruppo::config::ConfigBuilder;
+use gruppo::regress::{check_golden, record_golden, write_golden, GoldenInputs, GoldenPolicy};
+
+const STEPS: usize = 200;
+const TASKS: [&str; 8] = [
+    "cartpole",
+    "cartpole-pomdp",
+    "cartpole-swingup",
+    "humanoid",
+    "humanoid-pomdp",
+    "walker",
+    "quadruped",
+    "quadruped-pomdp",
+];
+
+fn dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden")
+}
+
+fn cases() -> Vec<(PathBuf, GoldenInputs, Option<String>)> {
+    let mut v = Vec::new();
+    for task in TASKS {
+        for (name, policy) in [
+            ("zero", GoldenPolicy::Zero),
+            ("random", GoldenPolicy::Random),
+        ] {
+            let config = ConfigBuilder::for_task(task).unwrap().build(task).unwrap();
+            v.push((
+                dir().join(format!("{task}-{name}.json")),
+                GoldenInputs {
+                    config,
+                    model_path: None,
+                    seed: 7,
+                    steps: STEPS,
+                    episodes: 1,
+                    policy,
+                    run: None,
+                    checkpoint: None,
+                },
+                None,
+            ));
+        }
+    }
+    let run = dir().join("cartpole-policy");
+    let config = ConfigBuilder::from_file(&run.join("config.toml"))
+        .unwrap()
+        .build("run")
+        .unwrap();
+    v.push((
+        dir().join("cartpole-policy.json"),
+        GoldenInputs {
+            config,
+            model_path: None,
+            seed: 7,
+            steps: STEPS,
+            episodes: 2,
+            policy: GoldenPolicy::Run,
+            run: Some(run),
+            checkpoint: None,
+        },
+        Some("cartpole-policy".to_string()),
+    ));
+    v
+}
+
+#[test]
+fn goldens_match() {
+    let bless = std::env::var("GRUPPO_BLESS").is_ok_and(|v| v == "1");
+    let mut failures = Vec::new();
+    for (path, inputs, run_label) in cases() {
+        if bless || !path.exists() {
+            let g = record_golden(&inputs, run_label).unwrap();
+            write_golden(&path, &g).unwrap();
+            eprintln!("blessed {}", path.display());
+            continue;
+        }
+        let report = check_golden(&path, None).unwrap();
+        if let Some(d) = &report.comparison.first {
+            failures.push(format!(
+                "golden {}: first divergence at {d} ({} of {} steps matched){}",
+                path.file_name().unwrap().to_string_lossy(),
+                report.comparison.matched,
+                report.comparison.total,
+                report
+                    .causes
+                    .iter()
+                    .map(|c| format!("; {c}"))
+                    .collect::<String>()
+            ));
+        }
+    }
+    assert!(failures.is_empty(), "\n{}", failures.join("\n"));
+}
+
+#[test]
+fn a_changed_model_is_named_as_the_cause() {
+    // Re-run the cartpole golden's inputs on a cartpole with a heavier pole.
+    let path = dir().join("cartpole-random.json");
+    let golden = gruppo::regress::read_golden(&path).unwrap();
+    let scratch = super::cli::tempdir("golden-model");
+    let xml =
+        include_str!("../models/cartpole.xml").replace("size=\"0.049 0.3\"", "size=\"0.059 0.3\"");
+    let model = scratch.join("cartpole.xml");
+    std::fs::write(&model, xml).unwrap();
+    let mut g = golden.clone();
+    g.model_path = Some(model.display().to_string());
+    let moved = scratch.join("g.json");
+    write_golden(&moved, &g).unwrap();
+    let report = check_golden(&moved, None).unwrap();
+    let d = report
+        .comparison
+        .first
+        .expect("a heavier pole changes the trajectory");
+    assert_eq!(d.field, "obs", "{d}");
+    assert!(
+        report
+            .causes
+            .iter()
+            .any(|c| c.contains("the model changed")),
+        "{:?}",
+        report.causes
+    );
+}
