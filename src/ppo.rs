@@ -136,7 +136,12 @@ pub struct Ppo {
     pub adam: Adam,
     /// Current learning rate.
     pub lr: f64,
+    /// Minibatch updates skipped in a row for non-finite loss or gradients.
+    consecutive_skips: u32,
 }
+
+/// Skipped minibatch updates in a row after which training stops.
+pub const MAX_CONSECUTIVE_SKIPS: u32 = 3;
 
 /// The rollout rearranged into `[L, C, ...]` chunks, C = (T / L) · B; chunk `c·B + b` holds
 /// steps `c·L .. (c+1)·L` of env `b`.
@@ -220,11 +225,13 @@ impl Ppo {
         Self {
             adam: Adam::new(policy.named_params()),
             lr: cfg.lr,
+            consecutive_skips: 0,
         }
     }
 
     /// Runs the update on a rollout whose returns are computed; `progress` ∈ [0, 1] is the
-    /// fraction of training done (for the linear schedule).
+    /// fraction of training done (for the linear schedule). A minibatch whose loss or
+    /// gradients are not finite is skipped with a warning; three in a row is an error.
     pub fn update(
         &mut self,
         policy: &ActorCritic,
@@ -232,7 +239,7 @@ impl Ppo {
         cfg: &Config,
         progress: f64,
         rng: &mut ChaCha8Rng,
-    ) -> UpdateStats {
+    ) -> anyhow::Result<UpdateStats> {
         if cfg.lr_schedule == LrSchedule::Linear {
             self.lr = cfg.lr * (1.0 - progress).max(0.0);
         }
@@ -276,16 +283,23 @@ impl Ppo {
                 );
                 let loss = terms.loss.double_value(&[]);
                 self.adam.zero_grad();
-                if !loss.is_finite() {
-                    nan_skips += 1;
-                    continue;
-                }
-                terms.loss.backward();
-                if !self.adam.grads_finite() {
-                    nan_skips += 1;
+                let finite = loss.is_finite() && {
+                    terms.loss.backward();
+                    self.adam.grads_finite()
+                };
+                if !finite {
                     self.adam.zero_grad();
+                    nan_skips += 1;
+                    self.consecutive_skips += 1;
+                    eprintln!("warning: skipped a minibatch update: non-finite loss or gradients");
+                    anyhow::ensure!(
+                        self.consecutive_skips < MAX_CONSECUTIVE_SKIPS,
+                        "{MAX_CONSECUTIVE_SKIPS} minibatch updates in a row had non-finite loss or \
+                         gradients; stopping (the latest checkpoint is intact)"
+                    );
                     continue;
                 }
+                self.consecutive_skips = 0;
                 self.adam.clip_grad_norm(cfg.max_grad_norm);
                 self.adam.step(self.lr);
                 let kl = terms.approx_kl.double_value(&[]);
@@ -312,7 +326,7 @@ impl Ppo {
             }
         }
         let n = count.max(1) as f64;
-        UpdateStats {
+        Ok(UpdateStats {
             policy_loss: sums[0] / n,
             value_loss: sums[1] / n,
             entropy: sums[2] / n,
@@ -322,6 +336,6 @@ impl Ppo {
             lr: self.lr,
             action_std_mean: policy.log_std().exp().mean(Kind::Float).double_value(&[]),
             nan_skips,
-        }
+        })
     }
 }

@@ -282,7 +282,7 @@ impl Trainer {
             &self.cfg,
             progress,
             &mut self.rng,
-        );
+        )?;
         let learn_s = t1.elapsed().as_secs_f64();
         let steps = self.cfg.steps_per_iter();
         self.global_step += steps;

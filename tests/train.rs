@@ -140,3 +140,25 @@ fn same_seed_same_metrics_bitwise() {
         "a different seed must differ"
     );
 }
+
+#[test]
+fn non_finite_updates_are_skipped_then_stop_training() {
+    let cfg = small_config("cartpole", &["epochs=4"]);
+    let mut t = Trainer::new(cfg, None).unwrap();
+    {
+        let _g = tch::no_grad_guard();
+        for (name, p) in t.policy.named_params() {
+            if name.starts_with("value_head") {
+                let _ = p.shallow_clone().fill_(f64::NAN);
+            }
+        }
+    }
+    let e = t
+        .iterate()
+        .err()
+        .expect("NaN values poison every minibatch loss");
+    assert!(
+        format!("{e:#}").contains("3 minibatch updates in a row"),
+        "{e:#}"
+    );
+}
