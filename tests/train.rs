@@ -155,8 +155,7 @@ fn non_finite_updates_are_skipped_then_stop_training() {
     }
     let e = t
         .iterate()
-        .err()
-        .expect("NaN values poison every minibatch loss");
+        .expect_err("NaN values poison every minibatch loss");
     assert!(
         format!("{e:#}").contains("3 minibatch updates in a row"),
         "{e:#}"
