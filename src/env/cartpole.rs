@@ -5,7 +5,7 @@ use std::sync::Arc;
 use anyhow::Result;
 use rand_chacha::ChaCha8Rng;
 
-use super::{all_finite, uniform, Task, TaskSpec};
+use super::{all_finite, noisy_reset, Task, TaskSpec};
 use crate::sim::{Model, Sim};
 
 const CARTPOLE_XML: &str = include_str!("../../models/cartpole.xml");
@@ -99,14 +99,7 @@ impl Task for CartPole {
     }
 
     fn reset(&self, sim: &mut Sim, rng: &mut ChaCha8Rng) {
-        sim.reset();
-        let qpos0 = sim.model().qpos0().to_vec();
-        for (q, q0) in sim.qpos_mut().iter_mut().zip(&qpos0) {
-            *q = q0 + uniform(rng, self.reset_noise);
-        }
-        for v in sim.qvel_mut() {
-            *v = uniform(rng, self.reset_noise);
-        }
+        noisy_reset(sim, rng, self.reset_noise);
         if self.variant == Variant::Swingup {
             sim.qpos_mut()[1] += std::f64::consts::PI;
         }

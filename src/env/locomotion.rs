@@ -5,7 +5,7 @@ use std::sync::Arc;
 use anyhow::Result;
 use rand_chacha::ChaCha8Rng;
 
-use super::{all_finite, uniform, Task, TaskParams, TaskSpec};
+use super::{all_finite, noisy_reset, Task, TaskParams, TaskSpec};
 use crate::sim::{Model, Sim};
 
 const HUMANOID_XML: &str = include_str!("../../models/humanoid.xml");
@@ -154,14 +154,7 @@ impl Task for Locomotion {
     }
 
     fn reset(&self, sim: &mut Sim, rng: &mut ChaCha8Rng) {
-        sim.reset();
-        let qpos0 = sim.model().qpos0().to_vec();
-        for (q, q0) in sim.qpos_mut().iter_mut().zip(&qpos0) {
-            *q = q0 + uniform(rng, self.reset_noise);
-        }
-        for v in sim.qvel_mut() {
-            *v = uniform(rng, self.reset_noise);
-        }
+        noisy_reset(sim, rng, self.reset_noise);
         sim.forward();
     }
 

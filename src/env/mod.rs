@@ -357,6 +357,18 @@ pub(crate) fn uniform(rng: &mut ChaCha8Rng, scale: f64) -> f64 {
     rng.random_range(-scale..=scale)
 }
 
+/// Resets to `qpos0` plus U(±scale) on every qpos, and U(±scale) velocities (Gymnasium's
+/// MuJoCo reset); the caller runs `forward` after any further edits.
+pub(crate) fn noisy_reset(sim: &mut Sim, rng: &mut ChaCha8Rng, scale: f64) {
+    sim.reset();
+    for q in sim.qpos_mut() {
+        *q += uniform(rng, scale);
+    }
+    for v in sim.qvel_mut() {
+        *v = uniform(rng, scale);
+    }
+}
+
 /// True when every value is finite.
 pub(crate) fn all_finite(xs: &[f64]) -> bool {
     xs.iter().all(|x| x.is_finite())
