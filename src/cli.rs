@@ -49,6 +49,8 @@ enum Command {
     Eval(EvalArgs),
     /// Record an exact step-by-step rollout (JSON or CSV).
     Rollout(RolloutArgs),
+    /// Measure throughput of each layer (physics, env, vec-env, policy, collect, train).
+    Bench(BenchArgs),
     /// Pin a policy's behaviour in a golden file and check later runs against it.
     Regress {
         #[command(subcommand)]
@@ -88,6 +90,51 @@ struct RolloutArgs {
     /// Output: .json or .csv (default: JSON on stdout).
     #[arg(short = 'o', long = "out")]
     out: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+struct BenchArgs {
+    /// Task to measure.
+    #[arg(long)]
+    task: String,
+    /// Envs (default: the task config's num_envs).
+    #[arg(long)]
+    envs: Option<usize>,
+    /// Env worker threads (default: the task config's).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Length of each timed loop, seconds.
+    #[arg(long, default_value_t = 3.0)]
+    seconds: f64,
+    /// Training iterations for the end-to-end figure.
+    #[arg(long, default_value_t = 3)]
+    iters: usize,
+    /// Override one config value (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Print one JSON line (the default output is the same JSON).
+    #[arg(long)]
+    json: bool,
+}
+
+fn bench(a: BenchArgs) -> Result<i32> {
+    let mut b = ConfigBuilder::for_task(&a.task)?;
+    for s in &a.set {
+        b = b.set(s)?;
+    }
+    if let Some(n) = a.envs {
+        b = b.set_value("num_envs", n as i64);
+    }
+    if let Some(n) = a.threads {
+        b = b.set_value("threads", n as i64);
+    }
+    let cfg = b.build("bench")?;
+    if a.seconds.is_nan() || a.seconds <= 0.0 {
+        return Err(input_error("--seconds must be > 0"));
+    }
+    let r = crate::bench::run(&cfg, a.seconds, a.iters)?;
+    println!("{}", serde_json::to_string(&r)?);
+    Ok(0)
 }
 
 #[derive(Debug, Subcommand)]
@@ -289,6 +336,7 @@ pub fn run(cli: Cli) -> Result<i32> {
         Command::Train(a) => train(a),
         Command::Eval(a) => eval(a),
         Command::Rollout(a) => rollout(a),
+        Command::Bench(a) => bench(a),
         Command::Regress { action } => regress(action),
     }
 }

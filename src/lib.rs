@@ -3,6 +3,7 @@
 //! Data flows model → [`sim`] → [`env`] → [`vec_env`] → [`rollout`] → [`ppo`] → [`checkpoint`];
 //! [`train`] runs the loop and [`eval`] scores policies. See docs/ARCHITECTURE.md.
 pub mod adam;
+pub mod bench;
 pub mod checkpoint;
 pub mod cli;
 pub mod config;

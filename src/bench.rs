@@ -1,0 +1,190 @@
+//! `gruppo bench`: throughput of each layer, measured in one process and run, from raw
+//! `mj_step` up to end-to-end training, so that the overhead of every layer is visible.
+use std::time::{Duration, Instant};
+
+use anyhow::Result;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use tch::{Kind, Tensor};
+
+use crate::config::Config;
+use crate::env::{self, Env};
+use crate::policy::{ActorCritic, PolicySpec};
+use crate::sim::Sim;
+use crate::train::{starts_tensor, Trainer};
+use crate::vec_env::VecEnv;
+
+/// One line of `gruppo bench --json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchReport {
+    /// Task.
+    pub task: String,
+    /// Envs of the vectorized measurements.
+    pub envs: usize,
+    /// Env worker threads.
+    pub threads: usize,
+    /// Physics steps per env step.
+    pub frame_skip: usize,
+    /// Raw single-thread `mj_step` loop on the task's model, no env code.
+    pub physics_steps_per_s: f64,
+    /// The same loop on 2 threads with one `MjData` each (total rate).
+    pub physics_steps_per_s_2t: f64,
+    /// One env with random actions, 1 thread.
+    pub env_steps_per_s_1t: f64,
+    /// The vectorized envs with random actions on all threads.
+    pub env_steps_per_s: f64,
+    /// Batched inference for `envs` envs (GRU step), no physics.
+    pub policy_steps_per_s: f64,
+    /// Rollout collection with policy and physics.
+    pub collect_steps_per_s: f64,
+    /// End-to-end training (collect + update) with the task's default config.
+    pub train_steps_per_s: f64,
+    /// Seconds per PPO update.
+    pub update_s_per_iter: f64,
+    /// Peak resident memory of the process, MiB.
+    pub peak_rss_mb: f64,
+}
+
+/// Runs `f` repeatedly for about `secs` and returns calls per second (each call = `per` units).
+fn rate(secs: f64, per: f64, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
+    let t = Instant::now();
+    let mut n = 0u64;
+    while t.elapsed() < Duration::from_secs_f64(secs) {
+        f()?;
+        n += 1;
+    }
+    Ok(n as f64 * per / t.elapsed().as_secs_f64())
+}
+
+fn physics_loop(
+    model: &crate::sim::Model,
+    task: &dyn env::Task,
+    secs: f64,
+    seed: u64,
+) -> Result<f64> {
+    let mut sim = Sim::new(model)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    task.reset(&mut sim, &mut rng);
+    rate(secs, 1000.0, || {
+        // A fresh episode every 1000 physics steps keeps the state in a comparable regime.
+        for _ in 0..1000 {
+            sim.step(1);
+        }
+        task.reset(&mut sim, &mut rng);
+        Ok(())
+    })
+}
+
+fn peak_rss_mb() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+        })
+        .map_or(0.0, |kb| kb / 1024.0)
+}
+
+/// Measures every layer for `cfg.task`; `secs` is the length of each timed loop.
+pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
+    tch::set_num_threads(1);
+    let task = env::task_with(&cfg.task, cfg.task_params())?;
+    let model = env::default_model(task.as_ref())?;
+    env::check_model(task.as_ref(), &model)?;
+    let spec = task.spec().clone();
+    let physics_1t = physics_loop(&model, task.as_ref(), secs, 1)?;
+    let physics_2t = std::thread::scope(|s| {
+        let hs: Vec<_> = (0..2)
+            .map(|i| {
+                let (m, t) = (&model, task.as_ref());
+                s.spawn(move || physics_loop(m, t, secs, i))
+            })
+            .collect();
+        hs.into_iter()
+            .map(|h| h.join().expect("bench thread"))
+            .sum::<Result<f64>>()
+    })?;
+
+    let ctrl = model.ctrl_range();
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let mut random_actions = |n: usize| -> Vec<f32> {
+        (0..n * spec.act_dim)
+            .map(|i| {
+                let [lo, hi] = ctrl[i % spec.act_dim];
+                if lo.is_finite() && hi.is_finite() {
+                    rng.random_range(lo..=hi) as f32
+                } else {
+                    0.0
+                }
+            })
+            .collect()
+    };
+    // A pool of pre-drawn actions, so the timed loops measure stepping, not sampling.
+    let pool: Vec<Vec<f32>> = (0..64).map(|_| random_actions(cfg.num_envs)).collect();
+
+    let mut e = Env::new(task.clone(), &model)?;
+    let mut obs = e.reset(Some(cfg.seed));
+    let mut k = 0;
+    let env_1t = rate(secs, 1.0, || {
+        let a = &pool[k % pool.len()][..spec.act_dim];
+        k += 1;
+        let s = e.step_into(a, &mut obs)?;
+        if s.terminated || s.truncated {
+            e.reset_into(None, &mut obs);
+        }
+        Ok(())
+    })?;
+
+    let mut venv = VecEnv::new(task.clone(), &model, cfg.num_envs, cfg.threads)?;
+    venv.reset_with(|i| cfg.seed + i as u64);
+    let mut k = 0;
+    let env_n = rate(secs, cfg.num_envs as f64, || {
+        k += 1;
+        venv.step(&pool[k % pool.len()])
+    })?;
+
+    let policy = ActorCritic::new(PolicySpec::from_config(cfg, spec.obs_dim, spec.act_dim), 0);
+    let b = cfg.num_envs as i64;
+    let obs_t = Tensor::zeros([1, b, spec.obs_dim as i64], (Kind::Float, tch::Device::Cpu));
+    let starts = starts_tensor(&vec![false; cfg.num_envs]);
+    let mut state = policy.zero_state(b);
+    let out_len = cfg.num_envs * spec.act_dim;
+    let mut out = vec![0f32; out_len];
+    let policy_rate = {
+        let _g = tch::no_grad_guard();
+        rate(secs, b as f64, || {
+            let o = policy.forward(&obs_t, &state, &starts, false);
+            o.mean.contiguous().view([-1]).copy_data(&mut out, out_len);
+            state = o.state;
+            Ok(())
+        })?
+    };
+
+    let mut trainer = Trainer::new(cfg.clone(), None)?;
+    let (mut collect_s, mut learn_s, mut steps) = (0.0, 0.0, 0.0);
+    for _ in 0..train_iters.max(1) {
+        let m = trainer.iterate()?;
+        let n = cfg.steps_per_iter() as f64;
+        collect_s += n / m.sps_collect;
+        learn_s += n / m.sps_learn;
+        steps += n;
+    }
+    let iters = train_iters.max(1) as f64;
+    Ok(BenchReport {
+        task: cfg.task.clone(),
+        envs: cfg.num_envs,
+        threads: cfg.threads,
+        frame_skip: spec.frame_skip,
+        physics_steps_per_s: physics_1t,
+        physics_steps_per_s_2t: physics_2t,
+        env_steps_per_s_1t: env_1t,
+        env_steps_per_s: env_n,
+        policy_steps_per_s: policy_rate,
+        collect_steps_per_s: steps / collect_s,
+        train_steps_per_s: steps / (collect_s + learn_s),
+        update_s_per_iter: learn_s / iters,
+        peak_rss_mb: peak_rss_mb(),
+    })
+}
