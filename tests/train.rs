@@ -161,3 +161,22 @@ fn non_finite_updates_are_skipped_then_stop_training() {
         "{e:#}"
     );
 }
+
+#[test]
+fn eval_with_the_same_seed_gives_the_same_returns() {
+    let task = env::task("cartpole-swingup").unwrap();
+    let model = env::default_model(task.as_ref()).unwrap();
+    let run = |seed| {
+        evaluate(
+            task.clone(),
+            &model,
+            &Actor::Baseline(Baseline::Random),
+            3,
+            seed,
+        )
+        .unwrap()
+        .returns
+    };
+    assert_eq!(run(4), run(4));
+    assert_ne!(run(4), run(5));
+}
