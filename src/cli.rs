@@ -544,9 +544,15 @@ fn train(a: TrainArgs) -> Result<i32> {
         (signal_hook::consts::SIGINT, 130),
         (signal_hook::consts::SIGTERM, 143),
     ] {
-        // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+        // SAFETY: the handler only swaps an atomic and may call `_exit`, both
+        // async-signal-safe.
+        // A second signal exits at once (the latest checkpoint on disk is always complete).
         unsafe {
-            signal_hook::low_level::register(sig, move || SIGNAL.store(code, Ordering::SeqCst))
+            signal_hook::low_level::register(sig, move || {
+                if SIGNAL.swap(code, Ordering::SeqCst) != 0 {
+                    signal_hook::low_level::exit(code as i32);
+                }
+            })
         }?;
     }
     let bar = progress_bar(cfg.total_steps, trainer.global_step);

@@ -328,6 +328,11 @@ impl Sim {
     pub fn time_s(&self) -> f64 {
         self.data.time()
     }
+    /// How many times MuJoCo has flagged a bad (non-finite or huge) acceleration and reset
+    /// the state itself (its `mjWARN_BADQACC` counter).
+    pub fn bad_qacc_count(&self) -> i32 {
+        self.data.warning()[MjtWarning::mjWARN_BADQACC as usize].number
+    }
     /// Generalized accelerations of the last step, `[nv]`.
     pub fn qacc(&self) -> &[f64] {
         self.data.qacc()

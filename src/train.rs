@@ -59,6 +59,8 @@ pub struct Metrics {
     pub action_std_mean: f64,
     /// Minibatch updates skipped for non-finite loss or gradients.
     pub nan_skips: u64,
+    /// Envs reset after a simulation blow-up (counted as truncated episodes).
+    pub sim_resets: u64,
 }
 
 /// A training run in progress.
@@ -180,8 +182,9 @@ impl Trainer {
         self.wall_offset_s + self.started.elapsed().as_secs_f64()
     }
 
-    /// Collects one rollout; returns the episodes that finished during it.
-    fn collect(&mut self) -> Result<Vec<Episode>> {
+    /// Collects one rollout; returns the episodes that finished during it and the number of
+    /// simulation blow-ups.
+    fn collect(&mut self) -> Result<(Vec<Episode>, u64)> {
         let _guard = tch::no_grad_guard();
         let (b, d, a) = (
             self.cfg.num_envs,
@@ -192,6 +195,7 @@ impl Trainer {
         let log_std = to_vec(&self.policy.log_std());
         let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
         let mut episodes = Vec::new();
+        let mut sim_resets = 0u64;
         let mut actions = vec![0f32; b * a];
         let mut final_norm = vec![0f32; b * d];
         for t in 0..self.cfg.n_steps {
@@ -230,6 +234,7 @@ impl Trainer {
                 self.rollout.truncated[i0 + e] = st.truncated;
                 self.rollout.final_values[i0 + e] = 0.0;
                 any_truncated |= st.truncated;
+                sim_resets += st.sim_reset as u64;
                 self.starts[e] = st.terminated || st.truncated;
                 if let Some(ep) = self.venv.finished(e) {
                     episodes.push(ep);
@@ -264,13 +269,13 @@ impl Trainer {
             .policy
             .forward(&obs_t, &self.state, &starts_tensor(&self.starts), false);
         self.rollout.last_values = to_vec(&out.value);
-        Ok(episodes)
+        Ok((episodes, sim_resets))
     }
 
     /// Runs one collect + update iteration and returns its metrics.
     pub fn iterate(&mut self) -> Result<Metrics> {
         let t0 = Instant::now();
-        let episodes = self.collect()?;
+        let (episodes, sim_resets) = self.collect()?;
         let collect_s = t0.elapsed().as_secs_f64();
         self.rollout
             .compute_returns(self.cfg.gamma, self.cfg.gae_lambda);
@@ -312,6 +317,7 @@ impl Trainer {
             lr: stats.lr,
             action_std_mean: stats.action_std_mean,
             nan_skips: stats.nan_skips,
+            sim_resets,
         })
     }
 

@@ -99,6 +99,7 @@ impl VecEnv {
                         reward: 0.0,
                         terminated: false,
                         truncated: false,
+                        sim_reset: false,
                     },
                     finished: None,
                 })

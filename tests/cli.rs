@@ -187,3 +187,112 @@ fn regress_check_passes_then_names_a_swapped_checkpoint() {
         "a.csv:2",
     );
 }
+
+#[test]
+fn kill_9_at_seeded_moments_always_leaves_a_loadable_checkpoint() {
+    use rand::{Rng, SeedableRng};
+    let dir = tempdir("kill9");
+    let run = dir.join("run");
+    let r = run.to_str().unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(42);
+    let args = |resume: bool| {
+        let mut v = vec![
+            "train",
+            "--task",
+            "cartpole",
+            "--steps",
+            "40960",
+            "--set",
+            "checkpoint_every=1",
+            "-o",
+            r,
+        ];
+        v.push(if resume { "--resume" } else { "--force" });
+        v
+    };
+    let has_ckpt = || run.join("checkpoints/latest").exists();
+    let mut kills = 0;
+    while kills < 10 {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_gruppo"))
+            .args(args(has_ckpt()))
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(rng.random_range(100..900)));
+        if child.try_wait().unwrap().is_some() {
+            break; // finished before the kill: nothing left to interrupt
+        }
+        child.kill().unwrap(); // SIGKILL
+        child.wait().unwrap();
+        kills += 1;
+        if has_ckpt() {
+            let ckpt = gruppo::checkpoint::latest(&run).unwrap();
+            gruppo::checkpoint::load_state(&ckpt).unwrap();
+            gruppo::checkpoint::load_run_policy(&run, None, &[], None).unwrap();
+        }
+    }
+    assert!(
+        kills >= 5,
+        "the run ended too early to test ({kills} kills)"
+    );
+    let (code, _, err) = gruppo(&args(has_ckpt()));
+    assert_eq!(code, 0, "{err}");
+    // The metrics form one curve: every iteration once, in order.
+    let steps: Vec<u64> = std::fs::read_to_string(run.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["global_step"]
+                .as_u64()
+                .unwrap()
+        })
+        .collect();
+    let want: Vec<u64> = (1..=80).map(|i| i * 512).collect();
+    assert_eq!(steps, want);
+}
+
+#[test]
+fn sigint_writes_a_checkpoint_and_exits_130() {
+    let dir = tempdir("sigint");
+    let run = dir.join("run");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_gruppo"))
+        .args([
+            "train",
+            "--task",
+            "cartpole",
+            "--steps",
+            "10000000",
+            "--set",
+            "checkpoint_every=1000",
+            "-o",
+            run.to_str().unwrap(),
+        ])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait for the first metrics line so the handler is installed and training runs.
+    let metrics = run.join("metrics.jsonl");
+    for _ in 0..200 {
+        if std::fs::read_to_string(&metrics).is_ok_and(|t| !t.is_empty()) {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(25));
+    }
+    let pid = child.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-INT", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(130),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        gruppo::checkpoint::latest(&run).is_ok(),
+        "checkpoint written on SIGINT"
+    );
+}

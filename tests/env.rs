@@ -192,3 +192,22 @@ fn bad_model_input_is_an_error_not_a_crash() {
     let msg = format!("{:#}", Env::new(t, &m).err().unwrap());
     assert!(msg.contains("no actuators"), "{msg}");
 }
+
+#[test]
+fn a_simulation_blow_up_truncates_the_episode_and_is_flagged() {
+    // An unlimited motor: an absurd action drives qacc past MuJoCo's limit, which makes
+    // MuJoCo warn and reset the state; the env reports that as a truncation.
+    let xml = include_str!("../models/cartpole.xml").replace(
+        r#"ctrllimited="true" ctrlrange="-3 3""#,
+        r#"ctrllimited="false""#,
+    );
+    let m = Model::from_xml_str("unstable-cartpole", &xml).unwrap();
+    let mut e = Env::new(env::task("cartpole").unwrap(), &m).unwrap();
+    e.reset(Some(0));
+    let ok = e.step(&[0.0]).unwrap();
+    assert!(!ok.truncated && !ok.terminated);
+    let t = e.step_into(&[1e9], &mut [0.0; 4]).unwrap();
+    assert!(t.sim_reset && t.truncated && !t.terminated, "{t:?}");
+    let after = e.step(&[0.0]).unwrap();
+    assert!(!after.truncated, "the counter is per step, not sticky");
+}

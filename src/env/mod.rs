@@ -83,6 +83,9 @@ pub struct Step {
     pub terminated: bool,
     /// The episode hit its time limit; bootstrap from the final observation.
     pub truncated: bool,
+    /// The simulation blew up (MuJoCo reset it after a bad acceleration); the episode is
+    /// cut here and counts as truncated.
+    pub sim_reset: bool,
 }
 
 /// Gymnasium-style step result with an owned observation and named reward terms.
@@ -270,7 +273,9 @@ impl Env {
             *c = (a as f64).clamp(r[0], r[1]);
         }
         let before = self.task.pre_step(&self.sim);
+        let bad_before = self.sim.bad_qacc_count();
         self.sim.step(spec.frame_skip);
+        let sim_reset = self.sim.bad_qacc_count() != bad_before;
         // Gymnasium's MujocoEnv does the same after every step; without it cfrc_ext stays 0.
         self.sim.rne_post_constraint();
         self.elapsed += 1;
@@ -278,11 +283,12 @@ impl Env {
             .task
             .reward(&self.sim, &before, action, &mut self.terms);
         self.task.observe(&self.sim, obs);
-        let truncated = !terminated && self.elapsed >= spec.max_steps;
+        let truncated = sim_reset || (!terminated && self.elapsed >= spec.max_steps);
         Ok(Step {
             reward,
-            terminated,
+            terminated: terminated && !sim_reset,
             truncated,
+            sim_reset,
         })
     }
 
