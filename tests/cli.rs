@@ -255,7 +255,7 @@ fn kill_9_at_seeded_moments_always_leaves_a_loadable_checkpoint() {
 fn sigint_writes_a_checkpoint_and_exits_130() {
     let dir = tempdir("sigint");
     let run = dir.join("run");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_gruppo"))
+    let child = Command::new(env!("CARGO_BIN_EXE_gruppo"))
         .args([
             "train",
             "--task",
