@@ -20,9 +20,9 @@ const BUILTIN_KP: f64 = 40.0;
 /// Physics steps per control step (0.002 s × 10 = 50 Hz control).
 const FRAME_SKIP: usize = 10;
 /// Width of the velocity-tracking kernel exp(−err² / σ²).
-const TRACKING_SIGMA_SQ: f64 = 0.25;
+const TRACKING_SIGMA_SQ: f64 = 1.0;
 const UPRIGHT_WEIGHT: f64 = 0.5;
-const TORQUE_WEIGHT: f64 = 1e-4;
+const TORQUE_WEIGHT: f64 = 2e-5;
 const JOINT_ACC_WEIGHT: f64 = 2.5e-7;
 /// A fall: base below this fraction of the nominal height, or tilted past 60°.
 const FALL_HEIGHT_FRACTION: f64 = 0.5;
