@@ -2,6 +2,7 @@
 mod cli;
 mod config;
 mod env;
+mod fuzz;
 mod gae;
 mod golden;
 mod policy;

@@ -1,0 +1,100 @@
+//! Hostile input: generated URDF and config texts must give errors, never panics.
+//! 10,000 cases each; the counts are recorded in docs/RELIABILITY.md.
+use proptest::prelude::*;
+
+use gruppo::config::ConfigBuilder;
+use gruppo::urdf::{convert_str, UrdfOptions};
+
+const CASES: u32 = 10_000;
+
+/// A valid robot to mutate.
+const SEED_URDF: &str = r#"<robot name="r">
+<link name="base"><inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="1"/><inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/></inertial>
+<collision><geometry><box size="0.2 0.2 0.2"/></geometry></collision></link>
+<link name="leg"><visual><geometry><cylinder radius="0.02" length="0.3"/></geometry></visual></link>
+<joint name="hip" type="revolute"><parent link="base"/><child link="leg"/><origin xyz="0 0 -0.1" rpy="0 0 0"/>
+<axis xyz="0 1 0"/><limit lower="-1" upper="1" effort="5" velocity="3"/></joint>
+</robot>"#;
+
+/// Fragments that are meaningful to the converter, to splice into the seed.
+const FRAGMENTS: &[&str] = &[
+    "<joint",
+    "</joint>",
+    "type=\"",
+    "continuous",
+    "planar",
+    "floating",
+    "fixed",
+    "spherical",
+    "<link name=\"x\"/>",
+    "<parent link=\"leg\"/>",
+    "<child link=\"base\"/>",
+    "xyz=\"0 0 0\"",
+    "rpy=\"nan 1e308 -inf\"",
+    "<mesh filename=\"package://p/m.dae\"/>",
+    "<mesh filename=\"\"/>",
+    "<sphere radius=\"-1\"/>",
+    "<mass value=\"0\"/>",
+    "\"",
+    "<",
+    ">",
+    "/>",
+    "&amp;",
+    "<!--",
+    "-->",
+    "<gazebo>",
+    "<transmission>",
+    "name=\"hip\"",
+    "\u{0}",
+    "é",
+];
+
+fn mutate(seed: &str, ops: &[(usize, usize, bool)]) -> String {
+    let mut s: Vec<char> = seed.chars().collect();
+    for &(pos, frag, delete) in ops {
+        let at = pos % (s.len() + 1);
+        if delete && at < s.len() {
+            let end = (at + 1 + frag % 7).min(s.len());
+            s.drain(at..end);
+        } else {
+            let f: Vec<char> = FRAGMENTS[frag % FRAGMENTS.len()].chars().collect();
+            s.splice(at..at, f);
+        }
+    }
+    s.into_iter().collect()
+}
+
+proptest! {
+    // A fixed seed keeps the suite deterministic: the same 10,000 cases every run.
+    #![proptest_config(ProptestConfig {
+        cases: CASES,
+        failure_persistence: None,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x6772_7570),
+        ..ProptestConfig::default()
+    })]
+
+    #[test]
+    fn urdf_converter_never_panics(ops in prop::collection::vec((0usize..2000, 0usize..64, any::<bool>()), 0..6)) {
+        let text = mutate(SEED_URDF, &ops);
+        let _ = convert_str(&text, std::path::Path::new("/nonexistent"), "fuzz.urdf", &UrdfOptions::default());
+    }
+
+    #[test]
+    fn config_overrides_never_panic(key in prop::sample::select(gruppo::config::known_keys()), value in "[ -~]{0,24}") {
+        let b = ConfigBuilder::for_task("cartpole").unwrap();
+        if let Ok(b) = b.set(&format!("{key}={value}")) {
+            let _ = b.build("fuzz");
+        }
+    }
+
+    #[test]
+    fn config_files_never_panic(text in "[a-z_]{1,12} = [ -~]{0,16}(\n[a-z_]{1,12} = [ -~]{0,16}){0,3}") {
+        let dir = std::env::temp_dir().join(format!("gruppo-fuzz-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join(format!("c{}.toml", text.len()));
+        std::fs::write(&f, &text).unwrap();
+        if let Ok(b) = ConfigBuilder::for_task("cartpole").unwrap().merge_file(&f) {
+            let _ = b.build("fuzz");
+        }
+    }
+}
