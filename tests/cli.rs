@@ -247,7 +247,7 @@ fn kill_9_at_seeded_moments_always_leaves_a_loadable_checkpoint() {
                 .unwrap()
         })
         .collect();
-    let want: Vec<u64> = (1..=80).map(|i| i * 512).collect();
+    let want: Vec<u64> = (1..=120).map(|i| i * 512).collect();
     assert_eq!(steps, want);
 }
 
