@@ -201,7 +201,7 @@ fn kill_9_at_seeded_moments_always_leaves_a_loadable_checkpoint() {
             "--task",
             "cartpole",
             "--steps",
-            "40960",
+            "61440",
             "--set",
             "checkpoint_every=1",
             "-o",
