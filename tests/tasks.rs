@@ -109,3 +109,44 @@ fn walker_terminates_on_angle_and_clips_velocities() {
     }
     assert!(fell);
 }
+
+/// Gymnasium's Humanoid-v5 (benches/gymnasium_humanoid.py) and gruppo's `humanoid` on the
+/// built-in model, without reset noise, under the same actions: the same observations
+/// bit for bit (as f32), the same rewards, and the same termination step.
+#[test]
+fn humanoid_matches_gymnasium_step_for_step() {
+    let text = include_str!("golden/gymnasium-humanoid-v5.json");
+    let reference: serde_json::Value = serde_json::from_str(text).unwrap();
+    let steps = reference["steps"].as_array().unwrap();
+    assert!(steps.len() > 10);
+    let mut e = env_with("humanoid", 0.0);
+    e.reset(Some(0));
+    for (k, s) in steps.iter().enumerate() {
+        let action: Vec<f32> = s["action"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap() as f32)
+            .collect();
+        let t = e.step(&action).unwrap();
+        let want: Vec<f32> = s["obs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap() as f32)
+            .collect();
+        if let Some(i) = (0..want.len()).find(|&i| want[i].to_bits() != t.obs[i].to_bits()) {
+            panic!(
+                "step {k}: obs[{i}] is {}, Gymnasium gives {}",
+                t.obs[i], want[i]
+            );
+        }
+        let r = s["reward"].as_f64().unwrap();
+        assert!(
+            (t.reward - r).abs() < 1e-12,
+            "step {k}: reward {} vs {r}",
+            t.reward
+        );
+        assert_eq!(t.terminated, s["terminated"].as_bool().unwrap(), "step {k}");
+    }
+}
