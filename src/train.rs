@@ -87,6 +87,15 @@ pub struct Trainer {
     model_path: Option<String>,
 }
 
+/// Copies a float tensor into `out` (its length must match).
+fn copy_into(t: &Tensor, out: &mut [f32]) {
+    let n = out.len();
+    t.to_kind(Kind::Float)
+        .contiguous()
+        .view([-1])
+        .copy_data(out, n);
+}
+
 fn to_vec(t: &Tensor) -> Vec<f32> {
     let t = t.to_kind(Kind::Float).contiguous().view([-1]);
     let n = t.numel();
@@ -196,8 +205,12 @@ impl Trainer {
         let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
         let mut episodes = Vec::new();
         let mut sim_resets = 0u64;
+        // Scratch reused by every step: the loop itself allocates no Rust buffers.
         let mut actions = vec![0f32; b * a];
         let mut final_norm = vec![0f32; b * d];
+        let mut mean = vec![0f32; b * a];
+        let mut value = vec![0f32; b];
+        let mut final_value = vec![0f32; b];
         for t in 0..self.cfg.n_steps {
             let i0 = t * b;
             self.normalizer.update(&self.venv.obs);
@@ -212,8 +225,8 @@ impl Trainer {
             let obs_t = Tensor::from_slice(obs_row).view([1, b as i64, d as i64]);
             let starts_t = starts_tensor(&self.starts);
             let out = self.policy.forward(&obs_t, &self.state, &starts_t, false);
-            let mean = to_vec(&out.mean);
-            let value = to_vec(&out.value);
+            copy_into(&out.mean, &mut mean);
+            copy_into(&out.value, &mut value);
             for e in 0..b {
                 let row = e * a..(e + 1) * a;
                 for k in 0..a {
@@ -247,13 +260,9 @@ impl Trainer {
                     .normalize_into(&self.venv.final_obs, &mut final_norm);
                 let fin = Tensor::from_slice(&final_norm).view([1, b as i64, d as i64]);
                 let no_start = Tensor::zeros([1, b as i64], (Kind::Float, tch::Device::Cpu));
-                let v = to_vec(
-                    &self
-                        .policy
-                        .forward(&fin, &out.state, &no_start, false)
-                        .value,
-                );
-                for (e, &ve) in v.iter().enumerate() {
+                let fin_out = self.policy.forward(&fin, &out.state, &no_start, false);
+                copy_into(&fin_out.value, &mut final_value);
+                for (e, &ve) in final_value.iter().enumerate() {
                     if self.rollout.truncated[i0 + e] {
                         self.rollout.final_values[i0 + e] = ve;
                     }
