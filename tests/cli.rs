@@ -296,3 +296,32 @@ fn sigint_writes_a_checkpoint_and_exits_130() {
         "checkpoint written on SIGINT"
     );
 }
+
+#[test]
+fn convert_writes_an_mjcf_that_inspect_lists_with_12_actuators_and_the_imu() {
+    let dir = tempdir("convert");
+    let out = dir.join("quadruped.xml");
+    let urdf = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/models/quadruped/quadruped.urdf"
+    );
+    let (code, _, err) = gruppo(&["convert", urdf, "-o", out.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("ignored 1 <gazebo>, 4 <transmission>"),
+        "{err}"
+    );
+    let (code, json, _) = gruppo(&["inspect", out.to_str().unwrap(), "--json"]);
+    assert_eq!(code, 0);
+    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    assert_eq!(v["nu"], 12);
+    assert_eq!(
+        v["sensors"],
+        serde_json::json!(["imu_quat", "imu_gyro", "imu_accel"])
+    );
+    // A second convert to the same file is refused without --force.
+    assert_input_error(
+        &["convert", urdf, "-o", out.to_str().unwrap()],
+        "already exists",
+    );
+}

@@ -150,3 +150,40 @@ fn humanoid_matches_gymnasium_step_for_step() {
         assert_eq!(t.terminated, s["terminated"].as_bool().unwrap(), "step {k}");
     }
 }
+
+#[test]
+fn quadruped_task_binds_to_another_legged_robot() {
+    // A two-legged URDF robot with 4 joints: the task takes its joint order, base and IMU.
+    let leg = |name: &str, y: f64| {
+        format!(
+            r#"<link name="{name}_thigh"><inertial><origin xyz="0 0 -0.1"/><mass value="0.5"/><inertia ixx="0.002" ixy="0" ixz="0" iyy="0.002" iyz="0" izz="0.0002"/></inertial>
+  <collision><origin xyz="0 0 -0.1"/><geometry><box size="0.03 0.03 0.2"/></geometry></collision></link>
+<link name="{name}_shin"><inertial><origin xyz="0 0 -0.1"/><mass value="0.3"/><inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.0001"/></inertial>
+  <collision><origin xyz="0 0 -0.2"/><geometry><sphere radius="0.02"/></geometry></collision></link>
+<joint name="{name}_hip" type="revolute"><parent link="base"/><child link="{name}_thigh"/><origin xyz="0 {y} -0.05"/><axis xyz="0 1 0"/><limit lower="-1" upper="1" effort="10" velocity="10"/></joint>
+<joint name="{name}_knee" type="revolute"><parent link="{name}_thigh"/><child link="{name}_shin"/><origin xyz="0 0 -0.2"/><axis xyz="0 1 0"/><limit lower="-2" upper="0" effort="10" velocity="10"/></joint>"#
+        )
+    };
+    let urdf = format!(
+        r#"<robot name="biped"><link name="base"><inertial><mass value="2"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>
+  <collision><geometry><box size="0.2 0.2 0.1"/></geometry></collision></link>{}{}</robot>"#,
+        leg("l", 0.08),
+        leg("r", -0.08)
+    );
+    let dir = super::cli::tempdir("biped");
+    let path = dir.join("biped.urdf");
+    std::fs::write(&path, urdf).unwrap();
+    let model = gruppo::sim::Model::load(&path).unwrap();
+    let task = env::task("quadruped").unwrap();
+    let mut e = Env::new(task, &model).unwrap();
+    assert_eq!(e.spec().act_dim, 4);
+    assert_eq!(e.reset(Some(0)).len(), 10 + 3 * 4);
+    let t = e.step(&[0.0; 4]).unwrap();
+    assert_eq!(t.obs.len(), 22);
+    // A model without a free base is refused with a one-line reason.
+    let fixed = env::default_model(env::task("walker").unwrap().as_ref()).unwrap();
+    let err = Env::new(env::task("quadruped").unwrap(), &fixed)
+        .err()
+        .unwrap();
+    assert!(format!("{err:#}").contains("free-floating base"), "{err:#}");
+}
