@@ -57,23 +57,39 @@ fn rate(secs: f64, per: f64, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
     Ok(n as f64 * per / t.elapsed().as_secs_f64())
 }
 
+/// Raw `mj_step` loop replaying the env benchmark's actions and reset points, so both run
+/// in the same physical regime (a fallen robot simulates at a different speed).
 fn physics_loop(
     model: &crate::sim::Model,
     task: &dyn env::Task,
+    script: &Script,
     secs: f64,
     seed: u64,
 ) -> Result<f64> {
     let mut sim = Sim::new(model)?;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     task.reset(&mut sim, &mut rng);
-    rate(secs, 1000.0, || {
-        // A fresh episode every 1000 physics steps keeps the state in a comparable regime.
-        for _ in 0..1000 {
-            sim.step(1);
+    let fs = task.spec().frame_skip;
+    let mut k = 0;
+    let env_steps = rate(secs, 1.0, || {
+        let i = k % script.resets.len();
+        for (c, &a) in sim.ctrl_mut().iter_mut().zip(&script.actions[i]) {
+            *c = a as f64;
         }
-        task.reset(&mut sim, &mut rng);
+        sim.step(fs);
+        if script.resets[i] {
+            task.reset(&mut sim, &mut rng);
+        }
+        k += 1;
         Ok(())
-    })
+    })?;
+    Ok(env_steps * fs as f64)
+}
+
+/// The action sequence and the steps after which the env reset, from the env benchmark.
+struct Script {
+    actions: Vec<Vec<f32>>,
+    resets: Vec<bool>,
 }
 
 fn peak_rss_mb() -> f64 {
@@ -94,19 +110,6 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
     let model = env::default_model(task.as_ref())?;
     env::check_model(task.as_ref(), &model)?;
     let spec = task.spec().clone();
-    let physics_1t = physics_loop(&model, task.as_ref(), secs, 1)?;
-    let physics_2t = std::thread::scope(|s| {
-        let hs: Vec<_> = (0..2)
-            .map(|i| {
-                let (m, t) = (&model, task.as_ref());
-                s.spawn(move || physics_loop(m, t, secs, i))
-            })
-            .collect();
-        hs.into_iter()
-            .map(|h| h.join().expect("bench thread"))
-            .sum::<Result<f64>>()
-    })?;
-
     let ctrl = model.ctrl_range();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut random_actions = |n: usize| -> Vec<f32> {
@@ -124,7 +127,24 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
     // A pool of pre-drawn actions, so the timed loops measure stepping, not sampling.
     let pool: Vec<Vec<f32>> = (0..64).map(|_| random_actions(cfg.num_envs)).collect();
 
+    // The env's own action and reset sequence (untimed), replayed by the raw physics loop.
     let mut e = Env::new(task.clone(), &model)?;
+    let mut obs = e.reset(Some(cfg.seed));
+    let mut script = Script {
+        actions: Vec::new(),
+        resets: Vec::new(),
+    };
+    for k in 0..20_000 {
+        let a = &pool[k % pool.len()][..spec.act_dim];
+        let s = e.step_into(a, &mut obs)?;
+        let reset = s.terminated || s.truncated;
+        if reset {
+            e.reset_into(None, &mut obs);
+        }
+        script.actions.push(a.to_vec());
+        script.resets.push(reset);
+    }
+
     let mut obs = e.reset(Some(cfg.seed));
     let mut k = 0;
     let env_1t = rate(secs, 1.0, || {
@@ -135,6 +155,19 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
             e.reset_into(None, &mut obs);
         }
         Ok(())
+    })?;
+
+    let physics_1t = physics_loop(&model, task.as_ref(), &script, secs, cfg.seed)?;
+    let physics_2t = std::thread::scope(|s| {
+        let hs: Vec<_> = (0..2)
+            .map(|i| {
+                let (m, t, sc) = (&model, task.as_ref(), &script);
+                s.spawn(move || physics_loop(m, t, sc, secs, cfg.seed + i))
+            })
+            .collect();
+        hs.into_iter()
+            .map(|h| h.join().expect("bench thread"))
+            .sum::<Result<f64>>()
     })?;
 
     let mut venv = VecEnv::new(task.clone(), &model, cfg.num_envs, cfg.threads)?;
