@@ -77,6 +77,41 @@ impl Adam {
         })
     }
 
+    /// Copies of the parameters and moments, for [`Adam::restore`].
+    pub fn snapshot(&self) -> Vec<Tensor> {
+        let _guard = tch::no_grad_guard();
+        self.params
+            .iter()
+            .map(|(_, p)| p)
+            .chain(&self.m)
+            .chain(&self.v)
+            .map(|t| t.copy())
+            .collect()
+    }
+
+    /// Puts back parameters and moments saved by [`Adam::snapshot`], and the step count.
+    pub fn restore(&mut self, saved: &[Tensor], t: i64) {
+        let _guard = tch::no_grad_guard();
+        let live = self
+            .params
+            .iter_mut()
+            .map(|(_, p)| p)
+            .chain(&mut self.m)
+            .chain(&mut self.v);
+        for (dst, src) in live.zip(saved) {
+            dst.copy_(src);
+        }
+        self.t = t;
+    }
+
+    /// True when every parameter is finite.
+    pub fn params_finite(&self) -> bool {
+        let _guard = tch::no_grad_guard();
+        self.params
+            .iter()
+            .all(|(_, p)| p.isfinite().all().int64_value(&[]) != 0)
+    }
+
     /// One Adam step with learning rate `lr`.
     pub fn step(&mut self, lr: f64) {
         let _guard = tch::no_grad_guard();

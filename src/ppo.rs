@@ -256,6 +256,9 @@ impl Ppo {
         let mut sums = [0.0f64; 5];
         let mut count = 0u64;
         let mut nan_skips = 0u64;
+        // Parameters can still overflow with finite gradients; keep the state to go back to.
+        let saved = self.adam.snapshot();
+        let saved_t = self.adam.t;
         'epochs: for _ in 0..cfg.epochs {
             order.shuffle(rng);
             for mb in order.chunks(per_mb) {
@@ -324,6 +327,17 @@ impl Ppo {
                     break 'epochs;
                 }
             }
+        }
+        if !self.adam.params_finite() {
+            self.adam.restore(&saved, saved_t);
+            nan_skips += 1;
+            self.consecutive_skips += 1;
+            eprintln!("warning: the update made parameters non-finite; reverted it");
+            anyhow::ensure!(
+                self.consecutive_skips < MAX_CONSECUTIVE_SKIPS,
+                "{MAX_CONSECUTIVE_SKIPS} updates in a row were skipped for non-finite values; \
+                 stopping (the latest checkpoint is intact)"
+            );
         }
         let n = count.max(1) as f64;
         Ok(UpdateStats {

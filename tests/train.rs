@@ -180,3 +180,30 @@ fn eval_with_the_same_seed_gives_the_same_returns() {
     assert_eq!(run(4), run(4));
     assert_ne!(run(4), run(5));
 }
+
+#[test]
+fn an_update_that_overflows_the_parameters_is_reverted() {
+    // lr = 1e39 is a valid config value but overflows the f32 weights in one Adam step.
+    let cfg = small_config(
+        "cartpole",
+        &[
+            "lr=1e39",
+            "lr_max=1e39",
+            "lr_schedule=\"constant\"",
+            "epochs=1",
+            "minibatches=1",
+        ],
+    );
+    let mut t = Trainer::new(cfg, None).unwrap();
+    let before: Vec<_> = t
+        .policy
+        .named_params()
+        .into_iter()
+        .map(|(_, p)| p.copy())
+        .collect();
+    let m = t.iterate().unwrap();
+    assert_eq!(m.nan_skips, 1);
+    for ((n, p), b) in t.policy.named_params().iter().zip(&before) {
+        assert!(p.equal(b), "{n} was not restored");
+    }
+}
