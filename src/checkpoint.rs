@@ -72,7 +72,30 @@ pub fn save(
     if tmp.exists() {
         fs::remove_dir_all(&tmp)?;
     }
-    fs::create_dir_all(&tmp)?;
+    let written = write_checkpoint_files(&tmp, state, policy, adam, config_toml);
+    if let Err(e) = written {
+        // Leave nothing half-written behind (a full disk would stay full).
+        let _ = fs::remove_dir_all(&tmp);
+        return Err(e.context(format!("writing checkpoint {name} in {}", dir.display())));
+    }
+    if fin.exists() {
+        fs::remove_dir_all(&fin)?;
+    }
+    fs::rename(&tmp, &fin)?;
+    let latest_tmp = dir.join(".latest.tmp");
+    fs::write(&latest_tmp, format!("{name}\n"))?;
+    fs::rename(&latest_tmp, dir.join("latest"))?;
+    Ok(fin)
+}
+
+fn write_checkpoint_files(
+    tmp: &Path,
+    state: &TrainState,
+    policy: &ActorCritic,
+    adam: &Adam,
+    config_toml: &str,
+) -> Result<()> {
+    fs::create_dir_all(tmp)?;
     let params = policy.named_params();
     Tensor::write_safetensors(&params, tmp.join("policy.safetensors"))?;
     let mut moments: Vec<(String, Tensor)> = Vec::new();
@@ -83,14 +106,7 @@ pub fn save(
     Tensor::write_safetensors(&moments, tmp.join("optimizer.safetensors"))?;
     fs::write(tmp.join("state.json"), serde_json::to_vec(state)?)?;
     fs::write(tmp.join("config.toml"), config_toml)?;
-    if fin.exists() {
-        fs::remove_dir_all(&fin)?;
-    }
-    fs::rename(&tmp, &fin)?;
-    let latest_tmp = dir.join(".latest.tmp");
-    fs::write(&latest_tmp, format!("{name}\n"))?;
-    fs::rename(&latest_tmp, dir.join("latest"))?;
-    Ok(fin)
+    Ok(())
 }
 
 /// The checkpoint folder `latest` names in a run.
