@@ -14,7 +14,7 @@ mkdir -p "$OUT"
 for seed in $seeds; do
   run="$OUT/$task-s$seed$(printf '%s' "$*" | tr -c 'a-z0-9' '_' | sed 's/^_*//;s/_*$//' | sed 's/^./-&/')"
   start=$(date +%s.%N)
-  [ -n "${EVAL_ONLY:-}" ] || "$BIN" train --task "$task" --seed "$seed" -o "$run" --force --set checkpoint_every="$EVERY" "$@" 2>"$run.train.log" || { echo "train failed: $run" >&2; exit 1; }
+  [ -n "${EVAL_ONLY:-}" ] || "$BIN" train --task "$task" --seed "$seed" -o "$run" --force --set checkpoint_every="$EVERY" --set keep_checkpoints=0 "$@" 2>"$run.train.log" || { echo "train failed: $run" >&2; exit 1; }
   train_wall=$(echo "$(date +%s.%N) - $start" | bc)
   first="" first_wall=""
   for ck in $(ls -d "$run"/checkpoints/step_* | sort -t_ -k2 -n); do

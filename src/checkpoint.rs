@@ -56,6 +56,37 @@ pub fn checkpoints_dir(run: &Path) -> PathBuf {
     run.join("checkpoints")
 }
 
+/// Deletes all but the newest `keep` checkpoints (by step); 0 keeps all. The one `latest`
+/// names is never deleted.
+pub fn prune(run: &Path, keep: usize) -> Result<()> {
+    if keep == 0 {
+        return Ok(());
+    }
+    let dir = checkpoints_dir(run);
+    let latest = latest(run).ok();
+    let mut steps: Vec<(u64, PathBuf)> = fs::read_dir(&dir)?
+        .filter_map(|e| {
+            let p = e.ok()?.path();
+            let step = p
+                .file_name()?
+                .to_str()?
+                .strip_prefix("step_")?
+                .parse()
+                .ok()?;
+            Some((step, p))
+        })
+        .collect();
+    steps.sort();
+    let n = steps.len().saturating_sub(keep);
+    for (_, p) in steps.into_iter().take(n) {
+        if Some(&p) != latest.as_ref() {
+            fs::remove_dir_all(&p)
+                .with_context(|| format!("removing old checkpoint {}", p.display()))?;
+        }
+    }
+    Ok(())
+}
+
 /// Writes a checkpoint for `state.global_step` and points `latest` at it.
 pub fn save(
     run: &Path,

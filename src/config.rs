@@ -121,10 +121,18 @@ pub struct Config {
     pub reward_scale: f64,
     /// Write a checkpoint every this many iterations (and at the end).
     pub checkpoint_every: usize,
+    /// Keep only the newest this many checkpoints (0 keeps all). Defaults to 5 so that
+    /// configs written before the key existed still load.
+    #[serde(default = "default_keep_checkpoints")]
+    pub keep_checkpoints: usize,
 }
 
 fn default_target_velocity() -> f64 {
     1.0
+}
+
+fn default_keep_checkpoints() -> usize {
+    5
 }
 
 /// One-line form of a TOML error: the message, plus the line where there is one.
@@ -282,6 +290,7 @@ pub fn known_keys() -> Vec<&'static str> {
         "obs_clip",
         "reward_scale",
         "checkpoint_every",
+        "keep_checkpoints",
     ]
 }
 

@@ -350,13 +350,15 @@ impl Trainer {
             recurrent_state: to_vec(&self.state),
             model_path: self.model_path.clone(),
         };
-        checkpoint::save(
+        let saved = checkpoint::save(
             run,
             &state,
             &self.policy,
             &self.ppo.adam,
             &self.cfg.to_toml(),
-        )
+        )?;
+        checkpoint::prune(run, self.cfg.keep_checkpoints)?;
+        Ok(saved)
     }
 
     /// The observation normalizer (for evaluation after training).

@@ -207,3 +207,22 @@ fn an_update_that_overflows_the_parameters_is_reverted() {
         assert!(p.equal(b), "{n} was not restored");
     }
 }
+
+#[test]
+fn only_the_newest_checkpoints_are_kept() {
+    let dir = super::cli::tempdir("prune");
+    let cfg = small_config("cartpole", &["keep_checkpoints=2"]);
+    let mut t = Trainer::new(cfg, None).unwrap();
+    for _ in 0..4 {
+        t.iterate().unwrap();
+        t.save_checkpoint(&dir).unwrap();
+    }
+    let mut names: Vec<String> = std::fs::read_dir(dir.join("checkpoints"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("step_"))
+        .collect();
+    names.sort();
+    assert_eq!(names, ["step_384", "step_512"]);
+    assert!(checkpoint::latest(&dir).unwrap().ends_with("step_512"));
+}
