@@ -113,6 +113,11 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
     let ctrl = model.ctrl_range();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut random_actions = |n: usize| -> Vec<f32> {
+        if spec.num_discrete() > 0 {
+            return (0..n)
+                .map(|_| rng.random_range(0..spec.num_discrete()) as f32)
+                .collect();
+        }
         (0..n * spec.act_dim)
             .map(|i| {
                 let [lo, hi] = ctrl[i % spec.act_dim];
@@ -178,12 +183,12 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
         venv.step(&pool[k % pool.len()])
     })?;
 
-    let policy = ActorCritic::new(PolicySpec::from_config(cfg, spec.obs_dim, spec.act_dim), 0);
+    let policy = ActorCritic::new(PolicySpec::for_task(cfg, &spec), 0);
     let b = cfg.num_envs as i64;
     let obs_t = Tensor::zeros([1, b, spec.obs_dim as i64], (Kind::Float, tch::Device::Cpu));
     let starts = starts_tensor(&vec![false; cfg.num_envs]);
     let mut state = policy.zero_state(b);
-    let out_len = cfg.num_envs * spec.act_dim;
+    let out_len = cfg.num_envs * policy.spec.head_dim() as usize;
     let mut out = vec![0f32; out_len];
     let policy_rate = {
         let _g = tch::no_grad_guard();

@@ -280,10 +280,7 @@ pub fn load_run_policy(
     crate::env::check_model(task.as_ref(), &model)?;
     let spec = task.spec();
     // The weights come from the checkpoint; the init seed does not matter.
-    let policy = ActorCritic::new(
-        crate::policy::PolicySpec::from_config(&config, spec.obs_dim, spec.act_dim),
-        0,
-    );
+    let policy = ActorCritic::new(crate::policy::PolicySpec::for_task(&config, spec), 0);
     load_policy(&ckpt, &state, &config.task, &policy)?;
     Ok(LoadedPolicy {
         config,

@@ -154,6 +154,7 @@ pub fn builtin_config_text(task: &str) -> Option<&'static str> {
         "cartpole" => Some(include_str!("../assets/configs/cartpole.toml")),
         "cartpole-pomdp" => Some(include_str!("../assets/configs/cartpole-pomdp.toml")),
         "cartpole-swingup" => Some(include_str!("../assets/configs/cartpole-swingup.toml")),
+        "cartpole-discrete" => Some(include_str!("../assets/configs/cartpole-discrete.toml")),
         "humanoid" => Some(include_str!("../assets/configs/humanoid.toml")),
         "humanoid-pomdp" => Some(include_str!("../assets/configs/humanoid-pomdp.toml")),
         "walker" => Some(include_str!("../assets/configs/walker.toml")),

@@ -69,6 +69,39 @@ pub struct EvalReport {
     pub mean_forward_velocity: Option<f64>,
 }
 
+/// The action index a baseline takes on a discrete task: uniform, or the one whose control
+/// is closest to zero.
+pub fn baseline_discrete(b: Baseline, table: &[f64], rng: &mut ChaCha8Rng) -> usize {
+    match b {
+        Baseline::Random => rng.random_range(0..table.len()),
+        Baseline::Zero => (0..table.len())
+            .min_by(|&i, &j| table[i].abs().total_cmp(&table[j].abs()))
+            .unwrap_or(0),
+    }
+}
+
+/// Notes each env's first finished episode and the start flags after a step.
+fn record_step(
+    venv: &VecEnv,
+    results: &mut [Option<(f64, u32, bool)>],
+    starts: &mut [bool],
+    has_velocity: bool,
+    vel_sum: &mut [f64],
+) {
+    for (e, r) in results.iter_mut().enumerate() {
+        let st = venv.last_step(e);
+        starts[e] = st.terminated || st.truncated;
+        if r.is_none() && has_velocity {
+            vel_sum[e] += venv.env(e).info("x_velocity").unwrap_or(0.0);
+        }
+        if r.is_none() {
+            if let Some(ep) = venv.finished(e) {
+                *r = Some((ep.ret, ep.length, ep.terminated));
+            }
+        }
+    }
+}
+
 /// Runs `episodes` episodes in parallel envs, episode k reset with seed `seed + k`.
 pub fn evaluate(
     task: Arc<dyn Task>,
@@ -106,6 +139,28 @@ pub fn evaluate(
                 normalizer.normalize_into(&venv.obs, &mut norm);
                 let obs = Tensor::from_slice(&norm).view([1, b as i64, d as i64]);
                 let out = policy.forward(&obs, &state, &starts_tensor(&starts), false);
+                if policy.spec.discrete > 0 {
+                    let n = policy.spec.discrete as usize;
+                    let mut logits = vec![0f32; b * n];
+                    out.mean
+                        .contiguous()
+                        .view([-1])
+                        .copy_data(&mut logits, b * n);
+                    for (x, row) in actions.iter_mut().zip(logits.chunks(n)) {
+                        *x = if *stochastic {
+                            crate::train::sample_categorical(
+                                &crate::policy::log_softmax(row),
+                                &mut rng,
+                            )
+                        } else {
+                            crate::policy::argmax(row)
+                        } as f32;
+                    }
+                    state = out.state;
+                    venv.step(&actions)?;
+                    record_step(&venv, &mut results, &mut starts, has_velocity, &mut vel_sum);
+                    continue;
+                }
                 let mean = out.mean.contiguous().view([-1]);
                 mean.copy_data(&mut actions, b * a);
                 if *stochastic {
@@ -116,6 +171,11 @@ pub fn evaluate(
                     }
                 }
                 state = out.state;
+            }
+            Actor::Baseline(p) if !spec.discrete_ctrl.is_empty() => {
+                for x in actions.iter_mut() {
+                    *x = baseline_discrete(*p, spec.discrete_ctrl, &mut rng) as f32;
+                }
             }
             Actor::Baseline(Baseline::Zero) => actions.iter_mut().for_each(|x| *x = 0.0),
             Actor::Baseline(Baseline::Random) => {
@@ -130,18 +190,7 @@ pub fn evaluate(
             }
         }
         venv.step(&actions)?;
-        for (e, r) in results.iter_mut().enumerate() {
-            let st = venv.last_step(e);
-            starts[e] = st.terminated || st.truncated;
-            if r.is_none() && has_velocity {
-                vel_sum[e] += venv.env(e).info("x_velocity").unwrap_or(0.0);
-            }
-            if r.is_none() {
-                if let Some(ep) = venv.finished(e) {
-                    *r = Some((ep.ret, ep.length, ep.terminated));
-                }
-            }
-        }
+        record_step(&venv, &mut results, &mut starts, has_velocity, &mut vel_sum);
     }
     let done: Vec<(f64, u32, bool)> = results.into_iter().flatten().collect();
     let returns: Vec<f64> = done.iter().map(|r| r.0).collect();

@@ -30,6 +30,9 @@ pub struct PolicySpec {
     pub init_log_std: f64,
     /// Log-std clamp range.
     pub log_std_range: (f64, f64),
+    /// Number of discrete actions: a Categorical head with this many logits; 0 selects the
+    /// Gaussian head.
+    pub discrete: i64,
 }
 
 impl PolicySpec {
@@ -45,6 +48,24 @@ impl PolicySpec {
             activation: cfg.activation,
             init_log_std: cfg.init_log_std,
             log_std_range: (cfg.log_std_min, cfg.log_std_max),
+            discrete: 0,
+        }
+    }
+
+    /// The spec for a task: a Categorical head for discrete tasks, else Gaussian.
+    pub fn for_task(cfg: &Config, task: &crate::env::TaskSpec) -> Self {
+        Self {
+            discrete: task.num_discrete() as i64,
+            ..Self::from_config(cfg, task.obs_dim, task.act_dim)
+        }
+    }
+
+    /// Width of the actor head: the logits of a discrete policy, else the action mean.
+    pub fn head_dim(&self) -> i64 {
+        if self.discrete > 0 {
+            self.discrete
+        } else {
+            self.act_dim
         }
     }
 
@@ -163,7 +184,7 @@ fn orthogonal_linear(p: nn::Path, i: i64, o: i64, gain: f64) -> nn::Linear {
 /// Result of a forward pass.
 #[derive(Debug)]
 pub struct PolicyOut {
-    /// Action mean, `[L, M, act_dim]`.
+    /// Action mean `[L, M, act_dim]` (Gaussian), or logits `[L, M, n]` (Categorical).
     pub mean: Tensor,
     /// State value, `[L, M]`.
     pub value: Tensor,
@@ -198,7 +219,8 @@ impl ActorCritic {
         let critic = (!spec.shared_trunk).then(|| Trunk::new(&root / "critic", &spec));
         let critic_dim = critic.as_ref().map_or(actor.out_dim, |c| c.out_dim);
         // CleanRL's init: a small actor head keeps initial actions near zero.
-        let mean_head = orthogonal_linear(&root / "mean_head", actor.out_dim, spec.act_dim, 0.01);
+        let mean_head =
+            orthogonal_linear(&root / "mean_head", actor.out_dim, spec.head_dim(), 0.01);
         let value_head = orthogonal_linear(&root / "value_head", critic_dim, 1, 1.0);
         let log_std = root.var(
             "log_std",
@@ -267,9 +289,15 @@ impl ActorCritic {
             .clamp(self.spec.log_std_range.0, self.spec.log_std_range.1)
     }
 
-    /// Gaussian log-density of `actions` under `mean` and the clamped std, summed over the
-    /// action dimension: `[..., act_dim]` → `[...]`.
+    /// Log-probability of `actions` (`[..., act_dim]`; for a Categorical head `[..., 1]`
+    /// holding indices) under the head output `mean`: `[...]`.
     pub fn log_prob(&self, mean: &Tensor, actions: &Tensor) -> Tensor {
+        if self.spec.discrete > 0 {
+            return mean
+                .log_softmax(-1, Kind::Float)
+                .gather(-1, &actions.to_kind(Kind::Int64), false)
+                .squeeze_dim(-1);
+        }
         let log_std = self.log_std();
         let z = (actions - mean) * (-&log_std).exp();
         (z.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(
@@ -279,8 +307,15 @@ impl ActorCritic {
         )
     }
 
-    /// Entropy of the Gaussian (the same for every state), a scalar.
-    pub fn entropy(&self) -> Tensor {
+    /// Mean entropy of the action distribution over the head outputs `mean`, a scalar (for
+    /// the Gaussian it is the same in every state).
+    pub fn entropy(&self, mean: &Tensor) -> Tensor {
+        if self.spec.discrete > 0 {
+            let logp = mean.log_softmax(-1, Kind::Float);
+            return -(logp.exp() * &logp)
+                .sum_dim_intlist(-1, false, Kind::Float)
+                .mean(Kind::Float);
+        }
         (self.log_std() + 0.5 * (1.0 + (2.0 * std::f64::consts::PI).ln())).sum(Kind::Float)
     }
 
@@ -303,4 +338,25 @@ pub fn gaussian_log_prob(mean: &[f32], log_std: &[f32], action: &[f32]) -> f32 {
             -0.5 * z * z - ls - half_log_2pi
         })
         .sum()
+}
+
+/// Log-softmax of one logit row, in plain Rust (matches `log_softmax` in [`ActorCritic`]).
+pub fn log_softmax(logits: &[f32]) -> Vec<f32> {
+    let m = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let lse = m + logits.iter().map(|&l| (l - m).exp()).sum::<f32>().ln();
+    logits.iter().map(|&l| l - lse).collect()
+}
+
+/// Index of the largest logit (the deterministic discrete action).
+pub fn argmax(xs: &[f32]) -> usize {
+    xs.iter()
+        .enumerate()
+        .fold((0, f32::NEG_INFINITY), |best, (i, &x)| {
+            if x > best.1 {
+                (i, x)
+            } else {
+                best
+            }
+        })
+        .0
 }

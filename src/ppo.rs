@@ -280,7 +280,7 @@ impl Ppo {
                         new_values: &out.value,
                         old_values: &pick(&chunks.values),
                         returns: &pick(&chunks.returns),
-                        entropy: &policy.entropy(),
+                        entropy: &policy.entropy(&out.mean),
                     },
                     coefs,
                 );

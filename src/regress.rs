@@ -72,7 +72,21 @@ pub fn record(
     };
     let mut out = Vec::with_capacity(steps);
     for step in 0..steps {
+        let discrete = spec.discrete_ctrl;
         let action: Vec<f32> = match actor {
+            Actor::Zero if !discrete.is_empty() => {
+                vec![
+                    crate::eval::baseline_discrete(crate::eval::Baseline::Zero, discrete, &mut rng)
+                        as f32,
+                ]
+            }
+            Actor::Random if !discrete.is_empty() => {
+                vec![crate::eval::baseline_discrete(
+                    crate::eval::Baseline::Random,
+                    discrete,
+                    &mut rng,
+                ) as f32]
+            }
             Actor::Zero => vec![0.0; spec.act_dim],
             Actor::Random => ctrl
                 .iter()
@@ -97,10 +111,14 @@ pub fn record(
                 let h = state.take().expect("policy state");
                 let fwd = p.policy.forward(&o, &h, &starts_tensor(&[start]), false);
                 state = Some(fwd.state);
-                let mean = fwd.mean.contiguous().view([-1]);
-                let mut a = vec![0f32; spec.act_dim];
-                mean.copy_data(&mut a, spec.act_dim);
-                a
+                let h = p.policy.spec.head_dim() as usize;
+                let mut head = vec![0f32; h];
+                fwd.mean.contiguous().view([-1]).copy_data(&mut head, h);
+                if discrete.is_empty() {
+                    head
+                } else {
+                    vec![crate::policy::argmax(&head) as f32]
+                }
             }
         };
         let t = env.step(&action)?;

@@ -16,7 +16,7 @@ use crate::checkpoint::{self, TrainState};
 use crate::config::Config;
 use crate::env::{self, Task};
 use crate::normalizer::ObsNormalizer;
-use crate::policy::{gaussian_log_prob, ActorCritic, PolicySpec};
+use crate::policy::{gaussian_log_prob, log_softmax, ActorCritic, PolicySpec};
 use crate::ppo::{Ppo, UpdateStats};
 use crate::rollout::Rollout;
 use crate::sim::Model;
@@ -119,10 +119,7 @@ impl Trainer {
         let spec = task.spec().clone();
         let mut venv = VecEnv::new(task.clone(), &model, cfg.num_envs, cfg.threads)?;
         venv.reset_with(|i| derive_seed(cfg.seed, i as u64));
-        let policy = ActorCritic::new(
-            PolicySpec::from_config(&cfg, spec.obs_dim, spec.act_dim),
-            cfg.seed as i64,
-        );
+        let policy = ActorCritic::new(PolicySpec::for_task(&cfg, &spec), cfg.seed as i64);
         let ppo = Ppo::new(&policy, &cfg);
         let state = policy.zero_state(cfg.num_envs as i64);
         let rollout = Rollout::new(
@@ -208,7 +205,9 @@ impl Trainer {
         // Scratch reused by every step: the loop itself allocates no Rust buffers.
         let mut actions = vec![0f32; b * a];
         let mut final_norm = vec![0f32; b * d];
-        let mut mean = vec![0f32; b * a];
+        let h = self.policy.spec.head_dim() as usize;
+        let discrete = self.policy.spec.discrete > 0;
+        let mut mean = vec![0f32; b * h];
         let mut value = vec![0f32; b];
         let mut final_value = vec![0f32; b];
         for t in 0..self.cfg.n_steps {
@@ -228,6 +227,15 @@ impl Trainer {
             copy_into(&out.mean, &mut mean);
             copy_into(&out.value, &mut value);
             for e in 0..b {
+                if discrete {
+                    let lsm = log_softmax(&mean[e * h..(e + 1) * h]);
+                    let i = sample_categorical(&lsm, &mut self.rng);
+                    actions[e] = i as f32;
+                    self.rollout.log_probs[i0 + e] = lsm[i];
+                    self.rollout.actions[i0 + e] = i as f32;
+                    self.rollout.values[i0 + e] = value[e];
+                    continue;
+                }
                 let row = e * a..(e + 1) * a;
                 for k in 0..a {
                     let eps: f32 = StandardNormal.sample(&mut self.rng);
@@ -365,6 +373,20 @@ impl Trainer {
     pub fn normalizer(&self) -> &ObsNormalizer {
         &self.normalizer
     }
+}
+
+/// Draws an index from log-probabilities with one uniform draw (inverse CDF).
+pub fn sample_categorical(log_probs: &[f32], rng: &mut ChaCha8Rng) -> usize {
+    use rand::Rng;
+    let u: f32 = rng.random();
+    let mut acc = 0.0;
+    for (i, lp) in log_probs.iter().enumerate() {
+        acc += lp.exp();
+        if u < acc {
+            return i;
+        }
+    }
+    log_probs.len() - 1
 }
 
 /// Episode-start flags as a `[1, B]` float tensor.

@@ -20,9 +20,15 @@ fn trajectory(task: &str, seed: u64, steps: usize) -> Vec<(Vec<f32>, f64, bool, 
     let mut e = make_env(task);
     let mut obs = e.reset(Some(seed));
     let act_dim = e.spec().act_dim;
+    let discrete = e.spec().num_discrete() > 0;
     let mut out = vec![];
     for k in 0..steps {
-        let t = e.step(&action(&obs, k, act_dim)).unwrap();
+        let a = if discrete {
+            vec![(obs[2] > 0.0) as u8 as f32]
+        } else {
+            action(&obs, k, act_dim)
+        };
+        let t = e.step(&a).unwrap();
         out.push((t.obs.clone(), t.reward, t.terminated, t.truncated));
         obs = if t.terminated || t.truncated {
             e.reset(None)
@@ -210,4 +216,36 @@ fn a_simulation_blow_up_truncates_the_episode_and_is_flagged() {
     assert!(t.sim_reset && t.truncated && !t.terminated, "{t:?}");
     let after = e.step(&[0.0]).unwrap();
     assert!(!after.truncated, "the counter is per step, not sticky");
+}
+
+#[test]
+fn cartpole_discrete_has_cartpole_v1_semantics() {
+    let mut e = make_env("cartpole-discrete");
+    let obs = e.reset(Some(0));
+    assert!(
+        obs.iter().all(|x| x.abs() <= 0.05 + 1e-7),
+        "U(±0.05) reset: {obs:?}"
+    );
+    assert!(e.step(&[0.5]).is_err(), "an action must be an index");
+    assert!(e.step(&[2.0]).is_err(), "two actions: 0 and 1");
+    // Pushing right every step: the cart accelerates right (obs[1] is ẋ), +1 per step,
+    // including the step that terminates (|x| > 2.4 or |θ| > 12°).
+    let t = e.step(&[1.0]).unwrap();
+    assert!(t.obs[1] > 0.0);
+    let mut k = 1;
+    loop {
+        let t = e.step(&[1.0]).unwrap();
+        k += 1;
+        assert_eq!(t.reward, 1.0);
+        if t.terminated {
+            let (x, th) = (t.obs[0] as f64, t.obs[2] as f64);
+            assert!(
+                x.abs() > 2.4 || th.abs() > 12f64.to_radians(),
+                "{:?}",
+                t.obs
+            );
+            break;
+        }
+        assert!(k < 500);
+    }
 }

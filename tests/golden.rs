@@ -7,8 +7,9 @@ use gruppo::config::ConfigBuilder;
 use gruppo::regress::{check_golden, record_golden, write_golden, GoldenInputs, GoldenPolicy};
 
 const STEPS: usize = 200;
-const TASKS: [&str; 8] = [
+const TASKS: [&str; 9] = [
     "cartpole",
+    "cartpole-discrete",
     "cartpole-pomdp",
     "cartpole-swingup",
     "humanoid",

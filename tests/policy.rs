@@ -14,6 +14,7 @@ fn spec(shared: bool) -> PolicySpec {
         activation: Activation::Elu,
         init_log_std: -0.5,
         log_std_range: (-5.0, 2.0),
+        discrete: 0,
     }
 }
 
@@ -102,4 +103,25 @@ fn rust_log_prob_matches_tensor_log_prob() {
         .sum();
     assert!((want - by_hand).abs() < 1e-5, "{want} vs {by_hand}");
     assert!((got as f64 - by_hand).abs() < 1e-5);
+}
+
+#[test]
+fn categorical_head_log_prob_and_entropy() {
+    let mut s = spec(true);
+    s.discrete = 3;
+    let p = ActorCritic::new(s, 0);
+    assert_eq!(p.spec.head_dim(), 3);
+    // logits [0, ln 2, ln 5]: probabilities 1/8, 2/8, 5/8.
+    let logits = Tensor::from_slice(&[0.0f32, 2f32.ln(), 5f32.ln()]).view([1, 3]);
+    let act = Tensor::from_slice(&[2.0f32]).view([1, 1]);
+    let lp = p.log_prob(&logits, &act).double_value(&[0]);
+    assert!((lp - (5.0f64 / 8.0).ln()).abs() < 1e-6, "{lp}");
+    let rust = gruppo::policy::log_softmax(&[0.0, 2f32.ln(), 5f32.ln()]);
+    assert!((rust[2] as f64 - lp).abs() < 1e-6);
+    // Uniform logits have the largest entropy, ln 3.
+    let h = p
+        .entropy(&Tensor::zeros([4, 3], (Kind::Float, tch::Device::Cpu)))
+        .double_value(&[]);
+    assert!((h - 3f64.ln()).abs() < 1e-6, "{h}");
+    assert_eq!(gruppo::policy::argmax(&[0.1, 0.7, 0.2]), 1);
 }

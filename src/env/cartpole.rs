@@ -10,6 +10,11 @@ use crate::sim::{Model, Sim};
 
 const CARTPOLE_XML: &str = include_str!("../../models/cartpole.xml");
 const SWINGUP_XML: &str = include_str!("../../models/cartpole_swingup.xml");
+const CARTPOLE_V1_XML: &str = include_str!("../../models/cartpole_v1.xml");
+
+/// CartPole-v1 limits: |x| ≤ 2.4 m and |θ| ≤ 12°.
+const V1_MAX_X: f64 = 2.4;
+const V1_MAX_ANGLE_RAD: f64 = 12.0 * std::f64::consts::PI / 180.0;
 
 /// Pole angle beyond which the balance tasks terminate, in radians.
 const MAX_POLE_ANGLE_RAD: f64 = 0.2;
@@ -21,6 +26,8 @@ enum Variant {
     Balance,
     BalancePositionsOnly,
     Swingup,
+    /// CartPole-v1: two actions (±10 N), +1 every step, obs `[x, ẋ, θ, θ̇]`.
+    Classic,
 }
 
 struct CartPole {
@@ -43,6 +50,7 @@ pub(super) fn all(params: Option<super::TaskParams>) -> Vec<Arc<dyn Task>> {
                 frame_skip: 2,
                 reward_terms: &["alive"],
                 info_terms: &[],
+                discrete_ctrl: &[],
             },
             variant,
             reset_noise,
@@ -72,9 +80,25 @@ pub(super) fn all(params: Option<super::TaskParams>) -> Vec<Arc<dyn Task>> {
                 frame_skip: 1,
                 reward_terms: &["upright", "centered", "small_control", "small_velocity"],
                 info_terms: &[],
+                discrete_ctrl: &[],
             },
             variant: Variant::Swingup,
             reset_noise,
+        }),
+        Arc::new(CartPole {
+            spec: TaskSpec {
+                name: "cartpole-discrete",
+                description: "CartPole-v1 semantics: push left or right (10 N), +1 per step, 500 steps; solved at 475",
+                obs_dim: 4,
+                act_dim: 1,
+                max_steps: 500,
+                frame_skip: 2,
+                reward_terms: &["alive"],
+                info_terms: &[],
+                discrete_ctrl: &[-10.0, 10.0],
+            },
+            variant: Variant::Classic,
+            reset_noise: params.map_or(0.05, |p| p.reset_noise_scale),
         }),
     ]
 }
@@ -89,6 +113,10 @@ pub(super) fn default_model(task: &str) -> Option<Result<Model>> {
         "cartpole" | "cartpole-pomdp" => {
             Some(Model::from_xml_str("models/cartpole.xml", CARTPOLE_XML))
         }
+        "cartpole-discrete" => Some(Model::from_xml_str(
+            "models/cartpole_v1.xml",
+            CARTPOLE_V1_XML,
+        )),
         _ => None,
     }
 }
@@ -119,6 +147,12 @@ impl Task for CartPole {
                 obs[0] = q[0] as f32;
                 obs[1] = q[1] as f32;
             }
+            Variant::Classic => {
+                obs[0] = q[0] as f32;
+                obs[1] = v[0] as f32;
+                obs[2] = q[1] as f32;
+                obs[3] = v[1] as f32;
+            }
             Variant::Swingup => {
                 obs[0] = q[0] as f32;
                 obs[1] = q[1].cos() as f32;
@@ -145,6 +179,12 @@ impl Task for CartPole {
                 let alive = if terminated { 0.0 } else { 1.0 };
                 terms[0] = alive;
                 (alive, terminated)
+            }
+            Variant::Classic => {
+                // v1 semantics: the terminating step still earns +1.
+                let terminated = !finite || q[0].abs() > V1_MAX_X || q[1].abs() > V1_MAX_ANGLE_RAD;
+                terms[0] = 1.0;
+                (1.0, terminated)
             }
             Variant::Swingup => {
                 if !finite {

@@ -73,6 +73,7 @@ pub(super) fn all(params: Option<TaskParams>) -> Vec<Arc<dyn Task>> {
                 frame_skip,
                 reward_terms: terms,
                 info_terms: &["x_velocity"],
+                discrete_ctrl: &[],
             },
             robot,
             positions_only,

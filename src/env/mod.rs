@@ -34,6 +34,16 @@ pub struct TaskSpec {
     pub reward_terms: &'static [&'static str],
     /// Names of extra per-step diagnostics (e.g. `x_velocity`), written after the terms.
     pub info_terms: &'static [&'static str],
+    /// Discrete tasks: the control each action index applies to the single actuator (the
+    /// action is then one value, the index). Empty for continuous tasks.
+    pub discrete_ctrl: &'static [f64],
+}
+
+impl TaskSpec {
+    /// Number of discrete actions (0 for a continuous task).
+    pub fn num_discrete(&self) -> usize {
+        self.discrete_ctrl.len()
+    }
 }
 
 /// Task options that come from the run's config.
@@ -183,13 +193,18 @@ pub fn check_model(task: &dyn Task, model: &Model) -> Result<()> {
             model.source, spec.name, spec.act_dim
         )));
     }
-    if model.nu() != spec.act_dim {
+    let need_nu = if spec.discrete_ctrl.is_empty() {
+        spec.act_dim
+    } else {
+        1
+    };
+    if model.nu() != need_nu {
         return Err(input_error(format!(
             "{}: model has {} actuators, task '{}' expects {}",
             model.source,
             model.nu(),
             spec.name,
-            spec.act_dim
+            need_nu
         )));
     }
     Ok(())
@@ -263,14 +278,23 @@ impl Env {
         if let Some(i) = action.iter().position(|a| !a.is_finite()) {
             anyhow::bail!("action[{i}] is {}; actions must be finite", action[i]);
         }
-        for ((c, &a), r) in self
-            .sim
-            .ctrl_mut()
-            .iter_mut()
-            .zip(action)
-            .zip(&self.ctrl_range)
-        {
-            *c = (a as f64).clamp(r[0], r[1]);
+        if spec.discrete_ctrl.is_empty() {
+            for ((c, &a), r) in self
+                .sim
+                .ctrl_mut()
+                .iter_mut()
+                .zip(action)
+                .zip(&self.ctrl_range)
+            {
+                *c = (a as f64).clamp(r[0], r[1]);
+            }
+        } else {
+            let n = spec.discrete_ctrl.len();
+            let i = action[0];
+            if i < 0.0 || i.fract() != 0.0 || i as usize >= n {
+                anyhow::bail!("action {i} is not a discrete action index in 0..{n}");
+            }
+            self.sim.ctrl_mut()[0] = spec.discrete_ctrl[i as usize];
         }
         let before = self.task.pre_step(&self.sim);
         let bad_before = self.sim.bad_qacc_count();

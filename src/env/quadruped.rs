@@ -66,6 +66,7 @@ pub(super) fn all(params: Option<TaskParams>) -> Vec<Arc<dyn Task>> {
                 frame_skip: FRAME_SKIP,
                 reward_terms: TERMS,
                 info_terms: &["x_velocity"],
+                discrete_ctrl: &[],
             },
             positions_only,
             reset_noise: params.map_or(0.01, |p| p.reset_noise_scale),
