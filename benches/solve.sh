@@ -17,7 +17,8 @@ for seed in $seeds; do
   [ -n "${EVAL_ONLY:-}" ] || "$BIN" train --task "$task" --seed "$seed" -o "$run" --force --set checkpoint_every="$EVERY" --set keep_checkpoints=0 "$@" 2>"$run.train.log" || { echo "train failed: $run" >&2; exit 1; }
   train_wall=$(echo "$(date +%s.%N) - $start" | bc)
   first="" first_wall=""
-  for ck in $(ls -d "$run"/checkpoints/step_* | sort -t_ -k2 -n); do
+  # Numeric order of the step in the folder name (the run path itself may contain "_").
+  for ck in $(ls -d "$run"/checkpoints/step_* | awk -F/ '{print $NF" "$0}' | sort -t_ -k2 -n | cut -d" " -f2); do
     step=${ck##*_}
     mean=$("$BIN" eval --run "$run" --checkpoint "$ck" --episodes 10 --seed 0 --json | python3 -c 'import json,sys; print(json.load(sys.stdin)["mean_return"])')
     if [ -z "$first" ] && python3 -c "import sys; sys.exit(0 if $mean >= $threshold else 1)"; then
