@@ -11,6 +11,7 @@ use crate::sim::{Model, Sim};
 const CARTPOLE_XML: &str = include_str!("../../models/cartpole.xml");
 const SWINGUP_XML: &str = include_str!("../../models/cartpole_swingup.xml");
 const CARTPOLE_V1_XML: &str = include_str!("../../models/cartpole_v1.xml");
+const CARTPOLE_POMDP_XML: &str = include_str!("../../models/cartpole_pomdp.xml");
 
 /// CartPole-v1 limits: |x| ≤ 2.4 m and |θ| ≤ 12°.
 const V1_MAX_X: f64 = 2.4;
@@ -65,7 +66,7 @@ pub(super) fn all(params: Option<super::TaskParams>) -> Vec<Arc<dyn Task>> {
         ),
         balance(
             "cartpole-pomdp",
-            "cartpole without velocities in the observation; needs memory",
+            "cartpole without velocities or joint damping: positions only; needs memory",
             2,
             Variant::BalancePositionsOnly,
         ),
@@ -110,9 +111,11 @@ pub(super) fn default_model(task: &str) -> Option<Result<Model>> {
             "models/cartpole_swingup.xml",
             SWINGUP_XML,
         )),
-        "cartpole" | "cartpole-pomdp" => {
-            Some(Model::from_xml_str("models/cartpole.xml", CARTPOLE_XML))
-        }
+        "cartpole" => Some(Model::from_xml_str("models/cartpole.xml", CARTPOLE_XML)),
+        "cartpole-pomdp" => Some(Model::from_xml_str(
+            "models/cartpole_pomdp.xml",
+            CARTPOLE_POMDP_XML,
+        )),
         "cartpole-discrete" => Some(Model::from_xml_str(
             "models/cartpole_v1.xml",
             CARTPOLE_V1_XML,
