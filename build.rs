@@ -20,6 +20,30 @@ fn main() {
             panic!("{} is missing: {hint}", needed.display());
         }
     }
+    git_commit();
     println!("cargo:rustc-link-arg=-Wl,-rpath,{}", torch_lib.display());
     println!("cargo:rustc-link-arg=-Wl,-rpath,{mujoco}");
+}
+
+/// Embeds the commit being built (recorded in every `.rrd` file) when built from a checkout.
+fn git_commit() {
+    let git = |args: &[&str]| {
+        std::process::Command::new("git")
+            .args(args)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+    };
+    let Some(head) = git(&["rev-parse", "HEAD"]) else {
+        return;
+    };
+    // Rebuild when HEAD moves: to another branch, or to a new commit on this one.
+    if let Some(dir) = git(&["rev-parse", "--git-dir"]) {
+        println!("cargo:rerun-if-changed={dir}/HEAD");
+        if let Some(r) = git(&["symbolic-ref", "-q", "HEAD"]) {
+            println!("cargo:rerun-if-changed={dir}/{r}");
+        }
+    }
+    println!("cargo:rustc-env=GRUPPO_GIT_COMMIT={head}");
 }

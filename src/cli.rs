@@ -47,8 +47,10 @@ enum Command {
     Train(TrainArgs),
     /// Evaluate a trained run or a baseline policy.
     Eval(EvalArgs),
-    /// Record an exact step-by-step rollout (JSON or CSV).
+    /// Record an exact step-by-step rollout (JSON, CSV or a rerun .rrd replay).
     Rollout(RolloutArgs),
+    /// Write a 3D replay of a trained policy's evaluation episodes to a rerun .rrd file.
+    Replay(ReplayArgs),
     /// Measure throughput of each layer (physics, env, vec-env, policy, collect, train).
     Bench(BenchArgs),
     /// Pin a policy's behaviour in a golden file and check later runs against it.
@@ -87,9 +89,15 @@ struct RolloutArgs {
     /// Override one config value (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     set: Vec<String>,
-    /// Output: .json or .csv (default: JSON on stdout).
+    /// Output: .json, .csv or .rrd (default: JSON on stdout).
     #[arg(short = 'o', long = "out")]
     out: Option<PathBuf>,
+    /// Replace an existing .rrd output.
+    #[arg(long)]
+    force: bool,
+    /// In an .rrd output, also log each observation coordinate as obs/<i>.
+    #[arg(long)]
+    obs: bool,
 }
 
 #[derive(Debug, Args)]
@@ -287,6 +295,46 @@ struct TrainArgs {
     /// Replace an existing run in RUN_DIR.
     #[arg(long)]
     force: bool,
+    /// Every K iterations, log a deterministic replay of the policy into train.rrd.
+    #[arg(long, value_name = "K")]
+    replay_every: Option<u64>,
+    /// Step limit of each training replay (default: the task's episode limit).
+    #[arg(long, value_name = "N", requires = "replay_every")]
+    replay_steps: Option<u32>,
+    /// Do not write train.rrd.
+    #[arg(long, conflicts_with = "replay_every")]
+    no_rrd: bool,
+}
+
+#[derive(Debug, Args)]
+struct ReplayArgs {
+    /// Trained run directory.
+    #[arg(long)]
+    run: PathBuf,
+    /// Checkpoint folder (default: the run's latest).
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// Number of episodes; episode k uses seed S + k, as `eval` does.
+    #[arg(long, default_value_t = 1)]
+    episodes: usize,
+    /// Seed of episode 0.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Step limit per episode (default: the task's episode limit).
+    #[arg(long)]
+    steps: Option<u32>,
+    /// Also log each observation coordinate as obs/<i>.
+    #[arg(long)]
+    obs: bool,
+    /// Output file (default: RUN_DIR/replay-<checkpoint>-seed<S>.rrd).
+    #[arg(short = 'o', long = "out")]
+    out: Option<PathBuf>,
+    /// Replace the output file if it exists.
+    #[arg(long)]
+    force: bool,
+    /// Open the written file in the rerun viewer (`rerun` must be on PATH).
+    #[arg(long)]
+    spawn: bool,
 }
 
 #[derive(Debug, Args)]
@@ -336,6 +384,7 @@ pub fn run(cli: Cli) -> Result<i32> {
         Command::Train(a) => train(a),
         Command::Eval(a) => eval(a),
         Command::Rollout(a) => rollout(a),
+        Command::Replay(a) => replay(a),
         Command::Bench(a) => bench(a),
         Command::Regress { action } => regress(action),
     }
@@ -555,6 +604,16 @@ fn train(a: TrainArgs) -> Result<i32> {
             })
         }?;
     }
+    let rrd = if a.no_rrd {
+        None
+    } else {
+        Some(open_train_rrd(
+            &run,
+            &cfg,
+            trainer.global_step,
+            a.model.as_deref(),
+        )?)
+    };
     let bar = progress_bar(cfg.total_steps, trainer.global_step);
     let log_every = (cfg.num_iters() / 20).max(1);
     let mut last: Option<Metrics> = None;
@@ -563,6 +622,16 @@ fn train(a: TrainArgs) -> Result<i32> {
         let m = trainer.iterate()?;
         writeln!(metrics_out, "{}", serde_json::to_string(&m)?)?;
         metrics_out.flush()?;
+        if let Some(rec) = &rrd {
+            rec.log_metrics(m.global_step, &m)?;
+            if a.replay_every
+                .is_some_and(|k| k > 0 && m.iteration % k == 0)
+            {
+                let prefix = format!("replays/iter_{}", m.iteration);
+                let mut observer = crate::rrd::ReplayRecorder::at(rec, &prefix);
+                trainer.replay(a.replay_steps, &mut observer)?;
+            }
+        }
         last_return = m.episode_return_mean.or(last_return);
         let ret = last_return.map_or("-".to_string(), |r| format!("{r:.1}"));
         match &bar {
@@ -601,6 +670,9 @@ fn train(a: TrainArgs) -> Result<i32> {
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
+    if let Some(rec) = &rrd {
+        rec.finish()?;
+    }
     if let Some(m) = last {
         eprintln!(
             "trained {} to step {} in {:.1}s; latest training episode return {}",
@@ -611,6 +683,115 @@ fn train(a: TrainArgs) -> Result<i32> {
         );
     }
     Ok(0)
+}
+
+/// Opens the run's training recording: `train.rrd`, or on a resume a new segment
+/// `train-from-<step>.rrd` with the same recording id, so that the viewer shows both as one.
+fn open_train_rrd(
+    run: &Path,
+    cfg: &crate::config::Config,
+    step: u64,
+    model: Option<&Path>,
+) -> Result<crate::rrd::Recording> {
+    let path = if step == 0 {
+        run.join("train.rrd")
+    } else {
+        run.join(format!("train-from-{step}.rrd"))
+    };
+    let what = crate::rrd::Provenance {
+        task: cfg.task.clone(),
+        model: model.map_or("built-in".into(), |p| p.display().to_string()),
+        seed: cfg.seed,
+        checkpoint: None,
+    };
+    let id = fs::canonicalize(run).unwrap_or_else(|_| run.to_path_buf());
+    crate::rrd::create_with_id(
+        &path,
+        &format!("train {}", run.display()),
+        &crate::sim::sha256_hex(id.display().to_string().as_bytes()),
+        &what,
+    )
+}
+
+fn replay(a: ReplayArgs) -> Result<i32> {
+    if a.episodes == 0 {
+        return Err(input_error("--episodes must be at least 1"));
+    }
+    if a.steps == Some(0) {
+        return Err(input_error("--steps must be at least 1"));
+    }
+    let loaded = checkpoint::load_run_policy(&a.run, a.checkpoint.as_deref(), &[], None)?;
+    let task = env::task_with(&loaded.config.task, loaded.config.task_params())?;
+    let ckpt = match &a.checkpoint {
+        Some(c) => c.clone(),
+        None => checkpoint::latest(&a.run)?,
+    };
+    let ckpt_name = ckpt
+        .file_name()
+        .map_or("checkpoint".into(), |n| n.to_string_lossy().to_string());
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| a.run.join(format!("replay-{ckpt_name}-seed{}.rrd", a.seed)));
+    refuse_existing(&out, a.force)?;
+    let what = crate::rrd::Provenance {
+        task: loaded.config.task.clone(),
+        model: loaded.model.source.clone(),
+        seed: a.seed,
+        checkpoint: Some(ckpt.display().to_string()),
+    };
+    let rec = crate::rrd::create(&out, &format!("replay {}", a.run.display()), &what)?;
+    let actor = Actor::Policy {
+        policy: &loaded.policy,
+        normalizer: &loaded.normalizer,
+        stochastic: false,
+    };
+    let mut observer = crate::rrd::ReplayRecorder::new(&rec, a.obs);
+    let report = crate::eval::evaluate_observed(
+        task,
+        &loaded.model,
+        &actor,
+        a.episodes,
+        a.seed,
+        a.steps,
+        &mut observer,
+    )?;
+    rec.finish()?;
+    eprintln!(
+        "wrote {} ({} episodes, mean return {:.1})",
+        out.display(),
+        report.episodes,
+        report.mean_return
+    );
+    if a.spawn {
+        spawn_viewer(&out)?;
+    }
+    Ok(0)
+}
+
+/// Refuses to replace an existing output file unless asked to.
+fn refuse_existing(out: &Path, force: bool) -> Result<()> {
+    if out.exists() && !force {
+        return Err(input_error(format!(
+            "{}: already exists; pass --force to replace it",
+            out.display()
+        )));
+    }
+    Ok(())
+}
+
+fn spawn_viewer(file: &Path) -> Result<()> {
+    std::process::Command::new("rerun")
+        .arg(file)
+        .spawn()
+        .map_err(|e| {
+            input_error(format!(
+                "--spawn: cannot start the rerun viewer ({e}); install it with \
+                 `pip install rerun-sdk==0.36.3` or open {} by hand",
+                file.display()
+            ))
+        })?;
+    Ok(())
 }
 
 fn progress_bar(total: u64, pos: u64) -> Option<indicatif::ProgressBar> {
@@ -744,6 +925,27 @@ fn rollout(a: RolloutArgs) -> Result<i32> {
             ))
         }
     };
+    if a.out
+        .as_ref()
+        .and_then(|p| p.extension())
+        .and_then(|e| e.to_str())
+        == Some("rrd")
+    {
+        let out = a.out.clone().unwrap_or_default();
+        refuse_existing(&out, a.force)?;
+        let what = crate::rrd::Provenance {
+            task: cfg.task.clone(),
+            model: model.source.clone(),
+            seed: a.seed,
+            checkpoint: a.run.as_ref().map(|r| r.display().to_string()),
+        };
+        let rec = crate::rrd::create(&out, &format!("rollout {}", cfg.task), &what)?;
+        let mut observer = crate::rrd::ReplayRecorder::new(&rec, a.obs);
+        crate::regress::record_observed(task, &model, &actor, a.seed, a.steps, &mut observer)?;
+        rec.finish()?;
+        eprintln!("wrote {} ({} steps)", out.display(), a.steps);
+        return Ok(0);
+    }
     let steps = record(task, &model, &actor, a.seed, a.steps)?;
     let text = match a
         .out
@@ -759,7 +961,7 @@ fn rollout(a: RolloutArgs) -> Result<i32> {
         }
         Some(other) => {
             return Err(input_error(format!(
-                "-o: unsupported output type '.{other}' (use .json or .csv)"
+                "-o: unsupported output type '.{other}' (use .json, .csv or .rrd)"
             )))
         }
     };

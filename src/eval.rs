@@ -9,7 +9,7 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::Serialize;
 use tch::{Kind, Tensor};
 
-use crate::env::Task;
+use crate::env::{Env, Step, Task};
 use crate::normalizer::ObsNormalizer;
 use crate::policy::ActorCritic;
 use crate::sim::Model;
@@ -80,25 +80,95 @@ pub fn baseline_discrete(b: Baseline, table: &[f64], rng: &mut ChaCha8Rng) -> us
     }
 }
 
-/// Notes each env's first finished episode and the start flags after a step.
-fn record_step(
-    venv: &VecEnv,
-    results: &mut [Option<(f64, u32, bool)>],
-    starts: &mut [bool],
-    has_velocity: bool,
-    vel_sum: &mut [f64],
-) {
-    for (e, r) in results.iter_mut().enumerate() {
-        let st = venv.last_step(e);
-        starts[e] = st.terminated || st.truncated;
-        if r.is_none() && has_velocity {
-            vel_sum[e] += venv.env(e).info("x_velocity").unwrap_or(0.0);
+/// How an episode ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EpisodeEnd {
+    /// It reached a terminal state.
+    Terminated,
+    /// It hit the task's time limit (or MuJoCo reset a blown-up state).
+    Truncated,
+    /// The caller's step limit cut it short.
+    StepLimit,
+}
+
+impl EpisodeEnd {
+    /// Lower-case name, as printed in logs.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            EpisodeEnd::Terminated => "terminated",
+            EpisodeEnd::Truncated => "truncated",
+            EpisodeEnd::StepLimit => "step limit",
         }
-        if r.is_none() {
+    }
+}
+
+/// Watches episodes as they run, seeing each env after every step (a replay recorder, say).
+pub trait EpisodeObserver {
+    /// Episode `k` starts, reset with `seed`; `obs` is its first observation.
+    fn begin(&mut self, k: usize, seed: Option<u64>, env: &Env, obs: &[f32]) -> Result<()>;
+    /// Episode `k` took one step with `action`; `env` holds the state after it, `obs` is
+    /// the observation the step returned.
+    fn step(&mut self, k: usize, env: &Env, action: &[f32], obs: &[f32], step: &Step)
+        -> Result<()>;
+    /// Episode `k` ended after `length` steps with return `ret`.
+    fn end(&mut self, k: usize, ret: f64, length: u32, how: EpisodeEnd) -> Result<()>;
+}
+
+/// An observer that ignores everything.
+pub struct NoObserver;
+
+impl EpisodeObserver for NoObserver {
+    fn begin(&mut self, _: usize, _: Option<u64>, _: &Env, _: &[f32]) -> Result<()> {
+        Ok(())
+    }
+    fn step(&mut self, _: usize, _: &Env, _: &[f32], _: &[f32], _: &Step) -> Result<()> {
+        Ok(())
+    }
+    fn end(&mut self, _: usize, _: f64, _: u32, _: EpisodeEnd) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// Per-episode bookkeeping of one evaluation.
+struct Tally {
+    results: Vec<Option<(f64, u32, bool)>>,
+    starts: Vec<bool>,
+    has_velocity: bool,
+    vel_sum: Vec<f64>,
+}
+
+impl Tally {
+    /// Notes each env's finished episode and the start flags after a step.
+    fn record_step(
+        &mut self,
+        venv: &VecEnv,
+        actions: &[f32],
+        observer: &mut dyn EpisodeObserver,
+    ) -> Result<()> {
+        let a = actions.len() / venv.len();
+        let d = venv.obs.len() / venv.len();
+        for (e, r) in self.results.iter_mut().enumerate() {
+            if r.is_some() {
+                continue;
+            }
+            let st = venv.last_step(e);
+            self.starts[e] = st.terminated || st.truncated;
+            if self.has_velocity {
+                self.vel_sum[e] += venv.env(e).info("x_velocity").unwrap_or(0.0);
+            }
+            let obs = &venv.obs[e * d..(e + 1) * d];
+            observer.step(e, venv.env(e), &actions[e * a..(e + 1) * a], obs, &st)?;
             if let Some(ep) = venv.finished(e) {
                 *r = Some((ep.ret, ep.length, ep.terminated));
+                let how = if ep.terminated {
+                    EpisodeEnd::Terminated
+                } else {
+                    EpisodeEnd::Truncated
+                };
+                observer.end(e, ep.ret, ep.length, how)?;
             }
         }
+        Ok(())
     }
 }
 
@@ -110,26 +180,63 @@ pub fn evaluate(
     episodes: usize,
     seed: u64,
 ) -> Result<EvalReport> {
+    evaluate_observed(task, model, actor, episodes, seed, None, &mut NoObserver)
+}
+
+/// [`evaluate`], showing every step to `observer`; with `step_limit`, episodes still running
+/// after that many steps end there (and count with their partial return).
+pub fn evaluate_observed(
+    task: Arc<dyn Task>,
+    model: &Model,
+    actor: &Actor,
+    episodes: usize,
+    seed: u64,
+    step_limit: Option<u32>,
+    observer: &mut dyn EpisodeObserver,
+) -> Result<EvalReport> {
     tch::set_num_threads(1);
     let _guard = tch::no_grad_guard();
     crate::env::check_model(task.as_ref(), model)?;
     let spec = task.spec().clone();
     let (b, d, a) = (episodes, spec.obs_dim, spec.act_dim);
     let mut venv = VecEnv::new(task, model, b, 1)?;
+    venv.hold_finished();
     venv.reset_with(|k| seed + k as u64);
+    for k in 0..b {
+        observer.begin(
+            k,
+            Some(seed + k as u64),
+            venv.env(k),
+            &venv.obs[k * d..(k + 1) * d],
+        )?;
+    }
     let ctrl = model.ctrl_range();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut results: Vec<Option<(f64, u32, bool)>> = vec![None; b];
+    let mut tally = Tally {
+        results: vec![None; b],
+        starts: vec![true; b],
+        has_velocity: spec.info_terms.contains(&"x_velocity"),
+        vel_sum: vec![0.0f64; b],
+    };
     let mut actions = vec![0f32; b * a];
     let mut norm = vec![0f32; b * d];
-    let mut starts = vec![true; b];
-    let has_velocity = spec.info_terms.contains(&"x_velocity");
-    let mut vel_sum = vec![0.0f64; b];
+    let mut steps = 0u32;
     let mut state = match actor {
         Actor::Policy { policy, .. } => policy.zero_state(b as i64),
         Actor::Baseline(_) => Tensor::zeros([1, b as i64, 0], (Kind::Float, tch::Device::Cpu)),
     };
-    while results.iter().any(Option::is_none) {
+    while tally.results.iter().any(Option::is_none) {
+        if step_limit.is_some_and(|n| steps >= n) {
+            for (e, r) in tally.results.iter_mut().enumerate() {
+                if r.is_none() {
+                    let (ret, len) = venv.running(e);
+                    *r = Some((ret, len, false));
+                    observer.end(e, ret, len, EpisodeEnd::StepLimit)?;
+                }
+            }
+            break;
+        }
+        steps += 1;
         match actor {
             Actor::Policy {
                 policy,
@@ -138,7 +245,7 @@ pub fn evaluate(
             } => {
                 normalizer.normalize_into(&venv.obs, &mut norm);
                 let obs = Tensor::from_slice(&norm).view([1, b as i64, d as i64]);
-                let out = policy.forward(&obs, &state, &starts_tensor(&starts), false);
+                let out = policy.forward(&obs, &state, &starts_tensor(&tally.starts), false);
                 if policy.spec.discrete > 0 {
                     let n = policy.spec.discrete as usize;
                     let mut logits = vec![0f32; b * n];
@@ -158,7 +265,7 @@ pub fn evaluate(
                     }
                     state = out.state;
                     venv.step(&actions)?;
-                    record_step(&venv, &mut results, &mut starts, has_velocity, &mut vel_sum);
+                    tally.record_step(&venv, &actions, observer)?;
                     continue;
                 }
                 let mean = out.mean.contiguous().view([-1]);
@@ -190,9 +297,11 @@ pub fn evaluate(
             }
         }
         venv.step(&actions)?;
-        record_step(&venv, &mut results, &mut starts, has_velocity, &mut vel_sum);
+        tally.record_step(&venv, &actions, observer)?;
     }
-    let done: Vec<(f64, u32, bool)> = results.into_iter().flatten().collect();
+    let has_velocity = tally.has_velocity;
+    let vel_sum = tally.vel_sum;
+    let done: Vec<(f64, u32, bool)> = tally.results.into_iter().flatten().collect();
     let returns: Vec<f64> = done.iter().map(|r| r.0).collect();
     let n = b as f64;
     let mean = returns.iter().sum::<f64>() / n;

@@ -15,6 +15,7 @@ pub mod policy;
 pub mod ppo;
 pub mod regress;
 pub mod rollout;
+pub mod rrd;
 pub mod sim;
 pub mod train;
 pub mod urdf;

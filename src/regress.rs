@@ -14,6 +14,7 @@ use tch::Tensor;
 use crate::checkpoint::LoadedPolicy;
 use crate::env::{Env, Task};
 use crate::error::input_error;
+use crate::eval::{EpisodeEnd, EpisodeObserver, NoObserver};
 use crate::sim::Model;
 use crate::train::starts_tensor;
 use crate::vec_env::derive_seed;
@@ -58,6 +59,18 @@ pub fn record(
     seed: u64,
     steps: usize,
 ) -> Result<Vec<StepRecord>> {
+    record_observed(task, model, actor, seed, steps, &mut NoObserver)
+}
+
+/// [`record`], showing every step to `observer`; the episodes are numbered from 0.
+pub fn record_observed(
+    task: Arc<dyn Task>,
+    model: &Model,
+    actor: &Actor,
+    seed: u64,
+    steps: usize,
+    observer: &mut dyn EpisodeObserver,
+) -> Result<Vec<StepRecord>> {
     tch::set_num_threads(1);
     let _guard = tch::no_grad_guard();
     let mut env = Env::new(task, model)?;
@@ -66,6 +79,8 @@ pub fn record(
     let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, 0x0ac7));
     let mut obs = env.reset(Some(seed));
     let mut start = true;
+    let (mut episode, mut ep_return, mut ep_len) = (0usize, 0.0f64, 0u32);
+    observer.begin(episode, Some(seed), &env, &obs)?;
     let mut state = match actor {
         Actor::Policy(p) => Some(p.policy.zero_state(1)),
         _ => None,
@@ -122,6 +137,15 @@ pub fn record(
             }
         };
         let t = env.step(&action)?;
+        let st = crate::env::Step {
+            reward: t.reward,
+            terminated: t.terminated,
+            truncated: t.truncated,
+            sim_reset: false,
+        };
+        observer.step(episode, &env, &action, &t.obs, &st)?;
+        ep_return += t.reward;
+        ep_len += 1;
         out.push(StepRecord {
             step,
             obs: t.obs.clone(),
@@ -132,7 +156,22 @@ pub fn record(
             truncated: t.truncated,
         });
         start = t.terminated || t.truncated;
+        if start {
+            let how = if t.terminated {
+                EpisodeEnd::Terminated
+            } else {
+                EpisodeEnd::Truncated
+            };
+            observer.end(episode, ep_return, ep_len, how)?;
+            (episode, ep_return, ep_len) = (episode + 1, 0.0, 0);
+        }
         obs = if start { env.reset(None) } else { t.obs };
+        if start && step + 1 < steps {
+            observer.begin(episode, None, &env, &obs)?;
+        }
+    }
+    if ep_len > 0 {
+        observer.end(episode, ep_return, ep_len, EpisodeEnd::StepLimit)?;
     }
     Ok(out)
 }

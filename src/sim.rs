@@ -209,6 +209,133 @@ impl Model {
     }
 }
 
+/// Shape of one geom, in its own frame (MuJoCo's conventions: sizes are half-extents, and
+/// capsules and cylinders run along z).
+#[derive(Debug, Clone, PartialEq)]
+pub enum GeomShape {
+    /// A plane with half-extents in x and y (0 means infinite).
+    Plane {
+        /// Half-extents in x and y.
+        half: [f64; 2],
+    },
+    /// A sphere.
+    Sphere {
+        /// Radius.
+        radius: f64,
+    },
+    /// A capsule along z.
+    Capsule {
+        /// Radius of the caps.
+        radius: f64,
+        /// Half-length of the cylindrical part.
+        half_length: f64,
+    },
+    /// An ellipsoid.
+    Ellipsoid {
+        /// Semi-axes.
+        radii: [f64; 3],
+    },
+    /// A cylinder along z.
+    Cylinder {
+        /// Radius.
+        radius: f64,
+        /// Half of the length.
+        half_length: f64,
+    },
+    /// A box.
+    Box {
+        /// Half-extents.
+        half: [f64; 3],
+    },
+    /// A triangle mesh, as compiled into the model.
+    Mesh {
+        /// Vertex positions in the geom frame.
+        vertices: Vec<[f32; 3]>,
+        /// Vertex indices of each triangle.
+        triangles: Vec<[u32; 3]>,
+    },
+    /// A height field or SDF, which gruppo does not draw.
+    Other,
+}
+
+/// One geom of a model: its body, its pose in that body's frame, shape and colour.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Geom {
+    /// Name, or `geom_<id>` if unnamed.
+    pub name: String,
+    /// Index of the body it is attached to.
+    pub body: usize,
+    /// Position in the body frame.
+    pub pos: [f64; 3],
+    /// Orientation in the body frame, (w, x, y, z).
+    pub quat: [f64; 4],
+    /// Shape and size.
+    pub shape: GeomShape,
+    /// Colour: the material's when the geom has one, else the geom's own.
+    pub rgba: [f32; 4],
+}
+
+impl Model {
+    /// Every geom of the model, in id order.
+    pub fn geoms(&self) -> Vec<Geom> {
+        let m = &self.inner;
+        let n = m.ffi().ngeom as usize;
+        let (types, sizes, bodies) = (m.geom_type(), m.geom_size(), m.geom_bodyid());
+        let (dataid, matid, mat_rgba) = (m.geom_dataid(), m.geom_matid(), m.mat_rgba());
+        (0..n)
+            .map(|g| {
+                let s = sizes[g];
+                let shape = match types[g] {
+                    MjtGeomBase::mjGEOM_PLANE => GeomShape::Plane { half: [s[0], s[1]] },
+                    MjtGeomBase::mjGEOM_SPHERE => GeomShape::Sphere { radius: s[0] },
+                    MjtGeomBase::mjGEOM_CAPSULE => GeomShape::Capsule {
+                        radius: s[0],
+                        half_length: s[1],
+                    },
+                    MjtGeomBase::mjGEOM_ELLIPSOID => GeomShape::Ellipsoid { radii: s },
+                    MjtGeomBase::mjGEOM_CYLINDER => GeomShape::Cylinder {
+                        radius: s[0],
+                        half_length: s[1],
+                    },
+                    MjtGeomBase::mjGEOM_BOX => GeomShape::Box { half: s },
+                    MjtGeomBase::mjGEOM_MESH if dataid[g] >= 0 => self.mesh(dataid[g] as usize),
+                    _ => GeomShape::Other,
+                };
+                let rgba = match usize::try_from(matid[g]) {
+                    Ok(mat) => mat_rgba[mat],
+                    Err(_) => m.geom_rgba()[g],
+                };
+                let name = match m.id_to_name(MjtObjBase::mjOBJ_GEOM, g) {
+                    Some(s) if !s.is_empty() => s.to_string(),
+                    _ => format!("geom_{g}"),
+                };
+                Geom {
+                    name,
+                    body: bodies[g] as usize,
+                    pos: m.geom_pos()[g],
+                    quat: m.geom_quat()[g],
+                    shape,
+                    rgba,
+                }
+            })
+            .collect()
+    }
+
+    fn mesh(&self, id: usize) -> GeomShape {
+        let m = &self.inner;
+        let (v0, nv) = (m.mesh_vertadr()[id] as usize, m.mesh_vertnum()[id] as usize);
+        let (f0, nf) = (m.mesh_faceadr()[id] as usize, m.mesh_facenum()[id] as usize);
+        GeomShape::Mesh {
+            vertices: m.mesh_vert()[v0..v0 + nv].to_vec(),
+            // Face indices are relative to the mesh's first vertex and never negative.
+            triangles: m.mesh_face()[f0..f0 + nf]
+                .iter()
+                .map(|f| f.map(|i| i as u32))
+                .collect(),
+        }
+    }
+}
+
 /// Kind of joint.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum JointKind {

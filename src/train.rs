@@ -179,6 +179,30 @@ impl Trainer {
         Ok(t)
     }
 
+    /// Runs one deterministic episode of the current policy (seed 0, as `eval` episode 0),
+    /// at most `step_limit` steps, showing it to `observer`. Training state is untouched.
+    pub fn replay(
+        &self,
+        step_limit: Option<u32>,
+        observer: &mut dyn crate::eval::EpisodeObserver,
+    ) -> Result<crate::eval::EvalReport> {
+        let actor = crate::eval::Actor::Policy {
+            policy: &self.policy,
+            normalizer: &self.normalizer,
+            stochastic: false,
+        };
+        let model = self.venv.env(0).sim().model().clone();
+        crate::eval::evaluate_observed(
+            self.task.clone(),
+            &model,
+            &actor,
+            1,
+            0,
+            step_limit,
+            observer,
+        )
+    }
+
     /// True once `total_steps` have been taken.
     pub fn done(&self) -> bool {
         self.global_step >= self.cfg.total_steps

@@ -27,6 +27,8 @@ struct Slot {
     ep_len: u32,
     last: Step,
     finished: Option<Episode>,
+    /// Without auto-reset: the episode ended and the env is held at its final state.
+    held: bool,
 }
 
 /// Snapshot of one env slot, including the running episode statistics.
@@ -51,6 +53,7 @@ pub struct VecEnv {
     /// Final observation of each episode that ended on the last step, `[N, obs_dim]`; only
     /// rows where that env finished are meaningful.
     pub final_obs: Vec<f32>,
+    auto_reset: bool,
 }
 
 /// Derives a well-mixed 64-bit seed for stream `index` of a run seed (splitmix64).
@@ -66,7 +69,12 @@ fn step_slot(
     action: &[f32],
     obs: &mut [f32],
     final_obs: &mut [f32],
+    auto_reset: bool,
 ) -> Result<()> {
+    if slot.held {
+        slot.finished = None;
+        return Ok(());
+    }
     let s = slot.env.step_into(action, obs)?;
     slot.ep_return += s.reward;
     slot.ep_len += 1;
@@ -81,7 +89,11 @@ fn step_slot(
         });
         slot.ep_return = 0.0;
         slot.ep_len = 0;
-        slot.env.reset_into(None, obs);
+        if auto_reset {
+            slot.env.reset_into(None, obs);
+        } else {
+            slot.held = true;
+        }
     }
     Ok(())
 }
@@ -102,6 +114,7 @@ impl VecEnv {
                         sim_reset: false,
                     },
                     finished: None,
+                    held: false,
                 })
             })
             .collect::<Result<Vec<_>>>()?;
@@ -125,7 +138,20 @@ impl VecEnv {
             act_dim: spec.act_dim,
             obs: vec![0.0; n * spec.obs_dim],
             final_obs: vec![0.0; n * spec.obs_dim],
+            auto_reset: true,
         })
+    }
+
+    /// Stops resetting finished envs: each one holds its final state (and observation) and
+    /// ignores later actions until the next [`VecEnv::reset_with`]. Evaluation uses this so
+    /// that the simulation state at an episode's last step stays readable.
+    pub fn hold_finished(&mut self) {
+        self.auto_reset = false;
+    }
+
+    /// Return and length of the episode running in env `i` so far.
+    pub fn running(&self, i: usize) -> (f64, u32) {
+        (self.slots[i].ep_return, self.slots[i].ep_len)
     }
 
     /// Number of envs.
@@ -151,12 +177,13 @@ impl VecEnv {
             slot.ep_return = 0.0;
             slot.ep_len = 0;
             slot.finished = None;
+            slot.held = false;
         }
     }
 
     /// Steps every env with its row of `actions` (`[N, act_dim]`).
     pub fn step(&mut self, actions: &[f32]) -> Result<()> {
-        let (d, a) = (self.obs_dim, self.act_dim);
+        let (d, a, auto_reset) = (self.obs_dim, self.act_dim, self.auto_reset);
         anyhow::ensure!(
             actions.len() == self.slots.len() * a,
             "expected {} action values, got {}",
@@ -170,7 +197,7 @@ impl VecEnv {
                 .zip(self.obs.chunks_mut(d))
                 .zip(self.final_obs.chunks_mut(d))
                 .zip(actions.chunks(a))
-                .try_for_each(|(((s, o), f), act)| step_slot(s, act, o, f)),
+                .try_for_each(|(((s, o), f), act)| step_slot(s, act, o, f, auto_reset)),
             Some(pool) => {
                 let (slots, obs, final_obs) = (&mut self.slots, &mut self.obs, &mut self.final_obs);
                 pool.install(|| {
@@ -179,7 +206,7 @@ impl VecEnv {
                         .zip(obs.par_chunks_mut(d))
                         .zip(final_obs.par_chunks_mut(d))
                         .zip(actions.par_chunks(a))
-                        .try_for_each(|(((s, o), f), act)| step_slot(s, act, o, f))
+                        .try_for_each(|(((s, o), f), act)| step_slot(s, act, o, f, auto_reset))
                 })
             }
         }
@@ -231,6 +258,7 @@ impl VecEnv {
             slot.ep_return = st.ep_return;
             slot.ep_len = st.ep_len;
             slot.finished = None;
+            slot.held = false;
         }
         Ok(())
     }

@@ -1,0 +1,523 @@
+//! Rerun recordings (`.rrd` files): training curves, and 3D replays of episodes. Rerun has no
+//! MJCF loader, so the robot is drawn from the compiled model's own geoms and articulated from
+//! each step's body poses. Episode data is buffered and sent as columns when the episode ends,
+//! which keeps the per-step cost to a few copies.
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use rerun::{
+    AnyValues, AsComponents, Boxes3D, Capsules3D, Color, Cylinders3D, Ellipsoids3D, FillMode,
+    Mesh3D, Quaternion, RecordingStream, RecordingStreamBuilder, Scalars, TextLog, TimeColumn,
+    Transform3D,
+};
+use serde::Serialize;
+
+use crate::env::{Env, Step};
+use crate::error::input_error;
+use crate::eval::{EpisodeEnd, EpisodeObserver};
+use crate::sim::{Geom, GeomShape, Model, ObjKind, Sim};
+
+/// Application id of every recording gruppo writes.
+pub const APP_ID: &str = "gruppo";
+
+/// Half-extent used to draw an infinite plane, metres.
+const INFINITE_PLANE_HALF: f32 = 10.0;
+
+/// What a recording is of, stored as its recording properties.
+#[derive(Debug, Clone, Default)]
+pub struct Provenance {
+    /// Task name.
+    pub task: String,
+    /// Model file (or built-in model name).
+    pub model: String,
+    /// Seed (run seed for training logs, episode-0 seed for replays).
+    pub seed: u64,
+    /// Checkpoint that acted, if any.
+    pub checkpoint: Option<String>,
+}
+
+/// The git commit gruppo was built from (`unknown` outside a checkout).
+pub fn git_commit() -> &'static str {
+    option_env!("GRUPPO_GIT_COMMIT").unwrap_or("unknown")
+}
+
+/// An `.rrd` file being written.
+pub struct Recording {
+    stream: RecordingStream,
+    path: PathBuf,
+}
+
+/// Opens an `.rrd` file for writing and stores `what` as the recording's properties.
+pub fn create(path: &Path, name: &str, what: &Provenance) -> Result<Recording> {
+    create_builder(path, RecordingStreamBuilder::new(APP_ID), name, what)
+}
+
+/// [`create`] with a fixed recording id: files with the same id open as one recording.
+pub fn create_with_id(path: &Path, name: &str, id: &str, what: &Provenance) -> Result<Recording> {
+    let builder = RecordingStreamBuilder::new(APP_ID).recording_id(id);
+    create_builder(path, builder, name, what)
+}
+
+fn create_builder(
+    path: &Path,
+    builder: RecordingStreamBuilder,
+    name: &str,
+    what: &Provenance,
+) -> Result<Recording> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        if !dir.is_dir() {
+            return Err(input_error(format!(
+                "{}: folder {} does not exist",
+                path.display(),
+                dir.display()
+            )));
+        }
+    }
+    let rec = builder
+        .save(path)
+        .map_err(|e| input_error(format!("{}: cannot write a recording: {e}", path.display())))?;
+    rec.send_recording_name(name)?;
+    let mut props = AnyValues::default()
+        .with_component::<rerun::components::Text>("task", [what.task.as_str()])
+        .with_component::<rerun::components::Text>("model", [what.model.as_str()])
+        .with_component::<rerun::components::Text>("seed", [what.seed.to_string()])
+        .with_component::<rerun::components::Text>("gruppo_version", [env!("CARGO_PKG_VERSION")])
+        .with_component::<rerun::components::Text>("git_commit", [git_commit()]);
+    if let Some(c) = &what.checkpoint {
+        props = props.with_component::<rerun::components::Text>("checkpoint", [c.as_str()]);
+    }
+    rec.send_property("gruppo", &props)?;
+    Ok(Recording {
+        stream: rec,
+        path: path.to_path_buf(),
+    })
+}
+
+impl Recording {
+    /// The file being written.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Flushes everything to disk; call before the file is read.
+    pub fn finish(&self) -> Result<()> {
+        self.stream
+            .flush_blocking()
+            .with_context(|| format!("{}: writing the recording", self.path.display()))
+    }
+
+    /// Logs every numeric field of a metrics record as `train/<field>` at `global_step`.
+    pub fn log_metrics(&self, global_step: u64, metrics: &impl Serialize) -> Result<()> {
+        let rec = &self.stream;
+        rec.set_time_sequence("global_step", global_step as i64);
+        if let serde_json::Value::Object(fields) = serde_json::to_value(metrics)? {
+            for (name, v) in fields {
+                if let Some(x) = v.as_f64() {
+                    rec.log(format!("train/{name}"), &Scalars::single(x))?;
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Keeps entity path parts to characters that need no escaping.
+fn part(name: &str) -> String {
+    name.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '_' || c == '-' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
+fn color(rgba: [f32; 4]) -> Color {
+    let c = rgba.map(|x| (x.clamp(0.0, 1.0) * 255.0).round() as u8);
+    Color::from_unmultiplied_rgba(c[0], c[1], c[2], c[3])
+}
+
+fn xyzw(wxyz: [f64; 4]) -> Quaternion {
+    Quaternion::from_wxyz(wxyz.map(|x| x as f32))
+}
+
+/// The shape archetype for one geom, or `None` for shapes gruppo does not draw.
+fn shape(g: &Geom) -> Option<Box<dyn AsComponents>> {
+    let c = color(g.rgba);
+    let f = |x: f64| x as f32;
+    Some(match &g.shape {
+        GeomShape::Plane { half } => {
+            let h = half.map(|x| {
+                if x > 0.0 {
+                    x as f32
+                } else {
+                    INFINITE_PLANE_HALF
+                }
+            });
+            Box::new(
+                Boxes3D::from_half_sizes([(h[0], h[1], 0.0005)])
+                    .with_colors([c])
+                    .with_fill_mode(FillMode::Solid),
+            )
+        }
+        GeomShape::Sphere { radius } => Box::new(
+            Ellipsoids3D::from_half_sizes([(f(*radius), f(*radius), f(*radius))])
+                .with_colors([c])
+                .with_fill_mode(FillMode::Solid),
+        ),
+        GeomShape::Ellipsoid { radii } => Box::new(
+            Ellipsoids3D::from_half_sizes([(f(radii[0]), f(radii[1]), f(radii[2]))])
+                .with_colors([c])
+                .with_fill_mode(FillMode::Solid),
+        ),
+        // Rerun's capsule starts at the origin and runs up +z; MuJoCo's is centred.
+        GeomShape::Capsule {
+            radius,
+            half_length,
+        } => Box::new(
+            Capsules3D::from_lengths_and_radii([f(2.0 * half_length)], [f(*radius)])
+                .with_translations([(0.0, 0.0, -f(*half_length))])
+                .with_colors([c])
+                .with_fill_mode(FillMode::Solid),
+        ),
+        GeomShape::Cylinder {
+            radius,
+            half_length,
+        } => Box::new(
+            Cylinders3D::from_lengths_and_radii([f(2.0 * half_length)], [f(*radius)])
+                .with_colors([c])
+                .with_fill_mode(FillMode::Solid),
+        ),
+        GeomShape::Box { half } => Box::new(
+            Boxes3D::from_half_sizes([(f(half[0]), f(half[1]), f(half[2]))])
+                .with_colors([c])
+                .with_fill_mode(FillMode::Solid),
+        ),
+        GeomShape::Mesh {
+            vertices,
+            triangles,
+        } => Box::new(
+            Mesh3D::new(vertices.iter().copied())
+                .with_triangle_indices(triangles.iter().copied())
+                .with_albedo_factor(c.0),
+        ),
+        GeomShape::Other => return None,
+    })
+}
+
+/// Names of a model's scalar series, fixed once per model.
+struct Layout {
+    /// Entity path part of each body.
+    bodies: Vec<String>,
+    /// Geoms with their entity paths (relative to the episode prefix).
+    geoms: Vec<(String, Geom)>,
+    /// `joints/<joint>/qpos[/<i>]`, one per qpos coordinate.
+    qpos: Vec<String>,
+    /// `joints/<joint>/qvel[/<i>]`, one per dof.
+    qvel: Vec<String>,
+    /// `actions/<actuator>`.
+    actions: Vec<String>,
+}
+
+impl Layout {
+    fn new(model: &Model) -> Self {
+        let bodies: Vec<String> = model.names(ObjKind::Body).iter().map(|n| part(n)).collect();
+        let geoms = model
+            .geoms()
+            .into_iter()
+            .map(|g| (format!("world/{}/{}", bodies[g.body], part(&g.name)), g))
+            .collect();
+        let (mut qpos, mut qvel) = (Vec::new(), Vec::new());
+        for (j, name) in model.names(ObjKind::Joint).iter().enumerate() {
+            let (nq, nv) = match model.joint_kind(j) {
+                crate::sim::JointKind::Free => (7, 6),
+                crate::sim::JointKind::Ball => (4, 3),
+                _ => (1, 1),
+            };
+            let series = |what: &str, n: usize| -> Vec<String> {
+                let base = format!("joints/{}/{what}", part(name));
+                if n == 1 {
+                    vec![base]
+                } else {
+                    (0..n).map(|i| format!("{base}/{i}")).collect()
+                }
+            };
+            qpos.extend(series("qpos", nq));
+            qvel.extend(series("qvel", nv));
+        }
+        let actions = model
+            .names(ObjKind::Actuator)
+            .iter()
+            .map(|n| format!("actions/{}", part(n)))
+            .collect();
+        Self {
+            bodies,
+            geoms,
+            qpos,
+            qvel,
+            actions,
+        }
+    }
+}
+
+/// One episode's data, one row per logged step.
+#[derive(Default)]
+struct EpisodeBuffer {
+    /// `step` and `sim_time` of each state row (step 0 is the reset state).
+    steps: Vec<i64>,
+    times: Vec<f64>,
+    /// Per body: world translations and rotations of each state row.
+    pos: Vec<Vec<[f32; 3]>>,
+    quat: Vec<Vec<Quaternion>>,
+    qpos: Vec<Vec<f64>>,
+    qvel: Vec<Vec<f64>>,
+    /// Series that exist from step 1 on: actions, rewards and (optionally) observations.
+    actions: Vec<Vec<f64>>,
+    rewards: BTreeMap<String, Vec<f64>>,
+    obs: Vec<Vec<f64>>,
+    /// Text events: (row index, level, text).
+    events: Vec<(usize, &'static str, String)>,
+}
+
+impl EpisodeBuffer {
+    fn new(layout: &Layout) -> Self {
+        let n = layout.bodies.len();
+        Self {
+            pos: vec![Vec::new(); n],
+            quat: vec![Vec::new(); n],
+            qpos: vec![Vec::new(); layout.qpos.len()],
+            qvel: vec![Vec::new(); layout.qvel.len()],
+            actions: vec![Vec::new(); layout.actions.len()],
+            ..Default::default()
+        }
+    }
+
+    fn push_state(&mut self, step: i64, sim: &Sim) {
+        self.steps.push(step);
+        self.times.push(sim.time_s());
+        let (xpos, xquat) = (sim.xpos(), sim.xquat());
+        for (b, (p, q)) in self.pos.iter_mut().zip(self.quat.iter_mut()).enumerate() {
+            p.push([
+                xpos[3 * b] as f32,
+                xpos[3 * b + 1] as f32,
+                xpos[3 * b + 2] as f32,
+            ]);
+            q.push(xyzw([
+                xquat[4 * b],
+                xquat[4 * b + 1],
+                xquat[4 * b + 2],
+                xquat[4 * b + 3],
+            ]));
+        }
+        for (s, &x) in self.qpos.iter_mut().zip(sim.qpos()) {
+            s.push(x);
+        }
+        for (s, &x) in self.qvel.iter_mut().zip(sim.qvel()) {
+            s.push(x);
+        }
+    }
+}
+
+/// Records episodes into a recording as [`EpisodeObserver`]: each episode under
+/// `<prefix>episode_<k>/`, or, with a fixed prefix, every episode under that prefix.
+pub struct ReplayRecorder<'r> {
+    rec: &'r RecordingStream,
+    prefix: String,
+    numbered: bool,
+    log_obs: bool,
+    layout: Option<Layout>,
+    episodes: BTreeMap<usize, EpisodeBuffer>,
+}
+
+impl<'r> ReplayRecorder<'r> {
+    /// Episodes go under `episode_<k>/`; with `log_obs`, observations too.
+    pub fn new(rec: &'r Recording, log_obs: bool) -> Self {
+        Self {
+            rec: &rec.stream,
+            prefix: String::new(),
+            numbered: true,
+            log_obs,
+            layout: None,
+            episodes: BTreeMap::new(),
+        }
+    }
+
+    /// Every episode goes under `prefix` (a training replay's `replays/iter_<n>`).
+    pub fn at(rec: &'r Recording, prefix: &str) -> Self {
+        Self {
+            prefix: format!("{prefix}/"),
+            numbered: false,
+            ..Self::new(rec, false)
+        }
+    }
+
+    fn root(&self, k: usize) -> String {
+        if self.numbered {
+            format!("{}episode_{k}/", self.prefix)
+        } else {
+            self.prefix.clone()
+        }
+    }
+
+    fn log_scene(&self, root: &str, layout: &Layout) -> Result<()> {
+        for (path, g) in &layout.geoms {
+            let Some(shape) = shape(g) else { continue };
+            let at = format!("{root}{path}");
+            let local =
+                Transform3D::from_translation_rotation(g.pos.map(|x| x as f32), xyzw(g.quat));
+            let parts: [&dyn AsComponents; 2] = [&local, shape.as_ref()];
+            self.rec.log_static(at.as_str(), &parts)?;
+        }
+        Ok(())
+    }
+
+    fn send(&self, root: &str, ep: EpisodeBuffer, layout: &Layout) -> Result<()> {
+        let state_times = || {
+            [
+                TimeColumn::new_sequence("step", ep.steps.iter().copied()),
+                TimeColumn::new_duration_secs("sim_time", ep.times.iter().copied()),
+            ]
+        };
+        let action_times = || {
+            [
+                TimeColumn::new_sequence("step", ep.steps[1..].iter().copied()),
+                TimeColumn::new_duration_secs("sim_time", ep.times[1..].iter().copied()),
+            ]
+        };
+        for (b, name) in layout.bodies.iter().enumerate() {
+            let t = Transform3D::default()
+                .with_many_translation(ep.pos[b].iter().copied())
+                .with_many_quaternion(ep.quat[b].iter().copied());
+            self.rec.send_columns(
+                format!("{root}world/{name}"),
+                state_times(),
+                t.columns_of_unit_batches()?,
+            )?;
+        }
+        let scalars = |path: &str, values: &[f64], state: bool| -> Result<()> {
+            let cols = Scalars::new(values.iter().copied()).columns_of_unit_batches()?;
+            if state {
+                self.rec
+                    .send_columns(format!("{root}{path}"), state_times(), cols)?;
+            } else {
+                self.rec
+                    .send_columns(format!("{root}{path}"), action_times(), cols)?;
+            }
+            Ok(())
+        };
+        for (path, s) in layout.qpos.iter().zip(&ep.qpos) {
+            scalars(path, s, true)?;
+        }
+        for (path, s) in layout.qvel.iter().zip(&ep.qvel) {
+            scalars(path, s, true)?;
+        }
+        if ep.steps.len() > 1 {
+            for (path, s) in layout.actions.iter().zip(&ep.actions) {
+                scalars(path, s, false)?;
+            }
+            for (term, s) in &ep.rewards {
+                scalars(&format!("reward/{term}"), s, false)?;
+            }
+            for (i, s) in ep.obs.iter().enumerate() {
+                scalars(&format!("obs/{i}"), s, false)?;
+            }
+        }
+        for (row, level, text) in &ep.events {
+            self.rec.send_columns(
+                format!("{root}events"),
+                [
+                    TimeColumn::new_sequence("step", [ep.steps[*row]]),
+                    TimeColumn::new_duration_secs("sim_time", [ep.times[*row]]),
+                ],
+                TextLog::new(text.as_str())
+                    .with_level(*level)
+                    .columns_of_unit_batches()?,
+            )?;
+        }
+        Ok(())
+    }
+}
+
+impl EpisodeObserver for ReplayRecorder<'_> {
+    fn begin(&mut self, k: usize, seed: Option<u64>, env: &Env, _obs: &[f32]) -> Result<()> {
+        let layout = self
+            .layout
+            .take()
+            .unwrap_or_else(|| Layout::new(env.sim().model()));
+        let root = self.root(k);
+        self.log_scene(&root, &layout)?;
+        let mut ep = EpisodeBuffer::new(&layout);
+        ep.push_state(0, env.sim());
+        let seed = seed.map_or("continuing the previous stream".into(), |s| {
+            format!("seed {s}")
+        });
+        ep.events
+            .push((0, "INFO", format!("episode {k} starts ({seed})")));
+        self.episodes.insert(k, ep);
+        self.layout = Some(layout);
+        Ok(())
+    }
+
+    fn step(
+        &mut self,
+        k: usize,
+        env: &Env,
+        _action: &[f32],
+        obs: &[f32],
+        step: &Step,
+    ) -> Result<()> {
+        let log_obs = self.log_obs;
+        let ep = self
+            .episodes
+            .get_mut(&k)
+            .context("replay: a step came before its episode began")?;
+        let n = ep.steps.len() as i64;
+        ep.push_state(n, env.sim());
+        // The control each actuator received, after clipping (and after the discrete
+        // action table), so that the series is in actuator units for every task.
+        for (s, &u) in ep.actions.iter_mut().zip(env.sim().ctrl()) {
+            s.push(u);
+        }
+        ep.rewards
+            .entry("total".into())
+            .or_default()
+            .push(step.reward);
+        for (term, v) in env.reward_terms() {
+            ep.rewards.entry(term.to_string()).or_default().push(v);
+        }
+        if log_obs {
+            ep.obs.resize(obs.len(), Vec::new());
+            for (s, &x) in ep.obs.iter_mut().zip(obs) {
+                s.push(x as f64);
+            }
+        }
+        Ok(())
+    }
+
+    fn end(&mut self, k: usize, ret: f64, length: u32, how: EpisodeEnd) -> Result<()> {
+        let Some(mut ep) = self.episodes.remove(&k) else {
+            return Ok(());
+        };
+        let last = ep.steps.len() - 1;
+        ep.events.push((
+            last,
+            if how == EpisodeEnd::Terminated {
+                "WARN"
+            } else {
+                "INFO"
+            },
+            format!(
+                "episode {k} ends: {} after {length} steps, return {ret:.3}",
+                how.as_str()
+            ),
+        ));
+        let layout = self.layout.take().context("replay: no model layout")?;
+        let root = self.root(k);
+        let sent = self.send(&root, ep, &layout);
+        self.layout = Some(layout);
+        sent
+    }
+}

@@ -1,0 +1,279 @@
+//! Rerun recordings, read back with rerun's own decoder: the entity tree, the number of logged
+//! steps, body poses against MuJoCo's, and logged rewards against what `eval` reports.
+use std::collections::BTreeMap;
+use std::io::BufReader;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use gruppo::checkpoint::load_run_policy;
+use gruppo::env::{self, Env};
+use gruppo::eval::{evaluate, evaluate_observed, Actor};
+use gruppo::regress::{record_observed, Actor as Scripted};
+use gruppo::rrd::{self, Provenance, ReplayRecorder};
+use gruppo::sim::{GeomShape, ObjKind};
+use rerun::external::re_log_encoding::DecoderApp;
+use rerun::log::{Chunk, LogMsg};
+use rerun::{Scalars, Transform3D};
+
+use crate::cli::tempdir;
+
+/// Every chunk of a file, by entity path (without the leading slash).
+fn read(path: &Path) -> BTreeMap<String, Vec<Chunk>> {
+    let file = std::fs::File::open(path).unwrap();
+    let mut out: BTreeMap<String, Vec<Chunk>> = BTreeMap::new();
+    for msg in DecoderApp::decode_eager(BufReader::new(file)).unwrap() {
+        if let LogMsg::ArrowMsg(_, m) = msg.unwrap() {
+            let c = Chunk::from_arrow_msg(&m).unwrap();
+            let p = c.entity_path().to_string();
+            out.entry(p.trim_start_matches('/').to_string())
+                .or_default()
+                .push(c);
+        }
+    }
+    out
+}
+
+/// `(step, value)` rows of a scalar series.
+fn scalars(file: &BTreeMap<String, Vec<Chunk>>, path: &str) -> Vec<(i64, f64)> {
+    scalars_on(file, path, "step")
+}
+
+/// `(time, value)` rows of a scalar series on `timeline`.
+fn scalars_on(
+    file: &BTreeMap<String, Vec<Chunk>>,
+    path: &str,
+    timeline: &'static str,
+) -> Vec<(i64, f64)> {
+    let comp = Scalars::descriptor_scalars().component;
+    let chunks = file.get(path).unwrap_or_else(|| panic!("no entity {path}"));
+    let mut rows = Vec::new();
+    for c in chunks {
+        let steps = c
+            .iter_component_indices(timeline.into(), comp)
+            .map(|(t, _)| t.as_i64());
+        let values = c
+            .iter_component::<rerun::components::Scalar>(comp)
+            .map(|s| s[0].0 .0);
+        rows.extend(steps.zip(values));
+    }
+    rows.sort_by_key(|r| r.0);
+    rows
+}
+
+/// `(step, translation)` rows of an entity's transform.
+fn translations(file: &BTreeMap<String, Vec<Chunk>>, path: &str) -> Vec<(i64, [f32; 3])> {
+    let comp = Transform3D::descriptor_translation().component;
+    let mut rows = Vec::new();
+    for c in &file[path] {
+        let steps = c
+            .iter_component_indices("step".into(), comp)
+            .map(|(t, _)| t.as_i64());
+        let values = c
+            .iter_component::<rerun::components::Translation3D>(comp)
+            .map(|t| t[0].0 .0);
+        rows.extend(steps.zip(values));
+    }
+    rows.sort_by_key(|r| r.0);
+    rows
+}
+
+fn provenance(task: &str) -> Provenance {
+    Provenance {
+        task: task.into(),
+        model: "built-in".into(),
+        seed: 3,
+        checkpoint: None,
+    }
+}
+
+#[test]
+fn rollout_replay_has_the_model_tree_and_mujoco_poses() {
+    let dir = tempdir("rrd-rollout");
+    let path = dir.join("humanoid.rrd");
+    let task = env::task("humanoid").unwrap();
+    let model = env::default_model(task.as_ref()).unwrap();
+    let rec = rrd::create(&path, "test", &provenance("humanoid")).unwrap();
+    let mut observer = ReplayRecorder::new(&rec, true);
+    let steps = record_observed(
+        task.clone(),
+        &model,
+        &Scripted::Random,
+        3,
+        60,
+        &mut observer,
+    )
+    .unwrap();
+    rec.finish().unwrap();
+    drop(rec);
+    let file = read(&path);
+
+    // Episode 0 runs to its first end (or the 60-step limit).
+    let len = steps
+        .iter()
+        .position(|s| s.terminated || s.truncated)
+        .map_or(steps.len(), |i| i + 1);
+    let bodies = model.names(ObjKind::Body);
+    for g in model.geoms() {
+        if g.shape != GeomShape::Other {
+            let p = format!("episode_0/world/{}/{}", bodies[g.body], g.name);
+            assert!(file.contains_key(&p), "missing {p}");
+        }
+    }
+    for j in model.names(ObjKind::Joint) {
+        if j == "root" {
+            for i in 0..7 {
+                assert!(file.contains_key(&format!("episode_0/joints/root/qpos/{i}")));
+            }
+            for i in 0..6 {
+                assert!(file.contains_key(&format!("episode_0/joints/root/qvel/{i}")));
+            }
+        } else {
+            assert_eq!(
+                scalars(&file, &format!("episode_0/joints/{j}/qpos")).len(),
+                len + 1
+            );
+        }
+    }
+    for a in model.names(ObjKind::Actuator) {
+        assert_eq!(scalars(&file, &format!("episode_0/actions/{a}")).len(), len);
+    }
+    assert!(file.contains_key("episode_0/obs/0"));
+    assert!(file.contains_key("episode_0/events"));
+    let total = scalars(&file, "episode_0/reward/total");
+    assert_eq!(
+        total.iter().map(|r| r.0).collect::<Vec<_>>(),
+        (1..=len as i64).collect::<Vec<_>>()
+    );
+    for term in task.spec().reward_terms {
+        assert_eq!(
+            scalars(&file, &format!("episode_0/reward/{term}")).len(),
+            len
+        );
+    }
+    for (row, s) in total.iter().zip(&steps) {
+        assert_eq!(row.1, s.reward);
+    }
+
+    // The torso's logged pose at step k is MuJoCo's xpos after k steps of the same actions.
+    let torso = bodies.iter().position(|b| b == "torso").unwrap();
+    let logged = translations(&file, "episode_0/world/torso");
+    assert_eq!(logged.len(), len + 1);
+    let mut env = Env::new(task, &model).unwrap();
+    env.reset(Some(3));
+    for (k, (step, t)) in logged.iter().enumerate() {
+        assert_eq!(*step, k as i64);
+        if k > 0 {
+            env.step(&steps[k - 1].action).unwrap();
+        }
+        let x = &env.sim().xpos()[3 * torso..3 * torso + 3];
+        assert_eq!(*t, [x[0] as f32, x[1] as f32, x[2] as f32], "step {k}");
+    }
+}
+
+#[test]
+fn replay_rewards_sum_to_the_eval_returns() {
+    let run = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/golden/cartpole-policy");
+    let loaded = load_run_policy(&run, None, &[], None).unwrap();
+    let task = env::task_with(&loaded.config.task, loaded.config.task_params()).unwrap();
+    let actor = Actor::Policy {
+        policy: &loaded.policy,
+        normalizer: &loaded.normalizer,
+        stochastic: false,
+    };
+    let report = evaluate(task.clone(), &loaded.model, &actor, 3, 5).unwrap();
+
+    let dir = tempdir("rrd-eval");
+    let path = dir.join("replay.rrd");
+    let rec = rrd::create(&path, "test", &provenance("cartpole")).unwrap();
+    let mut observer = ReplayRecorder::new(&rec, false);
+    let replayed =
+        evaluate_observed(task, &loaded.model, &actor, 3, 5, None, &mut observer).unwrap();
+    rec.finish().unwrap();
+    drop(rec);
+    assert_eq!(replayed, report);
+    let file = read(&path);
+    let mut rows = 0;
+    for k in 0..3 {
+        let rewards = scalars(&file, &format!("episode_{k}/reward/total"));
+        rows += rewards.len();
+        let sum: f64 = rewards.iter().map(|r| r.1).sum();
+        assert_eq!(sum, report.returns[k], "episode {k}");
+        assert!(!file.contains_key(&format!("episode_{k}/obs/0")));
+    }
+    assert_eq!(rows as f64 / 3.0, report.mean_length);
+}
+
+fn gruppo(args: &[&str]) -> (i32, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_gruppo"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn train_writes_curves_and_replays_and_replay_refuses_to_overwrite() {
+    let dir = tempdir("rrd-cli");
+    let run = dir.join("run");
+    let r = run.to_str().unwrap();
+    let (code, err) = gruppo(&[
+        "train",
+        "--task",
+        "cartpole",
+        "--steps",
+        "1024",
+        "--seed",
+        "2",
+        "-o",
+        r,
+        "--replay-every",
+        "1",
+        "--replay-steps",
+        "30",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let file = read(&run.join("train.rrd"));
+    let metrics = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
+    let iters = metrics.lines().count();
+    assert!(iters >= 2);
+    let losses = scalars_on(&file, "train/policy_loss", "global_step");
+    assert_eq!(losses.len(), iters);
+    for (row, line) in losses.iter().zip(metrics.lines()) {
+        let m: serde_json::Value = serde_json::from_str(line).unwrap();
+        assert_eq!(row.0, m["global_step"].as_i64().unwrap());
+        assert_eq!(row.1, m["policy_loss"].as_f64().unwrap());
+    }
+    for i in 1..=iters {
+        let poses = translations(&file, &format!("replays/iter_{i}/world/pole"));
+        assert!(
+            !poses.is_empty() && poses.len() <= 31,
+            "iter {i}: {}",
+            poses.len()
+        );
+    }
+
+    let out = dir.join("replay.rrd");
+    let o = out.to_str().unwrap();
+    let (code, err) = gruppo(&[
+        "replay",
+        "--run",
+        r,
+        "--episodes",
+        "2",
+        "--steps",
+        "40",
+        "-o",
+        o,
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let file = read(&out);
+    assert_eq!(scalars(&file, "episode_1/reward/total").len(), 40);
+    let before = std::fs::read(&out).unwrap();
+    let (code, err) = gruppo(&["replay", "--run", r, "-o", o]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("already exists"), "{err}");
+    assert_eq!(std::fs::read(&out).unwrap(), before);
+}
