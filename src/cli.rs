@@ -741,6 +741,7 @@ fn replay(a: ReplayArgs) -> Result<i32> {
         checkpoint: Some(ckpt.display().to_string()),
     };
     let rec = crate::rrd::create(&out, &format!("replay {}", a.run.display()), &what)?;
+    rec.send_replay_layout(a.episodes)?;
     let actor = Actor::Policy {
         policy: &loaded.policy,
         normalizer: &loaded.normalizer,

@@ -107,6 +107,43 @@ impl Recording {
             .with_context(|| format!("{}: writing the recording", self.path.display()))
     }
 
+    /// Sends the viewer layout of a replay: one 3D view per episode (as tabs), beside the
+    /// rewards, the controls and the episode events of episode 0, on the `step` timeline.
+    pub fn send_replay_layout(&self, episodes: usize) -> Result<()> {
+        use rerun::blueprint::{
+            Blueprint, BlueprintActivation, ContainerLike, Horizontal, Spatial3DView, Tabs,
+            TextLogView, TimePanel, TimeSeriesView, Vertical,
+        };
+        let scenes: Vec<ContainerLike> = (0..episodes)
+            .map(|k| {
+                Spatial3DView::new(format!("episode {k}"))
+                    .with_origin(format!("episode_{k}/world"))
+                    .into()
+            })
+            .collect();
+        let plots = Vertical::new([
+            TimeSeriesView::new("reward (episode 0)")
+                .with_origin("episode_0/reward")
+                .into(),
+            TimeSeriesView::new("actions (episode 0)")
+                .with_origin("episode_0/actions")
+                .into(),
+            TextLogView::new("events").with_origin("/").into(),
+        ]);
+        let root = Horizontal::new([Tabs::new(scenes).into(), plots.into()])
+            .with_column_shares([3.0, 2.0]);
+        Blueprint::new(root)
+            .with_time_panel(TimePanel::new().with_timeline("step"))
+            .send(
+                &self.stream,
+                BlueprintActivation {
+                    make_active: true,
+                    make_default: true,
+                },
+            )?;
+        Ok(())
+    }
+
     /// Logs every numeric field of a metrics record as `train/<field>` at `global_step`.
     pub fn log_metrics(&self, global_step: u64, metrics: &impl Serialize) -> Result<()> {
         let rec = &self.stream;
@@ -363,6 +400,11 @@ impl<'r> ReplayRecorder<'r> {
     }
 
     fn log_scene(&self, root: &str, layout: &Layout) -> Result<()> {
+        // MuJoCo is z-up.
+        self.rec.log_static(
+            format!("{root}world"),
+            &rerun::ViewCoordinates::RIGHT_HAND_Z_UP(),
+        )?;
         for (path, g) in &layout.geoms {
             let Some(shape) = shape(g) else { continue };
             let at = format!("{root}{path}");
