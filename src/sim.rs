@@ -14,10 +14,13 @@ pub const MUJOCO_VERSION: &str = "3.17.0";
 static LOG_HOOK: Once = Once::new();
 
 fn mujoco_log(msg: &MjLogMessage) {
-    // Error-level messages end the process inside mujoco-rs after this returns; say why first.
     let level = msg.level();
     if level == MjtLogLevel::mjLOG_ERROR {
-        eprintln!("error: MuJoCo: {}", msg.subject().trim());
+        // MuJoCo cannot continue after an error, and mujoco-rs would exit(1) once this
+        // returns. Say why in one line and exit 2 (bad input) instead: checkpoints are
+        // written atomically, so the latest one on disk is complete.
+        eprintln!("error: MuJoCo: {}", one_line(msg.subject()));
+        std::process::exit(2);
     } else if level == MjtLogLevel::mjLOG_WARNING {
         eprintln!("warning: MuJoCo: {}", msg.subject().trim());
     }
@@ -455,10 +458,19 @@ impl Sim {
     pub fn time_s(&self) -> f64 {
         self.data.time()
     }
-    /// How many times MuJoCo has flagged a bad (non-finite or huge) acceleration and reset
-    /// the state itself (its `mjWARN_BADQACC` counter).
-    pub fn bad_qacc_count(&self) -> i32 {
-        self.data.warning()[MjtWarning::mjWARN_BADQACC as usize].number
+    /// How many times MuJoCo has found a bad state (a non-finite or huge position, velocity
+    /// or acceleration: its `mjWARN_BADQPOS`, `BADQVEL` and `BADQACC` counters) and reset the
+    /// simulation itself.
+    pub fn bad_state_count(&self) -> i32 {
+        let w = self.data.warning();
+        [
+            MjtWarning::mjWARN_BADQPOS,
+            MjtWarning::mjWARN_BADQVEL,
+            MjtWarning::mjWARN_BADQACC,
+        ]
+        .iter()
+        .map(|&k| w[k as usize].number)
+        .sum()
     }
     /// Generalized accelerations of the last step, `[nv]`.
     pub fn qacc(&self) -> &[f64] {

@@ -325,3 +325,85 @@ fn convert_writes_an_mjcf_that_inspect_lists_with_12_actuators_and_the_imu() {
         "already exists",
     );
 }
+
+/// Runs `script` as `sh -c` inside new user and mount namespaces (`unshare -rm`), where it
+/// may mount a tmpfs, with `$1` = a scratch mount point and `$2` = the gruppo binary.
+/// Returns `None` where the kernel allows no such namespaces.
+fn in_mount_namespace(script: &str, dir: &std::path::Path) -> Option<String> {
+    let usable = Command::new("unshare")
+        .args(["-rm", "true"])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !usable {
+        eprintln!("SKIPPED: this test needs `unshare -rm` (user and mount namespaces)");
+        return None;
+    }
+    let out = Command::new("unshare")
+        .args(["-rm", "sh", "-c", script, "sh"])
+        .arg(dir)
+        .arg(env!("CARGO_BIN_EXE_gruppo"))
+        .output()
+        .expect("run unshare");
+    Some(String::from_utf8_lossy(&out.stdout).into_owned())
+}
+
+/// The lines a fault script prints: the trainer's exit code and last stderr line, the
+/// checkpoint `latest` names, and whether `eval` loaded it.
+fn fault_report(out: &str) -> (String, String, String, bool) {
+    let field = |k: &str| {
+        out.lines()
+            .find_map(|l| l.strip_prefix(k))
+            .unwrap_or_default()
+            .to_string()
+    };
+    let eval_ok = out.lines().any(|l| l.starts_with("{\"task\":\"cartpole\""));
+    (field("rc="), field("err="), field("latest="), eval_ok)
+}
+
+const FAULT_REPORT: &str = r#"
+wait $pid; echo "rc=$?"
+echo "err=$(tail -1 "$1/err")"
+echo "latest=$(cat "$1/run/checkpoints/latest")"
+ls -a "$1/run/checkpoints"
+"$2" eval --run "$1/run" --episodes 1 --json
+"#;
+
+#[test]
+fn full_disk_and_read_only_checkpoints_keep_the_previous_checkpoint() {
+    let dir = tempdir("faults");
+    // A 1.2 MB tmpfs fills up at the fourth checkpoint.
+    let full = format!(
+        r#"mount -t tmpfs -o size=1200k tmpfs "$1" || exit 90
+"$2" train --task cartpole --steps 20480 --set checkpoint_every=1 -o "$1/run" 2> "$1/err" &
+pid=$!
+{FAULT_REPORT}"#
+    );
+    let Some(out) = in_mount_namespace(&full, &dir) else {
+        return;
+    };
+    let (rc, err, latest, eval_ok) = fault_report(&out);
+    assert_eq!(rc, "1", "{out}");
+    assert!(err.contains("No space left on device"), "{out}");
+    assert!(err.starts_with("error: writing checkpoint step_"), "{out}");
+    assert!(latest.starts_with("step_"), "{out}");
+    assert!(eval_ok, "the previous checkpoint must load: {out}");
+    let leftovers = out.lines().any(|l| l.starts_with(".tmp-"));
+    assert!(!leftovers, "the half-written checkpoint is removed: {out}");
+
+    // The checkpoints folder becomes read-only once the first checkpoint is written.
+    let read_only = format!(
+        r#"mount -t tmpfs tmpfs "$1" || exit 90
+"$2" train --task cartpole --steps 400000 --set checkpoint_every=1 -o "$1/run" 2> "$1/err" &
+pid=$!
+while [ ! -e "$1/run/checkpoints/latest" ]; do sleep 0.02; done
+mount --bind "$1/run/checkpoints" "$1/run/checkpoints" || exit 91
+until mount -o remount,bind,ro "$1/run/checkpoints" 2>/dev/null; do sleep 0.01; done
+{FAULT_REPORT}"#
+    );
+    let out = in_mount_namespace(&read_only, &dir).expect("namespaces were usable above");
+    let (rc, err, latest, eval_ok) = fault_report(&out);
+    assert_eq!(rc, "1", "{out}");
+    assert!(err.contains("Read-only file system"), "{out}");
+    assert!(latest.starts_with("step_"), "{out}");
+    assert!(eval_ok, "the previous checkpoint must load: {out}");
+}

@@ -219,6 +219,23 @@ fn a_simulation_blow_up_truncates_the_episode_and_is_flagged() {
 }
 
 #[test]
+fn a_non_finite_state_is_reset_by_mujoco_and_truncates_the_episode() {
+    let mut e = make_env("humanoid");
+    e.reset(Some(0));
+    e.step(&[0.0; 17]).unwrap();
+    let mut state = e.snapshot();
+    // mjSTATE_INTEGRATION starts with time, then qpos: poison the root's height.
+    state.sim.0[3] = f64::NAN;
+    let mut obs = vec![0.0; e.spec().obs_dim];
+    e.restore(&state, &mut obs).unwrap();
+    let t = e.step_into(&[0.0; 17], &mut obs).unwrap();
+    assert!(t.sim_reset && t.truncated && !t.terminated, "{t:?}");
+    assert!(obs.iter().all(|x| x.is_finite()), "MuJoCo reset the state");
+    let after = e.step(&[0.0; 17]).unwrap();
+    assert!(!after.truncated && !after.terminated);
+}
+
+#[test]
 fn cartpole_discrete_has_cartpole_v1_semantics() {
     let mut e = make_env("cartpole-discrete");
     let obs = e.reset(Some(0));

@@ -93,7 +93,7 @@ pub struct Step {
     pub terminated: bool,
     /// The episode hit its time limit; bootstrap from the final observation.
     pub truncated: bool,
-    /// The simulation blew up (MuJoCo reset it after a bad acceleration); the episode is
+    /// The simulation blew up (MuJoCo reset it after a non-finite or huge state); the episode is
     /// cut here and counts as truncated.
     pub sim_reset: bool,
 }
@@ -297,9 +297,9 @@ impl Env {
             self.sim.ctrl_mut()[0] = spec.discrete_ctrl[i as usize];
         }
         let before = self.task.pre_step(&self.sim);
-        let bad_before = self.sim.bad_qacc_count();
+        let bad_before = self.sim.bad_state_count();
         self.sim.step(spec.frame_skip);
-        let sim_reset = self.sim.bad_qacc_count() != bad_before;
+        let sim_reset = self.sim.bad_state_count() != bad_before;
         // Gymnasium's MujocoEnv does the same after every step; without it cfrc_ext stays 0.
         self.sim.rne_post_constraint();
         self.elapsed += 1;
