@@ -110,7 +110,7 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
     let model = env::default_model(task.as_ref())?;
     env::check_model(task.as_ref(), &model)?;
     let spec = task.spec().clone();
-    let ctrl = model.ctrl_range();
+    let ctrl = env::action_ranges(task.as_ref(), &model);
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut random_actions = |n: usize| -> Vec<f32> {
         if spec.num_discrete() > 0 {

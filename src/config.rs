@@ -61,6 +61,12 @@ pub struct Config {
     /// defaults to 1.0 so that configs written before the key existed still load).
     #[serde(default = "default_target_velocity")]
     pub target_velocity: f64,
+    /// Track of the `racetrack` tasks (unused by other tasks).
+    #[serde(default)]
+    pub track: crate::env::Track,
+    /// Seed of the generated `wavy` track.
+    #[serde(default)]
+    pub track_seed: u64,
 
     /// Policy network family.
     pub arch: Arch,
@@ -160,6 +166,8 @@ pub fn builtin_config_text(task: &str) -> Option<&'static str> {
         "walker" => Some(include_str!("../assets/configs/walker.toml")),
         "quadruped" => Some(include_str!("../assets/configs/quadruped.toml")),
         "quadruped-pomdp" => Some(include_str!("../assets/configs/quadruped-pomdp.toml")),
+        "racetrack" => Some(include_str!("../assets/configs/racetrack.toml")),
+        "racetrack-continuous" => Some(include_str!("../assets/configs/racetrack-continuous.toml")),
         _ => None,
     }
 }
@@ -262,6 +270,8 @@ pub fn known_keys() -> Vec<&'static str> {
         "threads",
         "reset_noise_scale",
         "target_velocity",
+        "track",
+        "track_seed",
         "arch",
         "encoder_layers",
         "hidden_size",
@@ -301,6 +311,8 @@ impl Config {
         crate::env::TaskParams {
             reset_noise_scale: self.reset_noise_scale,
             target_velocity: self.target_velocity,
+            track: self.track,
+            track_seed: self.track_seed,
         }
     }
 

@@ -67,6 +67,9 @@ pub struct EvalReport {
     /// Locomotion tasks: mean over episodes of the per-episode mean forward (x) velocity, m/s.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mean_forward_velocity: Option<f64>,
+    /// Race-track tasks: fraction of episodes that reached the finish line.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub success_rate: Option<f64>,
 }
 
 /// The action index a baseline takes on a discrete task: uniform, or the one whose control
@@ -135,6 +138,8 @@ struct Tally {
     starts: Vec<bool>,
     has_velocity: bool,
     vel_sum: Vec<f64>,
+    has_success: bool,
+    successes: usize,
 }
 
 impl Tally {
@@ -160,6 +165,9 @@ impl Tally {
             observer.step(e, venv.env(e), &actions[e * a..(e + 1) * a], obs, &st)?;
             if let Some(ep) = venv.finished(e) {
                 *r = Some((ep.ret, ep.length, ep.terminated));
+                if self.has_success && venv.env(e).info("finished") == Some(1.0) {
+                    self.successes += 1;
+                }
                 let how = if ep.terminated {
                     EpisodeEnd::Terminated
                 } else {
@@ -199,6 +207,7 @@ pub fn evaluate_observed(
     crate::env::check_model(task.as_ref(), model)?;
     let spec = task.spec().clone();
     let (b, d, a) = (episodes, spec.obs_dim, spec.act_dim);
+    let ctrl = crate::env::action_ranges(task.as_ref(), model);
     let mut venv = VecEnv::new(task, model, b, 1)?;
     venv.hold_finished();
     venv.reset_with(|k| seed + k as u64);
@@ -210,13 +219,14 @@ pub fn evaluate_observed(
             &venv.obs[k * d..(k + 1) * d],
         )?;
     }
-    let ctrl = model.ctrl_range();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut tally = Tally {
         results: vec![None; b],
         starts: vec![true; b],
         has_velocity: spec.info_terms.contains(&"x_velocity"),
         vel_sum: vec![0.0f64; b],
+        has_success: spec.info_terms.contains(&"finished"),
+        successes: 0,
     };
     let mut actions = vec![0f32; b * a];
     let mut norm = vec![0f32; b * d];
@@ -300,6 +310,7 @@ pub fn evaluate_observed(
         tally.record_step(&venv, &actions, observer)?;
     }
     let has_velocity = tally.has_velocity;
+    let success_rate = tally.has_success.then(|| tally.successes as f64 / b as f64);
     let vel_sum = tally.vel_sum;
     let done: Vec<(f64, u32, bool)> = tally.results.into_iter().flatten().collect();
     let returns: Vec<f64> = done.iter().map(|r| r.0).collect();
@@ -323,6 +334,7 @@ pub fn evaluate_observed(
                 .sum::<f64>()
                 / n
         }),
+        success_rate,
         returns,
     })
 }

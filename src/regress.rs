@@ -73,9 +73,9 @@ pub fn record_observed(
 ) -> Result<Vec<StepRecord>> {
     tch::set_num_threads(1);
     let _guard = tch::no_grad_guard();
+    let ctrl = crate::env::action_ranges(task.as_ref(), model);
     let mut env = Env::new(task, model)?;
     let spec = env.spec().clone();
-    let ctrl = model.ctrl_range();
     let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, 0x0ac7));
     let mut obs = env.reset(Some(seed));
     let mut start = true;

@@ -7,6 +7,7 @@ mod gae;
 mod golden;
 mod policy;
 mod ppo;
+mod racetrack;
 mod rrd;
 mod tasks;
 mod train;

@@ -7,7 +7,7 @@ use gruppo::config::ConfigBuilder;
 use gruppo::regress::{check_golden, record_golden, write_golden, GoldenInputs, GoldenPolicy};
 
 const STEPS: usize = 200;
-const TASKS: [&str; 9] = [
+const TASKS: [&str; 11] = [
     "cartpole",
     "cartpole-discrete",
     "cartpole-pomdp",
@@ -17,6 +17,8 @@ const TASKS: [&str; 9] = [
     "walker",
     "quadruped",
     "quadruped-pomdp",
+    "racetrack",
+    "racetrack-continuous",
 ];
 
 fn dir() -> PathBuf {

@@ -4,6 +4,9 @@
 mod cartpole;
 mod locomotion;
 mod quadruped;
+mod racetrack;
+
+pub use racetrack::Track;
 
 use std::sync::Arc;
 
@@ -53,6 +56,10 @@ pub struct TaskParams {
     pub reset_noise_scale: f64,
     /// Forward velocity the `quadruped` tasks track, in m/s.
     pub target_velocity: f64,
+    /// Track of the `racetrack` tasks.
+    pub track: Track,
+    /// Seed of the generated `wavy` track.
+    pub track_seed: u64,
 }
 
 /// Task logic: how a simulation is reset, observed and rewarded. Stateless, shared by all envs.
@@ -72,6 +79,20 @@ pub trait Task: Send + Sync {
     fn pre_step(&self, _sim: &Sim) -> [f64; 3] {
         [0.0; 3]
     }
+    /// The model this task builds for itself (from its parameters), if it has one.
+    fn own_model(&self) -> Option<Result<Model>> {
+        None
+    }
+    /// Whether actions drive the model's actuators (one control each, or a discrete table
+    /// for one actuator). A task that returns false moves the simulation itself in
+    /// [`Task::apply_action`] and needs no actuators.
+    fn actuated(&self) -> bool {
+        true
+    }
+    /// For tasks that are not [`Task::actuated`]: applies a validated action to the state.
+    fn apply_action(&self, _sim: &mut Sim, _action: &[f32]) {}
+    /// Runs after the physics steps, before scoring and observing (e.g. to update sensors).
+    fn after_step(&self, _sim: &mut Sim) {}
     /// Scores the step just taken from `action` (as given, before clipping): writes each
     /// reward term, then each info term, and returns the total reward and whether the episode
     /// terminated (a terminal state, not a time limit).
@@ -138,6 +159,7 @@ fn all_with(params: Option<TaskParams>) -> Vec<Arc<dyn Task>> {
     let mut v = cartpole::all(params);
     v.extend(locomotion::all(params));
     v.extend(quadruped::all(params));
+    v.extend(racetrack::all(params));
     v
 }
 
@@ -166,6 +188,9 @@ fn find(name: &str, params: Option<TaskParams>) -> Result<Arc<dyn Task>> {
 
 /// The model a task runs by default.
 pub fn default_model(task: &dyn Task) -> Result<Model> {
+    if let Some(m) = task.own_model() {
+        return m;
+    }
     let name = task.spec().name;
     if let Some(m) = cartpole::default_model(name) {
         return m;
@@ -178,6 +203,9 @@ pub fn default_model(task: &dyn Task) -> Result<Model> {
 
 /// Checks that a (possibly user-supplied) model fits a task before any env is built.
 pub fn check_model(task: &dyn Task, model: &Model) -> Result<()> {
+    if !task.actuated() {
+        return task.bind(model);
+    }
     if model.nu() == 0 {
         return Err(input_error(format!(
             "{}: model has no actuators, but task '{}' needs them",
@@ -208,6 +236,16 @@ pub fn check_model(task: &dyn Task, model: &Model) -> Result<()> {
         )));
     }
     Ok(())
+}
+
+/// Range of each continuous action value: the actuators' ctrlrange, or [−1, 1] for a task
+/// that drives the simulation itself.
+pub fn action_ranges(task: &dyn Task, model: &Model) -> Vec<[f64; 2]> {
+    if task.actuated() {
+        model.ctrl_range()
+    } else {
+        vec![[-1.0, 1.0]; task.spec().act_dim]
+    }
 }
 
 /// One environment: a simulation, the task logic and the episode clock.
@@ -278,7 +316,17 @@ impl Env {
         if let Some(i) = action.iter().position(|a| !a.is_finite()) {
             anyhow::bail!("action[{i}] is {}; actions must be finite", action[i]);
         }
-        if spec.discrete_ctrl.is_empty() {
+        let discrete = !spec.discrete_ctrl.is_empty();
+        if discrete {
+            let n = spec.discrete_ctrl.len();
+            let i = action[0];
+            if i < 0.0 || i.fract() != 0.0 || i as usize >= n {
+                anyhow::bail!("action {i} is not a discrete action index in 0..{n}");
+            }
+        }
+        if !self.task.actuated() {
+            self.task.apply_action(&mut self.sim, action);
+        } else if !discrete {
             for ((c, &a), r) in self
                 .sim
                 .ctrl_mut()
@@ -289,12 +337,7 @@ impl Env {
                 *c = (a as f64).clamp(r[0], r[1]);
             }
         } else {
-            let n = spec.discrete_ctrl.len();
-            let i = action[0];
-            if i < 0.0 || i.fract() != 0.0 || i as usize >= n {
-                anyhow::bail!("action {i} is not a discrete action index in 0..{n}");
-            }
-            self.sim.ctrl_mut()[0] = spec.discrete_ctrl[i as usize];
+            self.sim.ctrl_mut()[0] = spec.discrete_ctrl[action[0] as usize];
         }
         let before = self.task.pre_step(&self.sim);
         let bad_before = self.sim.bad_state_count();
@@ -302,6 +345,7 @@ impl Env {
         let sim_reset = self.sim.bad_state_count() != bad_before;
         // Gymnasium's MujocoEnv does the same after every step; without it cfrc_ext stays 0.
         self.sim.rne_post_constraint();
+        self.task.after_step(&mut self.sim);
         self.elapsed += 1;
         let (reward, terminated) = self
             .task
