@@ -51,6 +51,15 @@ enum Command {
     Rollout(RolloutArgs),
     /// Write a 3D replay of a trained policy's evaluation episodes to a rerun .rrd file.
     Replay(ReplayArgs),
+    /// Draw training curves (return, length, losses, entropy, KL, lr) of runs into a PNG.
+    Plot {
+        /// Run directory (repeat to compare runs in one figure).
+        #[arg(long = "run", required = true)]
+        runs: Vec<PathBuf>,
+        /// Output PNG (default: RUN_DIR/curves.png of the first run).
+        #[arg(short = 'o', long = "out")]
+        out: Option<PathBuf>,
+    },
     /// Measure throughput of each layer (physics, env, vec-env, policy, collect, train).
     Bench(BenchArgs),
     /// Pin a policy's behaviour in a golden file and check later runs against it.
@@ -385,6 +394,12 @@ pub fn run(cli: Cli) -> Result<i32> {
         Command::Eval(a) => eval(a),
         Command::Rollout(a) => rollout(a),
         Command::Replay(a) => replay(a),
+        Command::Plot { runs, out } => {
+            let out = out.unwrap_or_else(|| runs[0].join("curves.png"));
+            crate::plot::plot_runs(&runs, &out)?;
+            eprintln!("wrote {}", out.display());
+            Ok(0)
+        }
         Command::Bench(a) => bench(a),
         Command::Regress { action } => regress(action),
     }

@@ -11,6 +11,7 @@ pub mod env;
 pub mod error;
 pub mod eval;
 pub mod normalizer;
+pub mod plot;
 pub mod policy;
 pub mod ppo;
 pub mod regress;

@@ -407,3 +407,60 @@ until mount -o remount,bind,ro "$1/run/checkpoints" 2>/dev/null; do sleep 0.01; 
     assert!(latest.starts_with("step_"), "{out}");
     assert!(eval_ok, "the previous checkpoint must load: {out}");
 }
+
+#[test]
+fn plot_draws_a_png_from_a_small_metrics_file() {
+    let dir = tempdir("plot");
+    let run = dir.join("run");
+    std::fs::create_dir_all(&run).unwrap();
+    let row = |step: u64, ret: Option<f64>| {
+        serde_json::json!({"iteration": step / 512, "global_step": step,
+            "episode_return_mean": ret, "episode_length_mean": ret, "policy_loss": -0.01,
+            "value_loss": 1.0 / step as f64, "entropy": 1.4, "approx_kl": 0.01, "lr": 1e-3,
+            "explained_variance": null})
+        .to_string()
+    };
+    let text = [row(512, None), row(1024, Some(20.0)), row(1536, Some(35.0))].join("\n");
+    std::fs::write(run.join("metrics.jsonl"), text).unwrap();
+    let out = dir.join("curves.png");
+    let (code, _, err) = gruppo(&[
+        "plot",
+        "--run",
+        run.to_str().unwrap(),
+        "--run",
+        run.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let png = std::fs::read(&out).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    let dim = |at: usize| u32::from_be_bytes(png[at..at + 4].try_into().unwrap());
+    assert_eq!(
+        (dim(16), dim(20)),
+        (1200, 1200),
+        "width and height in the IHDR chunk"
+    );
+    // Not a blank canvas: the curves and labels leave many distinct bytes.
+    assert!(png.len() > 20_000, "{} bytes", png.len());
+
+    std::fs::write(
+        run.join("metrics.jsonl"),
+        "{\"global_step\": 1}\nnot json\n",
+    )
+    .unwrap();
+    assert_input_error(
+        &[
+            "plot",
+            "--run",
+            run.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+        ],
+        "metrics.jsonl:2: not a JSON object",
+    );
+    assert_input_error(
+        &["plot", "--run", dir.join("nope").to_str().unwrap()],
+        "cannot read",
+    );
+}

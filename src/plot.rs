@@ -1,0 +1,155 @@
+//! `gruppo plot`: training curves from one or more runs' metrics.jsonl, drawn into a PNG
+//! (episode return and length, the losses and entropy, KL and learning rate, against env steps).
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use anyhow::{anyhow, Result};
+use plotters::prelude::*;
+
+use crate::error::input_error;
+
+/// The panels: metrics.jsonl field and title.
+const PANELS: [(&str, &str); 8] = [
+    ("episode_return_mean", "episode return"),
+    ("episode_length_mean", "episode length"),
+    ("policy_loss", "policy loss"),
+    ("value_loss", "value loss"),
+    ("entropy", "entropy"),
+    ("approx_kl", "approx. KL"),
+    ("lr", "learning rate"),
+    ("explained_variance", "explained variance"),
+];
+
+const COLORS: [RGBColor; 6] = [BLUE, RED, GREEN, MAGENTA, CYAN, BLACK];
+
+/// One run's curves: its label and `(global_step, value)` points per panel.
+struct Curves {
+    label: String,
+    panels: Vec<Vec<(f64, f64)>>,
+}
+
+fn read_curves(run: &Path, label: &str) -> Result<Curves> {
+    let file = run.join("metrics.jsonl");
+    let text = std::fs::read_to_string(&file)
+        .map_err(|e| input_error(format!("{}: cannot read: {e}", file.display())))?;
+    let mut panels = vec![Vec::new(); PANELS.len()];
+    for (i, line) in text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+    {
+        let row: serde_json::Value = serde_json::from_str(line).map_err(|e| {
+            input_error(format!(
+                "{}:{}: not a JSON object: {e}",
+                file.display(),
+                i + 1
+            ))
+        })?;
+        let step = row["global_step"]
+            .as_f64()
+            .ok_or_else(|| input_error(format!("{}:{}: no global_step", file.display(), i + 1)))?;
+        for (p, (key, _)) in panels.iter_mut().zip(PANELS) {
+            // Fields are null where nothing was measured (no episode finished).
+            if let Some(v) = row[key].as_f64().filter(|v| v.is_finite()) {
+                p.push((step, v));
+            }
+        }
+    }
+    if panels[0].is_empty() && panels[2].is_empty() {
+        return Err(input_error(format!("{}: holds no metrics", file.display())));
+    }
+    Ok(Curves {
+        label: label.to_string(),
+        panels,
+    })
+}
+
+fn register_font() {
+    static DONE: OnceLock<()> = OnceLock::new();
+    DONE.get_or_init(|| {
+        // The font is compiled in, so plots need no system fonts.
+        plotters::style::register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular())
+            .map_err(|_| ())
+            .expect("the bundled DejaVu Sans is a valid font");
+    });
+}
+
+/// Range with a margin, never empty.
+fn padded(lo: f64, hi: f64) -> std::ops::Range<f64> {
+    let pad = if hi > lo {
+        (hi - lo) * 0.05
+    } else {
+        lo.abs().max(1.0) * 0.05
+    };
+    (lo - pad)..(hi + pad)
+}
+
+/// Draws the curves of `runs` (labelled by their folder names) into `out` (PNG).
+pub fn plot_runs(runs: &[PathBuf], out: &Path) -> Result<()> {
+    if runs.is_empty() {
+        return Err(input_error("plot: give at least one --run RUN_DIR"));
+    }
+    let curves = runs
+        .iter()
+        .map(|r| {
+            let label = r
+                .file_name()
+                .map_or(r.display().to_string(), |n| n.to_string_lossy().to_string());
+            read_curves(r, &label)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    register_font();
+    let root = BitMapBackend::new(out, (1200, 1200)).into_drawing_area();
+    let err = |e: &dyn std::fmt::Display| anyhow!("{}: drawing the plot: {e}", out.display());
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    for (p, (area, (_, title))) in root.split_evenly((4, 2)).iter().zip(PANELS).enumerate() {
+        let points = curves.iter().flat_map(|c| c.panels[p].iter());
+        let (x0, x1, y0, y1) = points.fold(
+            (
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+            ),
+            |(a, b, c, d), &(x, y)| (a.min(x), b.max(x), c.min(y), d.max(y)),
+        );
+        if !x0.is_finite() {
+            continue;
+        }
+        let mut chart = ChartBuilder::on(area)
+            .caption(title, ("sans-serif", 22))
+            .margin(12)
+            .x_label_area_size(36)
+            .y_label_area_size(64)
+            .build_cartesian_2d(padded(x0, x1), padded(y0, y1))
+            .map_err(|e| err(&e))?;
+        chart
+            .configure_mesh()
+            .x_desc("env steps")
+            .light_line_style(WHITE)
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .draw()
+            .map_err(|e| err(&e))?;
+        for (i, c) in curves.iter().enumerate() {
+            let color = COLORS[i % COLORS.len()];
+            chart
+                .draw_series(LineSeries::new(
+                    c.panels[p].iter().copied(),
+                    color.stroke_width(1),
+                ))
+                .map_err(|e| err(&e))?
+                .label(c.label.as_str())
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color));
+        }
+        if curves.len() > 1 {
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()
+                .map_err(|e| err(&e))?;
+        }
+    }
+    root.present().map_err(|e| err(&e))?;
+    Ok(())
+}
