@@ -464,3 +464,25 @@ fn plot_draws_a_png_from_a_small_metrics_file() {
         "cannot read",
     );
 }
+
+#[test]
+fn a_mujoco_error_prints_one_line_and_exits_2() {
+    const CHILD: &str = "GRUPPO_TEST_RAISE_MUJOCO_ERROR";
+    if std::env::var_os(CHILD).is_some() {
+        gruppo::sim::install_log_hook();
+        // SAFETY: a NUL-terminated string without format directives; the hook exits.
+        unsafe { mujoco_rs::mujoco_c::mju_error(c"gruppo test: forced error".as_ptr()) };
+        unreachable!("MuJoCo returned from an error");
+    }
+    // Re-run this test alone in a child process, which raises the error.
+    let out = Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "cli::a_mujoco_error_prints_one_line_and_exits_2"])
+        .args(["--nocapture", "--test-threads=1"])
+        .env(CHILD, "1")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    let ours: Vec<&str> = err.lines().filter(|l| l.contains("MuJoCo")).collect();
+    assert_eq!(ours, ["error: MuJoCo: gruppo test: forced error"], "{err}");
+}
