@@ -45,7 +45,9 @@ impl Adam {
     }
 
     /// Scales gradients so that their global L2 norm is at most `max_norm`; returns the norm
-    /// before clipping.
+    /// before clipping. The norm is summed in f64, where no square of an f32 overflows, so it
+    /// is non-finite exactly when some gradient is: then nothing is scaled, and the caller
+    /// skips the update. This doubles as the NaN check, with no separate pass over the grads.
     pub fn clip_grad_norm(&mut self, max_norm: f64) -> f64 {
         let _guard = tch::no_grad_guard();
         let grads: Vec<Tensor> = self
@@ -59,22 +61,13 @@ impl Adam {
             .map(|g| g.square().sum(tch::Kind::Double).double_value(&[]))
             .sum::<f64>()
             .sqrt();
-        if total > max_norm {
+        if total.is_finite() && total > max_norm {
             let coef = max_norm / (total + 1e-6);
             for mut g in grads {
                 g *= coef;
             }
         }
         total
-    }
-
-    /// True when every gradient is finite.
-    pub fn grads_finite(&self) -> bool {
-        let _guard = tch::no_grad_guard();
-        self.params.iter().all(|(_, p)| {
-            let g = p.grad();
-            !g.defined() || g.isfinite().all().int64_value(&[]) != 0
-        })
     }
 
     /// Copies of the parameters and moments, for [`Adam::restore`].

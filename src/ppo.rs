@@ -288,7 +288,7 @@ impl Ppo {
                 self.adam.zero_grad();
                 let finite = loss.is_finite() && {
                     terms.loss.backward();
-                    self.adam.grads_finite()
+                    self.adam.clip_grad_norm(cfg.max_grad_norm).is_finite()
                 };
                 if !finite {
                     self.adam.zero_grad();
@@ -303,7 +303,6 @@ impl Ppo {
                     continue;
                 }
                 self.consecutive_skips = 0;
-                self.adam.clip_grad_norm(cfg.max_grad_norm);
                 self.adam.step(self.lr);
                 let kl = terms.approx_kl.double_value(&[]);
                 for (s, v) in sums.iter_mut().zip([
