@@ -774,9 +774,10 @@ fn replay(a: ReplayArgs) -> Result<i32> {
     )?;
     rec.finish()?;
     eprintln!(
-        "wrote {} ({} episodes, mean return {:.1})",
+        "wrote {} ({} episode{}, mean return {:.1})",
         out.display(),
         report.episodes,
+        if report.episodes == 1 { "" } else { "s" },
         report.mean_return
     );
     if a.spawn {

@@ -37,3 +37,15 @@ pub fn exit_code(err: &anyhow::Error) -> i32 {
         1
     }
 }
+
+/// Fails with an [`InputError`] when the folder an output file would go into does not exist.
+pub fn check_output_folder(out: &std::path::Path) -> anyhow::Result<()> {
+    match out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        Some(dir) if !dir.is_dir() => Err(input_error(format!(
+            "{}: folder {} does not exist",
+            out.display(),
+            dir.display()
+        ))),
+        _ => Ok(()),
+    }
+}

@@ -98,6 +98,7 @@ pub fn plot_runs(runs: &[PathBuf], out: &Path) -> Result<()> {
             read_curves(r, &label)
         })
         .collect::<Result<Vec<_>>>()?;
+    crate::error::check_output_folder(out)?;
     register_font();
     let root = BitMapBackend::new(out, (1200, 1200)).into_drawing_area();
     let err = |e: &dyn std::fmt::Display| anyhow!("{}: drawing the plot: {e}", out.display());

@@ -65,15 +65,7 @@ fn create_builder(
     name: &str,
     what: &Provenance,
 ) -> Result<Recording> {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        if !dir.is_dir() {
-            return Err(input_error(format!(
-                "{}: folder {} does not exist",
-                path.display(),
-                dir.display()
-            )));
-        }
-    }
+    crate::error::check_output_folder(path)?;
     let rec = builder
         .save(path)
         .map_err(|e| input_error(format!("{}: cannot write a recording: {e}", path.display())))?;
