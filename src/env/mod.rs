@@ -38,7 +38,9 @@ pub struct TaskSpec {
     /// Names of extra per-step diagnostics (e.g. `x_velocity`), written after the terms.
     pub info_terms: &'static [&'static str],
     /// Discrete tasks: the control each action index applies to the single actuator (the
-    /// action is then one value, the index). Empty for continuous tasks.
+    /// action is then one value, the index). Empty for continuous tasks. For a task that is
+    /// not [`Task::actuated`] only the length counts, and the entry closest to zero marks the
+    /// action the `zero` baseline takes.
     pub discrete_ctrl: &'static [f64],
 }
 
