@@ -305,16 +305,21 @@ struct EpisodeBuffer {
     qvel: Vec<Vec<f64>>,
     /// Series that exist from step 1 on: actions, rewards and (optionally) observations.
     actions: Vec<Vec<f64>>,
-    rewards: BTreeMap<String, Vec<f64>>,
+    /// `total`, then each reward term of the task.
+    rewards: Vec<(&'static str, Vec<f64>)>,
     obs: Vec<Vec<f64>>,
     /// Text events: (row index, level, text).
     events: Vec<(usize, &'static str, String)>,
 }
 
 impl EpisodeBuffer {
-    fn new(layout: &Layout) -> Self {
+    fn new(layout: &Layout, reward_terms: &[&'static str]) -> Self {
         let n = layout.bodies.len();
         Self {
+            rewards: std::iter::once("total")
+                .chain(reward_terms.iter().copied())
+                .map(|t| (t, Vec::new()))
+                .collect(),
             pos: vec![Vec::new(); n],
             quat: vec![Vec::new(); n],
             qpos: vec![Vec::new(); layout.qpos.len()],
@@ -483,7 +488,7 @@ impl EpisodeObserver for ReplayRecorder<'_> {
             .unwrap_or_else(|| Layout::new(env.sim().model()));
         let root = self.root(k);
         self.log_scene(&root, &layout)?;
-        let mut ep = EpisodeBuffer::new(&layout);
+        let mut ep = EpisodeBuffer::new(&layout, env.spec().reward_terms);
         ep.push_state(0, env.sim());
         let seed = seed.map_or("continuing the previous stream".into(), |s| {
             format!("seed {s}")
@@ -515,12 +520,9 @@ impl EpisodeObserver for ReplayRecorder<'_> {
         for (s, &u) in ep.actions.iter_mut().zip(env.sim().ctrl()) {
             s.push(u);
         }
-        ep.rewards
-            .entry("total".into())
-            .or_default()
-            .push(step.reward);
-        for (term, v) in env.reward_terms() {
-            ep.rewards.entry(term.to_string()).or_default().push(v);
+        ep.rewards[0].1.push(step.reward);
+        for ((_, s), &v) in ep.rewards[1..].iter_mut().zip(env.reward_values()) {
+            s.push(v);
         }
         if log_obs {
             ep.obs.resize(obs.len(), Vec::new());

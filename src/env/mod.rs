@@ -385,6 +385,11 @@ impl Env {
             .collect()
     }
 
+    /// The reward-term values of the last step, in the order of [`TaskSpec::reward_terms`].
+    pub fn reward_values(&self) -> &[f64] {
+        &self.terms[..self.spec().reward_terms.len()]
+    }
+
     /// The named info values (diagnostics such as `x_velocity`) of the last step.
     pub fn info_terms(&self) -> Vec<(&'static str, f64)> {
         let n = self.spec().reward_terms.len();
