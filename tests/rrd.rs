@@ -45,33 +45,31 @@ fn scalars_on(
     timeline: &'static str,
 ) -> Vec<(i64, f64)> {
     let comp = Scalars::descriptor_scalars().component;
-    let chunks = file.get(path).unwrap_or_else(|| panic!("no entity {path}"));
-    let mut rows = Vec::new();
-    for c in chunks {
-        let steps = c
-            .iter_component_indices(timeline.into(), comp)
-            .map(|(t, _)| t.as_i64());
-        let values = c
-            .iter_component::<rerun::components::Scalar>(comp)
-            .map(|s| s[0].0 .0);
-        rows.extend(steps.zip(values));
-    }
-    rows.sort_by_key(|r| r.0);
-    rows
+    rows::<rerun::components::Scalar, _>(file, path, timeline, comp, |s| s.0 .0)
 }
 
 /// `(step, translation)` rows of an entity's transform.
 fn translations(file: &BTreeMap<String, Vec<Chunk>>, path: &str) -> Vec<(i64, [f32; 3])> {
     let comp = Transform3D::descriptor_translation().component;
+    rows::<rerun::components::Translation3D, _>(file, path, "step", comp, |t| t.0 .0)
+}
+
+/// `(time, value)` rows of one component of an entity, the first instance of each row.
+fn rows<C: rerun::Component, T>(
+    file: &BTreeMap<String, Vec<Chunk>>,
+    path: &str,
+    timeline: &'static str,
+    comp: rerun::ComponentIdentifier,
+    value: impl Fn(&C) -> T,
+) -> Vec<(i64, T)> {
+    let chunks = file.get(path).unwrap_or_else(|| panic!("no entity {path}"));
     let mut rows = Vec::new();
-    for c in &file[path] {
-        let steps = c
-            .iter_component_indices("step".into(), comp)
+    for c in chunks {
+        let times = c
+            .iter_component_indices(timeline.into(), comp)
             .map(|(t, _)| t.as_i64());
-        let values = c
-            .iter_component::<rerun::components::Translation3D>(comp)
-            .map(|t| t[0].0 .0);
-        rows.extend(steps.zip(values));
+        let values = c.iter_component::<C>(comp).map(|x| value(&x[0]));
+        rows.extend(times.zip(values));
     }
     rows.sort_by_key(|r| r.0);
     rows
