@@ -7,26 +7,33 @@ CARGO ?= cargo
 CARGO_TARGET_DIR ?= target
 export CARGO_TARGET_DIR
 BIN := $(CARGO_TARGET_DIR)/release/gruppo
+# MPI=1 installs OpenMPI (`make deps MPI=1`) and builds with the `mpi` feature. Once it is
+# installed, the default is on, so `make test` includes the 2-rank tests; MPI=0 turns it off.
+MPI ?= $(if $(wildcard $(CACHE)/mpi),1,0)
+FEATURES := $(if $(filter 1,$(MPI)),--features mpi,)
 DEMO_RUN ?= runs/demo-cartpole
 
 .PHONY: deps build demo test lint env clean-deps
 
 deps:
 	@./.ci/fetch-deps
+ifeq ($(MPI),1)
+	@./.ci/install-mpi
+endif
 
 build: deps
-	$(CARGO) build --release --locked
+	$(CARGO) build --release --locked $(FEATURES)
 
 demo: build
 	$(BIN) train --task cartpole -o $(DEMO_RUN) --force
 	$(BIN) eval --run $(DEMO_RUN) --json
 
 test: deps
-	$(CARGO) test --release --locked
+	$(CARGO) test --release --locked $(FEATURES)
 
 lint: deps
 	$(CARGO) fmt --check
-	$(CARGO) clippy --release --locked --all-targets -- -D warnings
+	$(CARGO) clippy --release --locked --all-targets $(FEATURES) -- -D warnings
 
 # `eval $(make -s env)` sets up a shell for plain cargo commands.
 env:

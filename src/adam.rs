@@ -105,6 +105,70 @@ impl Adam {
             .all(|(_, p)| p.isfinite().all().int64_value(&[]) != 0)
     }
 
+    /// Every gradient, flattened in parameter order into one f64 buffer (zeros where a
+    /// parameter has no gradient yet), for an allreduce.
+    pub fn flat_grads(&self) -> Vec<f64> {
+        let _guard = tch::no_grad_guard();
+        let mut out = Vec::with_capacity(self.numel());
+        for (_, p) in &self.params {
+            let g = p.grad();
+            if g.defined() {
+                append_flat(&g, &mut out);
+            } else {
+                out.resize(out.len() + p.numel(), 0.0);
+            }
+        }
+        out
+    }
+
+    /// Writes `flat` (as from [`Adam::flat_grads`]) back into the gradients. A parameter
+    /// without a gradient yet gets one.
+    pub fn set_flat_grads(&mut self, flat: &[f64]) {
+        let mut off = 0;
+        for (_, p) in &mut self.params {
+            let n = p.numel();
+            let src = Tensor::from_slice(&flat[off..off + n])
+                .to_kind(p.kind())
+                .view(p.size().as_slice());
+            off += n;
+            let mut g = p.grad();
+            if !g.defined() {
+                // Autograd defines a gradient only through a backward pass.
+                (p.sum(p.kind()) * 0.0).backward();
+                g = p.grad();
+            }
+            let _guard = tch::no_grad_guard();
+            g.copy_(&src);
+        }
+    }
+
+    /// Every parameter, flattened in order into one f32 buffer.
+    pub fn flat_params(&self) -> Vec<f32> {
+        let _guard = tch::no_grad_guard();
+        let mut out = Vec::with_capacity(self.numel());
+        for (_, p) in &self.params {
+            append_flat(p, &mut out);
+        }
+        out
+    }
+
+    /// Overwrites every parameter from `flat` (as from [`Adam::flat_params`]).
+    pub fn set_flat_params(&mut self, flat: &[f32]) {
+        let _guard = tch::no_grad_guard();
+        let mut off = 0;
+        for (_, p) in &mut self.params {
+            let n = p.numel();
+            let src = Tensor::from_slice(&flat[off..off + n]).view(p.size().as_slice());
+            off += n;
+            p.copy_(&src);
+        }
+    }
+
+    /// Number of scalar parameters.
+    pub fn numel(&self) -> usize {
+        self.params.iter().map(|(_, p)| p.numel()).sum()
+    }
+
     /// One Adam step with learning rate `lr`.
     pub fn step(&mut self, lr: f64) {
         let _guard = tch::no_grad_guard();
@@ -125,4 +189,15 @@ impl Adam {
             *p -= update;
         }
     }
+}
+
+/// Appends `t`'s elements, converted to `T`, to `out`.
+fn append_flat<T: tch::kind::Element + Default + Clone>(t: &Tensor, out: &mut Vec<T>) {
+    let n = t.numel();
+    let start = out.len();
+    out.resize(start + n, T::default());
+    t.to_kind(T::KIND)
+        .contiguous()
+        .view([-1])
+        .copy_data(&mut out[start..], n);
 }

@@ -36,8 +36,11 @@ pub struct TrainState {
     pub lr: f64,
     /// Adam step count.
     pub adam_t: i64,
-    /// The run's random stream (action noise, minibatch order).
+    /// The run's minibatch-order stream.
     pub rng: ChaCha8Rng,
+    /// Each env's action-noise stream (empty in checkpoints written before there was one).
+    #[serde(default)]
+    pub env_rngs: Vec<ChaCha8Rng>,
     /// Observation statistics.
     pub normalizer: ObsNormalizer,
     /// Every env's exact state.

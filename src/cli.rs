@@ -3,6 +3,7 @@
 use std::fs::{self, OpenOptions};
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
+use std::rc::Rc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 
@@ -11,6 +12,7 @@ use clap::{Args, Parser, Subcommand};
 
 use crate::checkpoint;
 use crate::config::{Arch, ConfigBuilder};
+use crate::dist::{self, Comm};
 use crate::env;
 use crate::error::input_error;
 use crate::eval::{evaluate, Actor, Baseline};
@@ -531,6 +533,22 @@ fn truncate_metrics(file: &Path, global_step: u64) -> Result<()> {
 }
 
 fn train(a: TrainArgs) -> Result<i32> {
+    let comm: Rc<dyn Comm> = dist::world()?.into();
+    if comm.size() == 1 {
+        return train_on(a, comm);
+    }
+    // A rank that fails cannot leave the others waiting in a collective: end the whole job.
+    match train_on(a, comm.clone()) {
+        Ok(code) => Ok(code),
+        Err(e) => {
+            eprintln!("error: rank {}: {e:#}", comm.rank());
+            comm.abort(crate::error::exit_code(&e))
+        }
+    }
+}
+
+fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
+    let root = comm.rank() == 0;
     let run = a.out.clone();
     let config_file = run.join("config.toml");
     let mut builder = if a.resume {
@@ -581,29 +599,57 @@ fn train(a: TrainArgs) -> Result<i32> {
         }
         None => None,
     };
-    // Everything is validated; only now touch the run directory.
-    prepare_run_dir(&run, a.resume, a.force)?;
+    // Everything is validated; only now touch the run directory (rank 0 alone writes it).
+    if root {
+        prepare_run_dir(&run, a.resume, a.force)?;
+    } else if a.resume && !is_run_dir(&run) {
+        return Err(input_error(format!(
+            "{}: not visible on rank {}; resuming under MPI needs the run directory on a \
+             file system all ranks share",
+            run.display(),
+            comm.rank()
+        )));
+    }
     let metrics_file = run.join("metrics.jsonl");
     let mut trainer = if a.resume {
         let ckpt = checkpoint::latest(&run)?;
-        let t = Trainer::resume(cfg.clone(), model, &ckpt)?;
-        truncate_metrics(&metrics_file, t.global_step)?;
-        eprintln!(
-            "resuming {} from {} (step {})",
-            run.display(),
-            ckpt.display(),
-            t.global_step
-        );
+        let t = Trainer::resume_with_comm(cfg.clone(), model, &ckpt, comm.clone())?;
+        if root {
+            truncate_metrics(&metrics_file, t.global_step)?;
+            eprintln!(
+                "resuming {} from {} (step {})",
+                run.display(),
+                ckpt.display(),
+                t.global_step
+            );
+        }
         t
     } else {
-        Trainer::new(cfg.clone(), model)?
+        Trainer::with_comm(cfg.clone(), model, comm.clone())?
     };
-    fs::write(&config_file, cfg.to_toml())?;
-    let mut metrics_out = OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&metrics_file)
-        .with_context(|| format!("opening {}", metrics_file.display()))?;
+    if comm.size() > 1 {
+        trainer.check_params_in_sync()?;
+        if root {
+            eprintln!(
+                "training on {} MPI ranks, {} envs each ({} env steps per iteration)",
+                comm.size(),
+                cfg.num_envs,
+                trainer.steps_per_iter()
+            );
+        }
+    }
+    let mut metrics_out = if root {
+        fs::write(&config_file, cfg.to_toml())?;
+        Some(
+            OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(&metrics_file)
+                .with_context(|| format!("opening {}", metrics_file.display()))?,
+        )
+    } else {
+        None
+    };
     for (sig, code) in [
         (signal_hook::consts::SIGINT, 130),
         (signal_hook::consts::SIGTERM, 143),
@@ -619,7 +665,7 @@ fn train(a: TrainArgs) -> Result<i32> {
             })
         }?;
     }
-    let rrd = if a.no_rrd {
+    let rrd = if a.no_rrd || !root {
         None
     } else {
         Some(open_train_rrd(
@@ -629,14 +675,20 @@ fn train(a: TrainArgs) -> Result<i32> {
             a.model.as_deref(),
         )?)
     };
-    let bar = progress_bar(cfg.total_steps, trainer.global_step);
-    let log_every = (cfg.num_iters() / 20).max(1);
+    let bar = if root {
+        progress_bar(cfg.total_steps, trainer.global_step)
+    } else {
+        None
+    };
+    let log_every = (cfg.total_steps.div_ceil(trainer.steps_per_iter()) / 20).max(1);
     let mut last: Option<Metrics> = None;
     let mut last_return: Option<f64> = None;
     while !trainer.done() {
         let m = trainer.iterate()?;
-        writeln!(metrics_out, "{}", serde_json::to_string(&m)?)?;
-        metrics_out.flush()?;
+        if let Some(out) = &mut metrics_out {
+            writeln!(out, "{}", serde_json::to_string(&m)?)?;
+            out.flush()?;
+        }
         if let Some(rec) = &rrd {
             rec.log_metrics(m.global_step, &m)?;
             if a.replay_every
@@ -657,7 +709,7 @@ fn train(a: TrainArgs) -> Result<i32> {
                     m.global_step as f64 / m.wall_s
                 ));
             }
-            None if m.iteration % log_every == 0 => eprintln!(
+            None if root && m.iteration % log_every == 0 => eprintln!(
                 "step {:>9}  return {:>8}  sps {:>6.0}  wall {:>6.1}s",
                 m.global_step,
                 ret,
@@ -666,7 +718,10 @@ fn train(a: TrainArgs) -> Result<i32> {
             ),
             None => {}
         }
-        let signal = SIGNAL.load(Ordering::SeqCst);
+        // Every rank must agree on stopping here, whichever of them got the signal.
+        let mut signal_max = [SIGNAL.load(Ordering::SeqCst) as f64];
+        comm.allreduce_max(&mut signal_max);
+        let signal = signal_max[0] as i64;
         if trainer.iteration % cfg.checkpoint_every as u64 == 0 || trainer.done() || signal != 0 {
             trainer.save_checkpoint(&run)?;
         }
@@ -675,10 +730,12 @@ fn train(a: TrainArgs) -> Result<i32> {
             if let Some(b) = &bar {
                 b.abandon();
             }
-            eprintln!(
-                "interrupted at step {}; checkpoint saved, continue with --resume",
-                trainer.global_step
-            );
+            if root {
+                eprintln!(
+                    "interrupted at step {}; checkpoint saved, continue with --resume",
+                    trainer.global_step
+                );
+            }
             return Ok(signal as i32);
         }
     }
@@ -688,7 +745,16 @@ fn train(a: TrainArgs) -> Result<i32> {
     if let Some(rec) = &rrd {
         rec.finish()?;
     }
-    if let Some(m) = last {
+    if comm.size() > 1 {
+        trainer.check_params_in_sync()?;
+        eprintln!(
+            "rank {}/{}: final parameter hash {:016x}",
+            comm.rank(),
+            comm.size(),
+            trainer.params_hash()
+        );
+    }
+    if let (Some(m), true) = (last, root) {
         eprintln!(
             "trained {} to step {} in {:.1}s; latest training episode return {}",
             cfg.task,

@@ -131,6 +131,10 @@ pub struct Config {
     /// configs written before the key existed still load.
     #[serde(default = "default_keep_checkpoints")]
     pub keep_checkpoints: usize,
+    /// Under MPI, compare a hash of the parameters across ranks every this many iterations
+    /// (and stop with an error if they differ).
+    #[serde(default = "default_param_check_every")]
+    pub param_check_every: usize,
 }
 
 fn default_target_velocity() -> f64 {
@@ -139,6 +143,10 @@ fn default_target_velocity() -> f64 {
 
 fn default_keep_checkpoints() -> usize {
     5
+}
+
+fn default_param_check_every() -> usize {
+    10
 }
 
 /// One-line form of a TOML error: the message, plus the line where there is one.
@@ -302,6 +310,7 @@ pub fn known_keys() -> Vec<&'static str> {
         "reward_scale",
         "checkpoint_every",
         "keep_checkpoints",
+        "param_check_every",
     ]
 }
 
@@ -457,6 +466,9 @@ impl Config {
                 ),
                 self.minibatches.to_string(),
             );
+        }
+        if self.param_check_every == 0 {
+            return bad("param_check_every", "at least 1", "0".into());
         }
         if self.checkpoint_every == 0 {
             return bad("checkpoint_every", "at least 1", "0".into());

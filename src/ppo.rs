@@ -8,6 +8,7 @@ use tch::{Kind, Tensor};
 
 use crate::adam::Adam;
 use crate::config::{Config, LrSchedule};
+use crate::dist::Comm;
 use crate::policy::ActorCritic;
 use crate::rollout::Rollout;
 
@@ -57,10 +58,13 @@ pub struct LossInputs<'a> {
     pub returns: &'a Tensor,
     /// Policy entropy (scalar).
     pub entropy: &'a Tensor,
+    /// Mean and std to normalize the advantages with; `None` uses this minibatch's own
+    /// (distributed training passes those of the whole minibatch over all ranks).
+    pub advantage_norm: Option<(f64, f64)>,
 }
 
 /// PPO loss from new log-probs and values against the collected ones. Advantages are
-/// normalized here, per minibatch.
+/// normalized per minibatch.
 pub fn ppo_loss(x: &LossInputs, c: LossCoefs) -> LossTerms {
     let LossInputs {
         new_log_prob,
@@ -70,8 +74,12 @@ pub fn ppo_loss(x: &LossInputs, c: LossCoefs) -> LossTerms {
         old_values,
         returns,
         entropy,
+        advantage_norm,
     } = *x;
-    let adv = (advantages - advantages.mean(Kind::Float)) / (advantages.std(true) + 1e-8);
+    let adv = match advantage_norm {
+        Some((mean, std)) => (advantages - mean) / (std + 1e-8),
+        None => (advantages - advantages.mean(Kind::Float)) / (advantages.std(true) + 1e-8),
+    };
     let log_ratio = new_log_prob - old_log_prob;
     let ratio = log_ratio.exp();
     let pg1 = -&adv * &ratio;
@@ -199,6 +207,39 @@ impl Chunks {
     }
 }
 
+/// One rank's part of a minibatch loss.
+struct LocalLoss {
+    /// The loss over this rank's chunks, to differentiate.
+    loss: Tensor,
+    /// Policy loss, value loss, entropy, approximate KL and clip fraction over them.
+    stats: [f64; 5],
+}
+
+/// [`explained_variance`] over the values and returns of all ranks.
+pub fn explained_variance_across(values: &[f32], returns: &[f32], comm: &dyn Comm) -> f64 {
+    if comm.size() == 1 {
+        return explained_variance(values, returns);
+    }
+    // Raw sums in f64: [n, Σr, Σr², Σd, Σd²] with d = r − v.
+    let mut m = [0f64; 5];
+    for (&r, &v) in returns.iter().zip(values) {
+        let (r, d) = (r as f64, (r - v) as f64);
+        m[0] += 1.0;
+        m[1] += r;
+        m[2] += r * r;
+        m[3] += d;
+        m[4] += d * d;
+    }
+    comm.allreduce_sum(&mut m);
+    let var_r = m[2] / m[0] - (m[1] / m[0]).powi(2);
+    let var_d = m[4] / m[0] - (m[3] / m[0]).powi(2);
+    if var_r == 0.0 {
+        f64::NAN
+    } else {
+        1.0 - var_d / var_r
+    }
+}
+
 /// Fraction of the variance of `returns` that `values` explain: 1 − Var(ret − v) / Var(ret).
 pub fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
     let n = returns.len() as f64;
@@ -232,6 +273,11 @@ impl Ppo {
     /// Runs the update on a rollout whose returns are computed; `progress` ∈ [0, 1] is the
     /// fraction of training done (for the linear schedule). A minibatch whose loss or
     /// gradients are not finite is skipped with a warning; three in a row is an error.
+    ///
+    /// Under `comm` with K ranks, this rank's rollout holds envs `rank·B .. (rank+1)·B` of
+    /// K·B. Minibatches are drawn from all K·B envs' chunks with the shared `rng`, each rank
+    /// runs its own chunks of each, and the summed gradients and statistics are those of one
+    /// process holding every env; only the order of float sums differs.
     pub fn update(
         &mut self,
         policy: &ActorCritic,
@@ -239,12 +285,15 @@ impl Ppo {
         cfg: &Config,
         progress: f64,
         rng: &mut ChaCha8Rng,
+        comm: &dyn Comm,
     ) -> anyhow::Result<UpdateStats> {
         if cfg.lr_schedule == LrSchedule::Linear {
             self.lr = cfg.lr * (1.0 - progress).max(0.0);
         }
         let chunks = Chunks::new(rollout, cfg.seq_len);
-        let n_chunks = chunks.inner_reset.len();
+        let b = rollout.envs;
+        let (first_env, all_envs) = (comm.rank() * b, comm.size() * b);
+        let n_chunks = (rollout.steps / cfg.seq_len) * all_envs;
         let per_mb = n_chunks / cfg.minibatches;
         let coefs = LossCoefs {
             clip_eps: cfg.clip_eps,
@@ -262,34 +311,50 @@ impl Ppo {
         'epochs: for _ in 0..cfg.epochs {
             order.shuffle(rng);
             for mb in order.chunks(per_mb) {
-                let inner_reset = mb.iter().any(|&j| chunks.inner_reset[j]);
-                let idx = Tensor::from_slice(&mb.iter().map(|&j| j as i64).collect::<Vec<_>>());
-                let pick = |x: &Tensor| x.index_select(1, &idx);
-                let out = policy.forward(
-                    &pick(&chunks.obs),
-                    &pick(&chunks.init_state),
-                    &pick(&chunks.starts),
-                    inner_reset,
-                );
-                let new_log_prob = policy.log_prob(&out.mean, &pick(&chunks.actions));
-                let terms = ppo_loss(
-                    &LossInputs {
-                        new_log_prob: &new_log_prob,
-                        old_log_prob: &pick(&chunks.log_probs),
-                        advantages: &pick(&chunks.advantages),
-                        new_values: &out.value,
-                        old_values: &pick(&chunks.values),
-                        returns: &pick(&chunks.returns),
-                        entropy: &policy.entropy(&out.mean),
-                    },
-                    coefs,
-                );
-                let loss = terms.loss.double_value(&[]);
+                // Global chunk c·(K·B) + g is local chunk c·B + (g − first_env) on the rank
+                // that owns env g.
+                let mine: Vec<i64> = mb
+                    .iter()
+                    .filter_map(|&j| {
+                        let (c, g) = (j / all_envs, j % all_envs);
+                        (first_env..first_env + b)
+                            .contains(&g)
+                            .then_some((c * b + g - first_env) as i64)
+                    })
+                    .collect();
+                let weight = mine.len() as f64 / mb.len() as f64;
                 self.adam.zero_grad();
-                let finite = loss.is_finite() && {
-                    terms.loss.backward();
-                    self.adam.clip_grad_norm(cfg.max_grad_norm).is_finite()
-                };
+                let (local, local_finite) = self.minibatch_loss(
+                    policy,
+                    &chunks,
+                    &mine,
+                    coefs,
+                    comm,
+                    mb.len() * cfg.seq_len,
+                );
+                if local_finite && !mine.is_empty() {
+                    (local.loss * weight).backward();
+                }
+                // Statistics weighted by this rank's share, then summed over ranks, with a
+                // count of ranks whose loss was not finite.
+                let mut reduced = [
+                    local.stats[0] * weight,
+                    local.stats[1] * weight,
+                    local.stats[2] * weight,
+                    local.stats[3] * weight,
+                    local.stats[4] * weight,
+                    if local_finite { 0.0 } else { 1.0 },
+                ];
+                if comm.size() > 1 {
+                    let mut flat = self.adam.flat_grads();
+                    let ng = flat.len();
+                    flat.extend_from_slice(&reduced);
+                    comm.allreduce_sum(&mut flat);
+                    reduced.copy_from_slice(&flat[ng..]);
+                    self.adam.set_flat_grads(&flat[..ng]);
+                }
+                let finite =
+                    reduced[5] == 0.0 && self.adam.clip_grad_norm(cfg.max_grad_norm).is_finite();
                 if !finite {
                     self.adam.zero_grad();
                     nan_skips += 1;
@@ -304,14 +369,8 @@ impl Ppo {
                 }
                 self.consecutive_skips = 0;
                 self.adam.step(self.lr);
-                let kl = terms.approx_kl.double_value(&[]);
-                for (s, v) in sums.iter_mut().zip([
-                    terms.policy_loss.double_value(&[]),
-                    terms.value_loss.double_value(&[]),
-                    terms.entropy.double_value(&[]),
-                    kl,
-                    terms.clip_frac.double_value(&[]),
-                ]) {
+                let kl = reduced[3];
+                for (s, v) in sums.iter_mut().zip(reduced) {
                     *s += v;
                 }
                 count += 1;
@@ -345,10 +404,83 @@ impl Ppo {
             entropy: sums[2] / n,
             approx_kl: sums[3] / n,
             clip_frac: sums[4] / n,
-            explained_variance: explained_variance(&rollout.values, &rollout.returns),
+            explained_variance: explained_variance_across(&rollout.values, &rollout.returns, comm),
             lr: self.lr,
             action_std_mean: policy.log_std().exp().mean(Kind::Float).double_value(&[]),
             nan_skips,
         })
+    }
+
+    /// The loss of this rank's chunks `mine` of a minibatch of `samples` steps over all
+    /// ranks, with advantages normalized by the whole minibatch's mean and std; and whether
+    /// the loss is finite. With no chunks here, the loss is an empty placeholder.
+    fn minibatch_loss(
+        &self,
+        policy: &ActorCritic,
+        chunks: &Chunks,
+        mine: &[i64],
+        coefs: LossCoefs,
+        comm: &dyn Comm,
+        samples: usize,
+    ) -> (LocalLoss, bool) {
+        let idx = Tensor::from_slice(mine);
+        let pick = |x: &Tensor| x.index_select(1, &idx);
+        let advantages = pick(&chunks.advantages);
+        // Two passes over the advantages of all ranks, in f64: mean, then variance.
+        let n = samples as f64;
+        let mut s1 = [advantages.sum(Kind::Double).double_value(&[])];
+        comm.allreduce_sum(&mut s1);
+        let mean = s1[0] / n;
+        let mut s2 = [(&advantages - mean)
+            .square()
+            .sum(Kind::Double)
+            .double_value(&[])];
+        comm.allreduce_sum(&mut s2);
+        let std = (s2[0] / (n - 1.0).max(1.0)).sqrt();
+        if mine.is_empty() {
+            return (
+                LocalLoss {
+                    loss: Tensor::from(0.0f32),
+                    stats: [0.0; 5],
+                },
+                true,
+            );
+        }
+        let inner_reset = mine.iter().any(|&j| chunks.inner_reset[j as usize]);
+        let out = policy.forward(
+            &pick(&chunks.obs),
+            &pick(&chunks.init_state),
+            &pick(&chunks.starts),
+            inner_reset,
+        );
+        let new_log_prob = policy.log_prob(&out.mean, &pick(&chunks.actions));
+        let terms = ppo_loss(
+            &LossInputs {
+                new_log_prob: &new_log_prob,
+                old_log_prob: &pick(&chunks.log_probs),
+                advantages: &advantages,
+                new_values: &out.value,
+                old_values: &pick(&chunks.values),
+                returns: &pick(&chunks.returns),
+                entropy: &policy.entropy(&out.mean),
+                advantage_norm: Some((mean, std)),
+            },
+            coefs,
+        );
+        let finite = terms.loss.double_value(&[]).is_finite();
+        let stats = [
+            terms.policy_loss.double_value(&[]),
+            terms.value_loss.double_value(&[]),
+            terms.entropy.double_value(&[]),
+            terms.approx_kl.double_value(&[]),
+            terms.clip_frac.double_value(&[]),
+        ];
+        (
+            LocalLoss {
+                loss: terms.loss,
+                stats,
+            },
+            finite,
+        )
     }
 }

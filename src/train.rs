@@ -2,6 +2,7 @@
 //! update, then log metrics and write checkpoints. It owns the run's state explicitly so that
 //! a checkpoint captures all of it and a resume continues the same curve.
 use std::path::{Path, PathBuf};
+use std::rc::Rc;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -14,6 +15,7 @@ use tch::{Kind, Tensor};
 
 use crate::checkpoint::{self, TrainState};
 use crate::config::Config;
+use crate::dist::{Comm, Single};
 use crate::env::{self, Task};
 use crate::normalizer::ObsNormalizer;
 use crate::policy::{gaussian_log_prob, log_softmax, ActorCritic, PolicySpec};
@@ -73,7 +75,11 @@ pub struct Trainer {
     pub policy: ActorCritic,
     ppo: Ppo,
     normalizer: ObsNormalizer,
+    /// Minibatch order; the same on every rank.
     rng: ChaCha8Rng,
+    /// Action noise, one stream per env, keyed by the env's index over all ranks.
+    env_rngs: Vec<ChaCha8Rng>,
+    comm: Rc<dyn Comm>,
     state: Tensor,
     starts: Vec<bool>,
     rollout: Rollout,
@@ -108,7 +114,14 @@ impl Trainer {
     /// A fresh run: envs reset with seeds derived from `cfg.seed`, weights from torch's RNG
     /// seeded with it.
     pub fn new(cfg: Config, model: Option<Model>) -> Result<Self> {
+        Self::with_comm(cfg, model, Rc::new(Single))
+    }
+
+    /// A fresh run as one rank of `comm`: this rank's envs are `rank·B .. (rank+1)·B` of all
+    /// ranks' envs, seeded by that global index, and rank 0's initial weights are broadcast.
+    pub fn with_comm(cfg: Config, model: Option<Model>, comm: Rc<dyn Comm>) -> Result<Self> {
         tch::set_num_threads(1);
+        let first_env = (comm.rank() * cfg.num_envs) as u64;
         let task = env::task_with(&cfg.task, cfg.task_params())?;
         let model_path = model.as_ref().map(|m| m.source.clone());
         let model = match model {
@@ -118,9 +131,18 @@ impl Trainer {
         env::check_model(task.as_ref(), &model)?;
         let spec = task.spec().clone();
         let mut venv = VecEnv::new(task.clone(), &model, cfg.num_envs, cfg.threads)?;
-        venv.reset_with(|i| derive_seed(cfg.seed, i as u64));
+        venv.reset_with(|i| derive_seed(cfg.seed, first_env + i as u64));
         let policy = ActorCritic::new(PolicySpec::for_task(&cfg, &spec), cfg.seed as i64);
-        let ppo = Ppo::new(&policy, &cfg);
+        let mut ppo = Ppo::new(&policy, &cfg);
+        if comm.size() > 1 {
+            let mut params = ppo.adam.flat_params();
+            comm.broadcast(&mut params);
+            ppo.adam.set_flat_params(&params);
+        }
+        let noise_seed = derive_seed(cfg.seed, u64::MAX - 1);
+        let env_rngs = (0..cfg.num_envs as u64)
+            .map(|i| ChaCha8Rng::seed_from_u64(derive_seed(noise_seed, first_env + i)))
+            .collect();
         let state = policy.zero_state(cfg.num_envs as i64);
         let rollout = Rollout::new(
             cfg.n_steps,
@@ -132,6 +154,8 @@ impl Trainer {
         Ok(Self {
             normalizer: ObsNormalizer::new(spec.obs_dim, cfg.obs_clip, cfg.obs_norm),
             rng: ChaCha8Rng::seed_from_u64(derive_seed(cfg.seed, u64::MAX)),
+            env_rngs,
+            comm,
             starts: vec![true; cfg.num_envs],
             task,
             venv,
@@ -150,26 +174,51 @@ impl Trainer {
 
     /// Continues from a checkpoint folder exactly where it was written.
     pub fn resume(cfg: Config, model: Option<Model>, ckpt: &Path) -> Result<Self> {
-        let mut t = Self::new(cfg, model)?;
+        Self::resume_with_comm(cfg, model, ckpt, Rc::new(Single))
+    }
+
+    /// [`Trainer::resume`] as one rank of `comm`: every rank reads the checkpoint (the run
+    /// folder must be visible to all) and takes its own envs' part of it.
+    pub fn resume_with_comm(
+        cfg: Config,
+        model: Option<Model>,
+        ckpt: &Path,
+        comm: Rc<dyn Comm>,
+    ) -> Result<Self> {
+        let mut t = Self::with_comm(cfg, model, comm)?;
         let st = checkpoint::load_state(ckpt)?;
         checkpoint::load_policy(ckpt, &st, &t.cfg.task, &t.policy)?;
         checkpoint::load_optimizer(ckpt, &st, &mut t.ppo.adam)?;
-        t.venv.restore(&st.envs)?;
+        let (b, ranks) = (t.cfg.num_envs, t.comm.size());
         anyhow::ensure!(
-            st.starts.len() == t.cfg.num_envs,
-            "{}: checkpoint has {} envs, config has num_envs = {}",
+            st.starts.len() == b * ranks,
+            "{}: checkpoint has {} envs, this run has {} (num_envs = {b} on each of {ranks} \
+             rank(s))",
             ckpt.display(),
             st.starts.len(),
-            t.cfg.num_envs
+            b * ranks
         );
-        t.starts = st.starts;
-        let s = t.policy.spec.state_size();
+        let mine = t.comm.rank() * b..(t.comm.rank() + 1) * b;
+        t.venv.restore(&st.envs[mine.clone()])?;
+        t.starts = st.starts[mine.clone()].to_vec();
+        let s = t.policy.spec.state_size() as usize;
         anyhow::ensure!(
-            st.recurrent_state.len() as i64 == t.cfg.num_envs as i64 * s,
+            st.recurrent_state.len() == b * ranks * s,
             "{}: recurrent state size does not match the policy",
             ckpt.display()
         );
-        t.state = Tensor::from_slice(&st.recurrent_state).view([1, t.cfg.num_envs as i64, s]);
+        t.state = Tensor::from_slice(&st.recurrent_state[mine.start * s..mine.end * s])
+            .view([1, b as i64, s as i64]);
+        if st.env_rngs.len() == b * ranks {
+            t.env_rngs = st.env_rngs[mine].to_vec();
+        } else {
+            eprintln!(
+                "warning: {}: no action-noise streams in this checkpoint (written by gruppo {}); \
+                 starting fresh ones",
+                ckpt.display(),
+                st.gruppo_version
+            );
+        }
         t.normalizer = st.normalizer;
         t.rng = st.rng;
         t.ppo.lr = st.lr;
@@ -177,6 +226,44 @@ impl Trainer {
         t.iteration = st.iteration;
         t.wall_offset_s = st.wall_s;
         Ok(t)
+    }
+
+    /// This process's rank (0 without MPI); only rank 0 writes files.
+    pub fn rank(&self) -> usize {
+        self.comm.rank()
+    }
+
+    /// Env steps one iteration adds over all ranks.
+    pub fn steps_per_iter(&self) -> u64 {
+        self.cfg.steps_per_iter() * self.comm.size() as u64
+    }
+
+    /// A hash of the parameters, for comparing ranks.
+    pub fn params_hash(&self) -> u64 {
+        let bytes: Vec<u8> = self
+            .ppo
+            .adam
+            .flat_params()
+            .iter()
+            .flat_map(|x| x.to_le_bytes())
+            .collect();
+        let digest = crate::sim::sha256_hex(&bytes);
+        u64::from_str_radix(&digest[..16], 16).expect("sha256 hex")
+    }
+
+    /// Errors out when some rank's parameters differ from rank 0's.
+    pub fn check_params_in_sync(&self) -> Result<()> {
+        let hashes = self.comm.allgather_u64(self.params_hash());
+        let off: Vec<usize> = (1..hashes.len())
+            .filter(|&r| hashes[r] != hashes[0])
+            .collect();
+        anyhow::ensure!(
+            off.is_empty(),
+            "iteration {}: the parameters of rank(s) {off:?} differ from rank 0's \
+             (hashes {hashes:016x?}); the ranks no longer train one policy",
+            self.iteration
+        );
+        Ok(())
     }
 
     /// Runs one deterministic episode of the current policy (seed 0, as `eval` episode 0),
@@ -236,7 +323,8 @@ impl Trainer {
         let mut final_value = vec![0f32; b];
         for t in 0..self.cfg.n_steps {
             let i0 = t * b;
-            self.normalizer.update(&self.venv.obs);
+            self.normalizer
+                .update_across(&self.venv.obs, self.comm.as_ref());
             let obs_row = &mut self.rollout.obs[i0 * d..(i0 + b) * d];
             self.normalizer.normalize_into(&self.venv.obs, obs_row);
             self.rollout.starts[i0..i0 + b].copy_from_slice(&self.starts);
@@ -253,7 +341,7 @@ impl Trainer {
             for e in 0..b {
                 if discrete {
                     let lsm = log_softmax(&mean[e * h..(e + 1) * h]);
-                    let i = sample_categorical(&lsm, &mut self.rng);
+                    let i = sample_categorical(&lsm, &mut self.env_rngs[e]);
                     actions[e] = i as f32;
                     self.rollout.log_probs[i0 + e] = lsm[i];
                     self.rollout.actions[i0 + e] = i as f32;
@@ -262,7 +350,7 @@ impl Trainer {
                 }
                 let row = e * a..(e + 1) * a;
                 for k in 0..a {
-                    let eps: f32 = StandardNormal.sample(&mut self.rng);
+                    let eps: f32 = StandardNormal.sample(&mut self.env_rngs[e]);
                     actions[e * a + k] = mean[e * a + k] + std[k] * eps;
                 }
                 self.rollout.log_probs[i0 + e] =
@@ -328,24 +416,37 @@ impl Trainer {
             &self.cfg,
             progress,
             &mut self.rng,
+            self.comm.as_ref(),
         )?;
         let learn_s = t1.elapsed().as_secs_f64();
-        let steps = self.cfg.steps_per_iter();
+        let steps = self.steps_per_iter();
         self.global_step += steps;
         self.iteration += 1;
-        let n = episodes.len() as f64;
-        let mean = |f: &dyn Fn(&Episode) -> f64| {
-            (!episodes.is_empty()).then(|| episodes.iter().map(f).sum::<f64>() / n)
-        };
+        if self.comm.size() > 1
+            && self
+                .iteration
+                .is_multiple_of(self.cfg.param_check_every as u64)
+        {
+            self.check_params_in_sync()?;
+        }
+        // Episode statistics over all ranks: [count, Σ return, Σ length, sim resets].
+        let mut ep = [
+            episodes.len() as f64,
+            episodes.iter().map(|e| e.ret).sum(),
+            episodes.iter().map(|e| e.length as f64).sum(),
+            sim_resets as f64,
+        ];
+        self.comm.allreduce_sum(&mut ep);
+        let mean = |sum: f64| (ep[0] > 0.0).then(|| sum / ep[0]);
         Ok(Metrics {
             iteration: self.iteration,
             global_step: self.global_step,
             wall_s: self.wall_s(),
             sps_collect: steps as f64 / collect_s.max(1e-9),
             sps_learn: steps as f64 / learn_s.max(1e-9),
-            episode_return_mean: mean(&|e| e.ret),
-            episode_length_mean: mean(&|e| e.length as f64),
-            episodes: episodes.len() as u64,
+            episode_return_mean: mean(ep[1]),
+            episode_length_mean: mean(ep[2]),
+            episodes: ep[0] as u64,
             policy_loss: stats.policy_loss,
             value_loss: stats.value_loss,
             entropy: stats.entropy,
@@ -358,12 +459,34 @@ impl Trainer {
             lr: stats.lr,
             action_std_mean: stats.action_std_mean,
             nan_skips: stats.nan_skips,
-            sim_resets,
+            sim_resets: ep[3] as u64,
         })
     }
 
-    /// Writes a checkpoint of the current state into `run`.
-    pub fn save_checkpoint(&self, run: &Path) -> Result<PathBuf> {
+    /// Writes a checkpoint of the current state into `run`. Under MPI every rank must call
+    /// it: rank 0 gathers the others' envs and writes one checkpoint holding all of them, in
+    /// global env order, like a single process with every env; the others return `None`.
+    pub fn save_checkpoint(&self, run: &Path) -> Result<Option<PathBuf>> {
+        let mut part = RankPart {
+            envs: self.venv.snapshot(),
+            starts: self.starts.clone(),
+            recurrent_state: to_vec(&self.state),
+            env_rngs: self.env_rngs.clone(),
+        };
+        if self.comm.size() > 1 {
+            let gathered = self.comm.gather_bytes(&serde_json::to_vec(&part)?);
+            if self.comm.rank() != 0 {
+                return Ok(None);
+            }
+            part = RankPart::default();
+            for bytes in gathered {
+                let p: RankPart = serde_json::from_slice(&bytes)?;
+                part.envs.extend(p.envs);
+                part.starts.extend(p.starts);
+                part.recurrent_state.extend(p.recurrent_state);
+                part.env_rngs.extend(p.env_rngs);
+            }
+        }
         let spec = self.task.spec();
         let state = TrainState {
             gruppo_version: env!("CARGO_PKG_VERSION").to_string(),
@@ -376,10 +499,11 @@ impl Trainer {
             lr: self.ppo.lr,
             adam_t: self.ppo.adam.t,
             rng: self.rng.clone(),
+            env_rngs: part.env_rngs,
             normalizer: self.normalizer.clone(),
-            envs: self.venv.snapshot(),
-            starts: self.starts.clone(),
-            recurrent_state: to_vec(&self.state),
+            envs: part.envs,
+            starts: part.starts,
+            recurrent_state: part.recurrent_state,
             model_path: self.model_path.clone(),
         };
         let saved = checkpoint::save(
@@ -390,13 +514,22 @@ impl Trainer {
             &self.cfg.to_toml(),
         )?;
         checkpoint::prune(run, self.cfg.keep_checkpoints)?;
-        Ok(saved)
+        Ok(Some(saved))
     }
 
     /// The observation normalizer (for evaluation after training).
     pub fn normalizer(&self) -> &ObsNormalizer {
         &self.normalizer
     }
+}
+
+/// One rank's envs in a checkpoint.
+#[derive(Default, Serialize, serde::Deserialize)]
+struct RankPart {
+    envs: Vec<crate::vec_env::SlotState>,
+    starts: Vec<bool>,
+    recurrent_state: Vec<f32>,
+    env_rngs: Vec<ChaCha8Rng>,
 }
 
 /// Draws an index from log-probabilities with one uniform draw (inverse CDF).

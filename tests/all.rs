@@ -5,6 +5,8 @@ mod env;
 mod fuzz;
 mod gae;
 mod golden;
+#[cfg(feature = "mpi")]
+mod mpi;
 mod policy;
 mod ppo;
 mod racetrack;

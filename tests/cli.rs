@@ -486,3 +486,20 @@ fn a_mujoco_error_prints_one_line_and_exits_2() {
     let ours: Vec<&str> = err.lines().filter(|l| l.contains("MuJoCo")).collect();
     assert_eq!(ours, ["error: MuJoCo: gruppo test: forced error"], "{err}");
 }
+
+#[cfg(not(feature = "mpi"))]
+#[test]
+fn started_by_mpirun_without_the_mpi_feature_refuses() {
+    let dir = tempdir("no-mpi");
+    let out = Command::new(env!("CARGO_BIN_EXE_gruppo"))
+        .args(["train", "--task", "cartpole", "-o"])
+        .arg(dir.join("run"))
+        .env("OMPI_COMM_WORLD_SIZE", "2")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("without the `mpi` feature"), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(!dir.join("run").exists(), "nothing written");
+}

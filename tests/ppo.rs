@@ -25,6 +25,7 @@ fn grad(new_lp: &[f32], old_lp: &[f32], adv: &[f32]) -> Vec<f64> {
             old_values: &z,
             returns: &z,
             entropy: &ent,
+            advantage_norm: None,
         },
         COEFS,
     );

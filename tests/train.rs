@@ -45,7 +45,7 @@ fn resume_gives_the_same_next_iterations() {
             first.iterate().unwrap();
         }
         let run = dir.join(arch);
-        let ckpt = first.save_checkpoint(&run).unwrap();
+        let ckpt = first.save_checkpoint(&run).unwrap().unwrap();
         assert_eq!(checkpoint::latest(&run).unwrap(), ckpt);
         drop(first);
         let mut resumed = Trainer::resume(cfg.clone(), None, &ckpt).unwrap();
@@ -72,7 +72,7 @@ fn corrupt_checkpoint_is_an_input_error() {
     let cfg = small_config("cartpole", &[]);
     let mut t = Trainer::new(cfg.clone(), None).unwrap();
     t.iterate().unwrap();
-    let ckpt = t.save_checkpoint(&dir).unwrap();
+    let ckpt = t.save_checkpoint(&dir).unwrap().unwrap();
     let f = ckpt.join("policy.safetensors");
     let bytes = std::fs::read(&f).unwrap();
     std::fs::write(&f, &bytes[..bytes.len() / 2]).unwrap();
@@ -83,7 +83,7 @@ fn corrupt_checkpoint_is_an_input_error() {
     let other = small_config("cartpole-pomdp", &[]);
     let mut o = Trainer::new(other, None).unwrap();
     o.iterate().unwrap();
-    let ockpt = o.save_checkpoint(&dir.join("pomdp")).unwrap();
+    let ockpt = o.save_checkpoint(&dir.join("pomdp")).unwrap().unwrap();
     let e = Trainer::resume(cfg, None, &ockpt).err().unwrap();
     assert!(format!("{e:#}").contains("cartpole-pomdp"), "{e:#}");
 }
@@ -215,7 +215,7 @@ fn only_the_newest_checkpoints_are_kept() {
     let mut t = Trainer::new(cfg, None).unwrap();
     for _ in 0..4 {
         t.iterate().unwrap();
-        t.save_checkpoint(&dir).unwrap();
+        t.save_checkpoint(&dir).unwrap().unwrap();
     }
     let mut names: Vec<String> = std::fs::read_dir(dir.join("checkpoints"))
         .unwrap()
