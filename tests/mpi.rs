@@ -114,6 +114,7 @@ fn one_iteration_on_two_ranks_equals_one_process_with_all_envs() {
         assert_eq!(na, nb);
         worst = worst.max((ta - tb).abs().max().double_value(&[]));
     }
+    eprintln!("one iteration, 2 ranks × 4 envs vs 1 × 8: largest parameter difference {worst:e}");
     assert!(worst < 1e-5, "largest parameter difference {worst}");
     let (sa, sb) = (
         gruppo::checkpoint::load_state(&latest(&two)).unwrap(),
