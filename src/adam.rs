@@ -39,9 +39,7 @@ impl Adam {
 
     /// Clears every gradient.
     pub fn zero_grad(&mut self) {
-        for (_, p) in &mut self.params {
-            p.zero_grad();
-        }
+        zero_grads(&mut self.params);
     }
 
     /// Scales gradients so that their global L2 norm is at most `max_norm`; returns the norm
@@ -105,68 +103,29 @@ impl Adam {
             .all(|(_, p)| p.isfinite().all().int64_value(&[]) != 0)
     }
 
-    /// Every gradient, flattened in parameter order into one f64 buffer (zeros where a
-    /// parameter has no gradient yet), for an allreduce.
+    /// Every gradient, flattened in parameter order into one f64 buffer, for an allreduce.
     pub fn flat_grads(&self) -> Vec<f64> {
-        let _guard = tch::no_grad_guard();
-        let mut out = Vec::with_capacity(self.numel());
-        for (_, p) in &self.params {
-            let g = p.grad();
-            if g.defined() {
-                append_flat(&g, &mut out);
-            } else {
-                out.resize(out.len() + p.numel(), 0.0);
-            }
-        }
-        out
+        flat_grads(&self.params)
     }
 
-    /// Writes `flat` (as from [`Adam::flat_grads`]) back into the gradients. A parameter
-    /// without a gradient yet gets one.
+    /// Writes `flat` (as from [`Adam::flat_grads`]) back into the gradients.
     pub fn set_flat_grads(&mut self, flat: &[f64]) {
-        let mut off = 0;
-        for (_, p) in &mut self.params {
-            let n = p.numel();
-            let src = Tensor::from_slice(&flat[off..off + n])
-                .to_kind(p.kind())
-                .view(p.size().as_slice());
-            off += n;
-            let mut g = p.grad();
-            if !g.defined() {
-                // Autograd defines a gradient only through a backward pass.
-                (p.sum(p.kind()) * 0.0).backward();
-                g = p.grad();
-            }
-            let _guard = tch::no_grad_guard();
-            g.copy_(&src);
-        }
+        set_flat_grads(&mut self.params, flat);
     }
 
     /// Every parameter, flattened in order into one f32 buffer.
     pub fn flat_params(&self) -> Vec<f32> {
-        let _guard = tch::no_grad_guard();
-        let mut out = Vec::with_capacity(self.numel());
-        for (_, p) in &self.params {
-            append_flat(p, &mut out);
-        }
-        out
+        flat_params(&self.params)
     }
 
     /// Overwrites every parameter from `flat` (as from [`Adam::flat_params`]).
     pub fn set_flat_params(&mut self, flat: &[f32]) {
-        let _guard = tch::no_grad_guard();
-        let mut off = 0;
-        for (_, p) in &mut self.params {
-            let n = p.numel();
-            let src = Tensor::from_slice(&flat[off..off + n]).view(p.size().as_slice());
-            off += n;
-            p.copy_(&src);
-        }
+        set_flat_params(&mut self.params, flat);
     }
 
     /// Number of scalar parameters.
     pub fn numel(&self) -> usize {
-        self.params.iter().map(|(_, p)| p.numel()).sum()
+        numel(&self.params)
     }
 
     /// One Adam step with learning rate `lr`.
@@ -200,4 +159,75 @@ fn append_flat<T: tch::kind::Element + Default + Clone>(t: &Tensor, out: &mut Ve
         .contiguous()
         .view([-1])
         .copy_data(&mut out[start..], n);
+}
+
+/// Number of scalar parameters.
+pub fn numel(params: &[(String, Tensor)]) -> usize {
+    params.iter().map(|(_, p)| p.numel()).sum()
+}
+
+/// Clears every gradient.
+pub fn zero_grads(params: &mut [(String, Tensor)]) {
+    for (_, p) in params.iter_mut() {
+        p.zero_grad();
+    }
+}
+
+/// Every gradient, flattened in parameter order into one f64 buffer (zeros where a
+/// parameter has no gradient yet), for an allreduce.
+pub fn flat_grads(params: &[(String, Tensor)]) -> Vec<f64> {
+    let _guard = tch::no_grad_guard();
+    let mut out = Vec::with_capacity(numel(params));
+    for (_, p) in params {
+        let g = p.grad();
+        if g.defined() {
+            append_flat(&g, &mut out);
+        } else {
+            out.resize(out.len() + p.numel(), 0.0);
+        }
+    }
+    out
+}
+
+/// Writes `flat` (as from [`flat_grads`]) back into the gradients. A parameter
+/// without a gradient yet gets one.
+pub fn set_flat_grads(params: &mut [(String, Tensor)], flat: &[f64]) {
+    let mut off = 0;
+    for (_, p) in params.iter_mut() {
+        let n = p.numel();
+        let src = Tensor::from_slice(&flat[off..off + n])
+            .to_kind(p.kind())
+            .view(p.size().as_slice());
+        off += n;
+        let mut g = p.grad();
+        if !g.defined() {
+            // Autograd defines a gradient only through a backward pass.
+            (p.sum(p.kind()) * 0.0).backward();
+            g = p.grad();
+        }
+        let _guard = tch::no_grad_guard();
+        g.copy_(&src);
+    }
+}
+
+/// Every parameter, flattened in order into one f32 buffer.
+pub fn flat_params(params: &[(String, Tensor)]) -> Vec<f32> {
+    let _guard = tch::no_grad_guard();
+    let mut out = Vec::with_capacity(numel(params));
+    for (_, p) in params {
+        append_flat(p, &mut out);
+    }
+    out
+}
+
+/// Overwrites every parameter from `flat` (as from [`flat_params`]).
+pub fn set_flat_params(params: &mut [(String, Tensor)], flat: &[f32]) {
+    let _guard = tch::no_grad_guard();
+    let mut off = 0;
+    for (_, p) in params.iter_mut() {
+        let n = p.numel();
+        let src = Tensor::from_slice(&flat[off..off + n]).view(p.size().as_slice());
+        off += n;
+        p.copy_(&src);
+    }
 }

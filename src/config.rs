@@ -54,6 +54,11 @@ pub struct Config {
     pub num_envs: usize,
     /// Threads for stepping envs (torch always uses 1 so that the two never compete).
     pub threads: usize,
+    /// Threads for the PPO update: each minibatch is split into this many shares, run on
+    /// policy replicas in parallel. Use it only when the other cores are otherwise idle
+    /// during the update.
+    #[serde(default = "default_update_threads")]
+    pub update_threads: usize,
     /// Half-width of the uniform reset noise on qpos and qvel; 0 starts exactly at qpos0
     /// (for exact comparisons with other simulators).
     pub reset_noise_scale: f64,
@@ -143,6 +148,10 @@ fn default_target_velocity() -> f64 {
 
 fn default_keep_checkpoints() -> usize {
     5
+}
+
+fn default_update_threads() -> usize {
+    1
 }
 
 fn default_param_check_every() -> usize {
@@ -276,6 +285,7 @@ pub fn known_keys() -> Vec<&'static str> {
         "total_steps",
         "num_envs",
         "threads",
+        "update_threads",
         "reset_noise_scale",
         "target_velocity",
         "track",
@@ -359,6 +369,9 @@ impl Config {
                 "a finite value >= 0",
                 self.reset_noise_scale.to_string(),
             );
+        }
+        if self.update_threads == 0 || self.update_threads > 64 {
+            return bad("update_threads", "1 to 64", self.update_threads.to_string());
         }
         if self.threads == 0 {
             return bad("threads", "at least 1", self.threads.to_string());

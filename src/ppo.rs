@@ -2,11 +2,14 @@
 //! surrogate, a clipped value loss, an entropy bonus, per-minibatch advantage normalization,
 //! gradient-norm clipping and an adaptive or scheduled learning rate. It sees a rollout and a
 //! policy, never an env.
+use std::sync::mpsc::{channel, Receiver, Sender};
+use std::sync::Arc;
+
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
-use crate::adam::Adam;
+use crate::adam::{self, Adam};
 use crate::config::{Config, LrSchedule};
 use crate::dist::Comm;
 use crate::policy::ActorCritic;
@@ -146,6 +149,8 @@ pub struct Ppo {
     pub lr: f64,
     /// Minibatch updates skipped in a row for non-finite loss or gradients.
     consecutive_skips: u32,
+    /// One policy replica per extra update thread (`update_threads − 1`).
+    replicas: Vec<ActorCritic>,
 }
 
 /// Skipped minibatch updates in a row after which training stops.
@@ -207,12 +212,121 @@ impl Chunks {
     }
 }
 
+/// Some chunks of a minibatch, picked out of [`Chunks`] (owned, so that they can move to an
+/// update worker thread).
+struct Picked {
+    obs: Tensor,
+    init_state: Tensor,
+    starts: Tensor,
+    actions: Tensor,
+    log_probs: Tensor,
+    values: Tensor,
+    advantages: Tensor,
+    returns: Tensor,
+    inner_reset: bool,
+}
+
+impl Chunks {
+    fn pick(&self, idx: &[i64]) -> Picked {
+        let t = Tensor::from_slice(idx);
+        let pick = |x: &Tensor| x.index_select(1, &t);
+        Picked {
+            obs: pick(&self.obs),
+            init_state: pick(&self.init_state),
+            starts: pick(&self.starts),
+            actions: pick(&self.actions),
+            log_probs: pick(&self.log_probs),
+            values: pick(&self.values),
+            advantages: pick(&self.advantages),
+            returns: pick(&self.returns),
+            inner_reset: idx.iter().any(|&j| self.inner_reset[j as usize]),
+        }
+    }
+}
+
+/// The loss over picked chunks, with advantages normalized by `advantage_norm`.
+fn picked_loss(
+    policy: &ActorCritic,
+    x: &Picked,
+    coefs: LossCoefs,
+    advantage_norm: (f64, f64),
+) -> LocalLoss {
+    let out = policy.forward(&x.obs, &x.init_state, &x.starts, x.inner_reset);
+    let new_log_prob = policy.log_prob(&out.mean, &x.actions);
+    let terms = ppo_loss(
+        &LossInputs {
+            new_log_prob: &new_log_prob,
+            old_log_prob: &x.log_probs,
+            advantages: &x.advantages,
+            new_values: &out.value,
+            old_values: &x.values,
+            returns: &x.returns,
+            entropy: &policy.entropy(&out.mean),
+            advantage_norm: Some(advantage_norm),
+        },
+        coefs,
+    );
+    let finite = terms.loss.double_value(&[]).is_finite();
+    LocalLoss {
+        stats: [
+            terms.policy_loss.double_value(&[]),
+            terms.value_loss.double_value(&[]),
+            terms.entropy.double_value(&[]),
+            terms.approx_kl.double_value(&[]),
+            terms.clip_frac.double_value(&[]),
+        ],
+        loss: terms.loss,
+        finite,
+    }
+}
+
+/// A share of a minibatch for an update worker: the current parameters, the chunks, and the
+/// share's weight in the minibatch.
+struct Job {
+    params: Arc<Vec<f32>>,
+    x: Picked,
+    weight: f64,
+    coefs: LossCoefs,
+    advantage_norm: (f64, f64),
+}
+
+/// What a worker sends back: its weighted gradients and statistics.
+struct JobResult {
+    grads: Vec<f64>,
+    stats: [f64; 5],
+    finite: bool,
+}
+
+/// Runs jobs on a replica of the policy until the job channel closes.
+fn update_worker(replica: &mut ActorCritic, jobs: Receiver<Job>, results: Sender<JobResult>) {
+    tch::set_num_threads(1);
+    let mut params = replica.named_params();
+    for job in jobs {
+        adam::set_flat_params(&mut params, &job.params);
+        adam::zero_grads(&mut params);
+        let l = picked_loss(replica, &job.x, job.coefs, job.advantage_norm);
+        if l.finite {
+            (l.loss * job.weight).backward();
+        }
+        let sent = results.send(JobResult {
+            grads: adam::flat_grads(&params),
+            stats: l.stats.map(|v| v * job.weight),
+            finite: l.finite,
+        });
+        if sent.is_err() {
+            return;
+        }
+    }
+}
+
 /// One rank's part of a minibatch loss.
 struct LocalLoss {
     /// The loss over this rank's chunks, to differentiate.
     loss: Tensor,
     /// Policy loss, value loss, entropy, approximate KL and clip fraction over them.
     stats: [f64; 5],
+    /// Whether the loss is finite.
+    finite: bool,
 }
 
 /// [`explained_variance`] over the values and returns of all ranks.
@@ -267,6 +381,9 @@ impl Ppo {
             adam: Adam::new(policy.named_params()),
             lr: cfg.lr,
             consecutive_skips: 0,
+            replicas: (1..cfg.update_threads)
+                .map(|_| ActorCritic::new(policy.spec.clone(), 0))
+                .collect(),
         }
     }
 
@@ -308,84 +425,133 @@ impl Ppo {
         // Parameters can still overflow with finite gradients; keep the state to go back to.
         let saved = self.adam.snapshot();
         let saved_t = self.adam.t;
-        'epochs: for _ in 0..cfg.epochs {
-            order.shuffle(rng);
-            for mb in order.chunks(per_mb) {
-                // Global chunk c·(K·B) + g is local chunk c·B + (g − first_env) on the rank
-                // that owns env g.
-                let mine: Vec<i64> = mb
-                    .iter()
-                    .filter_map(|&j| {
-                        let (c, g) = (j / all_envs, j % all_envs);
-                        (first_env..first_env + b)
-                            .contains(&g)
-                            .then_some((c * b + g - first_env) as i64)
-                    })
-                    .collect();
-                let weight = mine.len() as f64 / mb.len() as f64;
-                self.adam.zero_grad();
-                let (local, local_finite) = self.minibatch_loss(
-                    policy,
-                    &chunks,
-                    &mine,
-                    coefs,
-                    comm,
-                    mb.len() * cfg.seq_len,
-                );
-                if local_finite && !mine.is_empty() {
-                    (local.loss * weight).backward();
-                }
-                // Statistics weighted by this rank's share, then summed over ranks, with a
-                // count of ranks whose loss was not finite.
-                let mut reduced = [
-                    local.stats[0] * weight,
-                    local.stats[1] * weight,
-                    local.stats[2] * weight,
-                    local.stats[3] * weight,
-                    local.stats[4] * weight,
-                    if local_finite { 0.0 } else { 1.0 },
-                ];
-                if comm.size() > 1 {
-                    let mut flat = self.adam.flat_grads();
-                    let ng = flat.len();
-                    flat.extend_from_slice(&reduced);
-                    comm.allreduce_sum(&mut flat);
-                    reduced.copy_from_slice(&flat[ng..]);
-                    self.adam.set_flat_grads(&flat[..ng]);
-                }
-                let finite =
-                    reduced[5] == 0.0 && self.adam.clip_grad_norm(cfg.max_grad_norm).is_finite();
-                if !finite {
+        // Update workers, each with a replica of the policy, take shares of every minibatch;
+        // their gradients are summed here in a fixed order, so the result is deterministic.
+        let mut replicas = std::mem::take(&mut self.replicas);
+        let result = std::thread::scope(|scope| -> anyhow::Result<()> {
+            let lanes: Vec<(Sender<Job>, Receiver<JobResult>)> = replicas
+                .iter_mut()
+                .map(|replica| {
+                    let (job_tx, job_rx) = channel();
+                    let (res_tx, res_rx) = channel();
+                    scope.spawn(move || update_worker(replica, job_rx, res_tx));
+                    (job_tx, res_rx)
+                })
+                .collect();
+            'epochs: for _ in 0..cfg.epochs {
+                order.shuffle(rng);
+                for mb in order.chunks(per_mb) {
+                    // Global chunk c·(K·B) + g is local chunk c·B + (g − first_env) on the
+                    // rank that owns env g.
+                    let mine: Vec<i64> = mb
+                        .iter()
+                        .filter_map(|&j| {
+                            let (c, g) = (j / all_envs, j % all_envs);
+                            (first_env..first_env + b)
+                                .contains(&g)
+                                .then_some((c * b + g - first_env) as i64)
+                        })
+                        .collect();
+                    let picked = chunks.pick(&mine);
+                    let norm = Self::advantage_norm(&picked, comm, mb.len() * cfg.seq_len);
                     self.adam.zero_grad();
-                    nan_skips += 1;
-                    self.consecutive_skips += 1;
-                    eprintln!("warning: skipped a minibatch update: non-finite loss or gradients");
-                    anyhow::ensure!(
-                        self.consecutive_skips < MAX_CONSECUTIVE_SKIPS,
-                        "{MAX_CONSECUTIVE_SKIPS} minibatch updates in a row had non-finite loss or \
-                         gradients; stopping (the latest checkpoint is intact)"
-                    );
-                    continue;
-                }
-                self.consecutive_skips = 0;
-                self.adam.step(self.lr);
-                let kl = reduced[3];
-                for (s, v) in sums.iter_mut().zip(reduced) {
-                    *s += v;
-                }
-                count += 1;
-                if cfg.lr_schedule == LrSchedule::Adaptive {
-                    if kl > 2.0 * cfg.target_kl {
-                        self.lr = (self.lr / 1.5).max(cfg.lr_min);
-                    } else if kl < cfg.target_kl / 2.0 {
-                        self.lr = (self.lr * 1.5).min(cfg.lr_max);
+                    // This thread's share first, then one per worker (fewer for tiny shares).
+                    let parts = (lanes.len() + 1).min(mine.len().max(1));
+                    let share = mine.len().div_ceil(parts).max(1);
+                    let mut shares = mine.chunks(share);
+                    let own = shares.next().unwrap_or(&[]);
+                    let params = Arc::new(if parts > 1 {
+                        self.adam.flat_params()
+                    } else {
+                        Vec::new()
+                    });
+                    let mut sent = 0;
+                    for (part, (job_tx, _)) in shares.zip(&lanes) {
+                        job_tx
+                            .send(Job {
+                                params: params.clone(),
+                                x: chunks.pick(part),
+                                weight: part.len() as f64 / mb.len() as f64,
+                                coefs,
+                                advantage_norm: norm,
+                            })
+                            .map_err(|_| anyhow::anyhow!("an update worker stopped"))?;
+                        sent += 1;
+                    }
+                    // Statistics weighted by each share of the minibatch, then summed over
+                    // shares and ranks, with a count of shares whose loss was not finite.
+                    let mut reduced = [0f64; 6];
+                    if !own.is_empty() {
+                        let x = if parts > 1 { chunks.pick(own) } else { picked };
+                        let w = own.len() as f64 / mb.len() as f64;
+                        let l = picked_loss(policy, &x, coefs, norm);
+                        if l.finite {
+                            (l.loss * w).backward();
+                        }
+                        for (r, v) in reduced.iter_mut().zip(l.stats) {
+                            *r += v * w;
+                        }
+                        reduced[5] += if l.finite { 0.0 } else { 1.0 };
+                    }
+                    if sent > 0 || comm.size() > 1 {
+                        let mut flat = self.adam.flat_grads();
+                        for (_, res_rx) in &lanes[..sent] {
+                            let r = res_rx
+                                .recv()
+                                .map_err(|_| anyhow::anyhow!("an update worker stopped"))?;
+                            for (f, g) in flat.iter_mut().zip(&r.grads) {
+                                *f += g;
+                            }
+                            for (x, v) in reduced.iter_mut().zip(r.stats) {
+                                *x += v;
+                            }
+                            reduced[5] += if r.finite { 0.0 } else { 1.0 };
+                        }
+                        let ng = flat.len();
+                        flat.extend_from_slice(&reduced);
+                        comm.allreduce_sum(&mut flat);
+                        reduced.copy_from_slice(&flat[ng..]);
+                        self.adam.set_flat_grads(&flat[..ng]);
+                    }
+                    let finite = reduced[5] == 0.0
+                        && self.adam.clip_grad_norm(cfg.max_grad_norm).is_finite();
+                    if !finite {
+                        self.adam.zero_grad();
+                        nan_skips += 1;
+                        self.consecutive_skips += 1;
+                        eprintln!(
+                            "warning: skipped a minibatch update: non-finite loss or gradients"
+                        );
+                        anyhow::ensure!(
+                            self.consecutive_skips < MAX_CONSECUTIVE_SKIPS,
+                            "{MAX_CONSECUTIVE_SKIPS} minibatch updates in a row had non-finite \
+                             loss or gradients; stopping (the latest checkpoint is intact)"
+                        );
+                        continue;
+                    }
+                    self.consecutive_skips = 0;
+                    self.adam.step(self.lr);
+                    let kl = reduced[3];
+                    for (s, v) in sums.iter_mut().zip(reduced) {
+                        *s += v;
+                    }
+                    count += 1;
+                    if cfg.lr_schedule == LrSchedule::Adaptive {
+                        if kl > 2.0 * cfg.target_kl {
+                            self.lr = (self.lr / 1.5).max(cfg.lr_min);
+                        } else if kl < cfg.target_kl / 2.0 {
+                            self.lr = (self.lr * 1.5).min(cfg.lr_max);
+                        }
+                    }
+                    if cfg.kl_early_stop && kl > 1.5 * cfg.target_kl {
+                        break 'epochs;
                     }
                 }
-                if cfg.kl_early_stop && kl > 1.5 * cfg.target_kl {
-                    break 'epochs;
-                }
             }
-        }
+            Ok(())
+        });
+        self.replicas = replicas;
+        result?;
         if !self.adam.params_finite() {
             self.adam.restore(&saved, saved_t);
             nan_skips += 1;
@@ -411,76 +577,18 @@ impl Ppo {
         })
     }
 
-    /// The loss of this rank's chunks `mine` of a minibatch of `samples` steps over all
-    /// ranks, with advantages normalized by the whole minibatch's mean and std; and whether
-    /// the loss is finite. With no chunks here, the loss is an empty placeholder.
-    fn minibatch_loss(
-        &self,
-        policy: &ActorCritic,
-        chunks: &Chunks,
-        mine: &[i64],
-        coefs: LossCoefs,
-        comm: &dyn Comm,
-        samples: usize,
-    ) -> (LocalLoss, bool) {
-        let idx = Tensor::from_slice(mine);
-        let pick = |x: &Tensor| x.index_select(1, &idx);
-        let advantages = pick(&chunks.advantages);
-        // Two passes over the advantages of all ranks, in f64: mean, then variance.
+    /// Mean and std of the advantages of a whole minibatch of `samples` steps over all
+    /// ranks, of which `mine` are this rank's: two passes in f64.
+    fn advantage_norm(mine: &Picked, comm: &dyn Comm, samples: usize) -> (f64, f64) {
         let n = samples as f64;
-        let mut s1 = [advantages.sum(Kind::Double).double_value(&[])];
+        let mut s1 = [mine.advantages.sum(Kind::Double).double_value(&[])];
         comm.allreduce_sum(&mut s1);
         let mean = s1[0] / n;
-        let mut s2 = [(&advantages - mean)
+        let mut s2 = [(&mine.advantages - mean)
             .square()
             .sum(Kind::Double)
             .double_value(&[])];
         comm.allreduce_sum(&mut s2);
-        let std = (s2[0] / (n - 1.0).max(1.0)).sqrt();
-        if mine.is_empty() {
-            return (
-                LocalLoss {
-                    loss: Tensor::from(0.0f32),
-                    stats: [0.0; 5],
-                },
-                true,
-            );
-        }
-        let inner_reset = mine.iter().any(|&j| chunks.inner_reset[j as usize]);
-        let out = policy.forward(
-            &pick(&chunks.obs),
-            &pick(&chunks.init_state),
-            &pick(&chunks.starts),
-            inner_reset,
-        );
-        let new_log_prob = policy.log_prob(&out.mean, &pick(&chunks.actions));
-        let terms = ppo_loss(
-            &LossInputs {
-                new_log_prob: &new_log_prob,
-                old_log_prob: &pick(&chunks.log_probs),
-                advantages: &advantages,
-                new_values: &out.value,
-                old_values: &pick(&chunks.values),
-                returns: &pick(&chunks.returns),
-                entropy: &policy.entropy(&out.mean),
-                advantage_norm: Some((mean, std)),
-            },
-            coefs,
-        );
-        let finite = terms.loss.double_value(&[]).is_finite();
-        let stats = [
-            terms.policy_loss.double_value(&[]),
-            terms.value_loss.double_value(&[]),
-            terms.entropy.double_value(&[]),
-            terms.approx_kl.double_value(&[]),
-            terms.clip_frac.double_value(&[]),
-        ];
-        (
-            LocalLoss {
-                loss: terms.loss,
-                stats,
-            },
-            finite,
-        )
+        (mean, (s2[0] / (n - 1.0).max(1.0)).sqrt())
     }
 }

@@ -226,3 +226,40 @@ fn only_the_newest_checkpoints_are_kept() {
     assert_eq!(names, ["step_384", "step_512"]);
     assert!(checkpoint::latest(&dir).unwrap().ends_with("step_512"));
 }
+
+#[test]
+fn update_threads_split_minibatches_without_changing_the_update() {
+    // humanoid: the GRU policy with separate critic, 2 iterations; 3 update threads
+    // (2 workers) against 1. Only the order of the gradient sums differs.
+    let run = |threads: &str| {
+        let cfg = small_config("humanoid", &[&format!("update_threads={threads}")]);
+        let mut t = Trainer::new(cfg, None).unwrap();
+        let m: Vec<Metrics> = (0..2).map(|_| untimed(&t.iterate().unwrap())).collect();
+        let params: Vec<f32> = t
+            .policy
+            .named_params()
+            .iter()
+            .flat_map(|(_, p)| {
+                let (p, n) = (p.contiguous().view([-1]), p.numel());
+                let mut v = vec![0f32; n];
+                p.copy_data(&mut v, n);
+                v
+            })
+            .collect();
+        (m, params)
+    };
+    let (m1, p1) = run("1");
+    let (m3, p3) = run("3");
+    let worst = p1
+        .iter()
+        .zip(&p3)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0f32, f32::max);
+    assert!(worst < 1e-5, "largest parameter difference {worst}");
+    assert_ne!(worst, 0.0, "the split must actually run on the workers");
+    for (a, b) in m1.iter().zip(&m3) {
+        assert!((a.policy_loss - b.policy_loss).abs() < 1e-5);
+        assert!((a.approx_kl - b.approx_kl).abs() < 1e-6);
+        assert_eq!(a.episodes, b.episodes);
+    }
+}
