@@ -1,6 +1,15 @@
 # The two entry points are `make demo` (train + evaluate the default cartpole) and `make test`.
 CACHE ?= $(HOME)/.cache/gruppo
+# GPU=1 fetches and links the CUDA 13.0 libtorch instead of the CPU one (about 3.6 GB).
+GPU ?= 0
+ifeq ($(GPU),1)
+export LIBTORCH := $(CACHE)/libtorch-2.13.0-cu130
+export GRUPPO_CUDA := 1
+# Its own target dir: switching LIBTORCH in one dir rebuilds tch and gruppo each time.
+CARGO_TARGET_DIR ?= target/cuda
+else
 export LIBTORCH := $(CACHE)/libtorch-2.13.0
+endif
 export MUJOCO_DYNAMIC_LINK_DIR := $(CACHE)/mujoco-3.17.0
 export GRUPPO_CACHE := $(CACHE)
 CARGO ?= cargo

@@ -21,6 +21,12 @@ fn main() {
         }
     }
     git_commit();
+    // tch links with --as-needed, which drops libtorch_cuda.so (nothing references it by
+    // symbol; it registers the CUDA backend when loaded). Keep it when the CUDA libtorch is
+    // the one being linked.
+    if torch_lib.join("libtorch_cuda.so").exists() {
+        println!("cargo:rustc-link-arg=-Wl,--no-as-needed,-ltorch_cuda,--as-needed");
+    }
     println!("cargo:rustc-link-arg=-Wl,-rpath,{}", torch_lib.display());
     println!("cargo:rustc-link-arg=-Wl,-rpath,{mujoco}");
 }

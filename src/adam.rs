@@ -155,7 +155,8 @@ fn append_flat<T: tch::kind::Element + Default + Clone>(t: &Tensor, out: &mut Ve
     let n = t.numel();
     let start = out.len();
     out.resize(start + n, T::default());
-    t.to_kind(T::KIND)
+    t.to_device(tch::Device::Cpu)
+        .to_kind(T::KIND)
         .contiguous()
         .view([-1])
         .copy_data(&mut out[start..], n);
@@ -196,6 +197,7 @@ pub fn set_flat_grads(params: &mut [(String, Tensor)], flat: &[f64]) {
     for (_, p) in params.iter_mut() {
         let n = p.numel();
         let src = Tensor::from_slice(&flat[off..off + n])
+            .to_device(p.device())
             .to_kind(p.kind())
             .view(p.size().as_slice());
         off += n;
@@ -226,7 +228,9 @@ pub fn set_flat_params(params: &mut [(String, Tensor)], flat: &[f32]) {
     let mut off = 0;
     for (_, p) in params.iter_mut() {
         let n = p.numel();
-        let src = Tensor::from_slice(&flat[off..off + n]).view(p.size().as_slice());
+        let src = Tensor::from_slice(&flat[off..off + n])
+            .to_device(p.device())
+            .view(p.size().as_slice());
         off += n;
         p.copy_(&src);
     }

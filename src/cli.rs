@@ -294,6 +294,9 @@ struct TrainArgs {
     /// Env worker threads.
     #[arg(long)]
     threads: Option<usize>,
+    /// Device for the policy and the update (default: the config's, `cpu`).
+    #[arg(long, value_enum)]
+    device: Option<crate::config::Device>,
     /// Model file to use instead of the task's built-in one.
     #[arg(long)]
     model: Option<PathBuf>,
@@ -581,7 +584,21 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
     if let Some(v) = a.threads {
         builder = builder.set_value("threads", v as i64);
     }
+    if let Some(d) = a.device {
+        let name = if d == crate::config::Device::Cuda {
+            "cuda"
+        } else {
+            "cpu"
+        };
+        builder = builder.set_value("device", name);
+    }
     let cfg = builder.build("config")?;
+    if cfg.device == crate::config::Device::Cuda && !tch::Cuda::is_available() {
+        return Err(input_error(
+            "device = cuda: no CUDA GPU is available (or this gruppo links the CPU-only \
+             libtorch; see README, GPU)",
+        ));
+    }
     if let (true, Some(t)) = (a.resume, &a.task) {
         if *t != cfg.task {
             return Err(input_error(format!(

@@ -17,6 +17,27 @@ pub enum Arch {
     Mlp,
 }
 
+/// Where the policy's tensors live during training.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Device {
+    /// The CPU (the default, and what every published figure here used).
+    #[default]
+    Cpu,
+    /// The first CUDA GPU; needs the CUDA libtorch (`make deps GPU=1`).
+    Cuda,
+}
+
+impl Device {
+    /// The torch device.
+    pub fn torch(self) -> tch::Device {
+        match self {
+            Device::Cpu => tch::Device::Cpu,
+            Device::Cuda => tch::Device::Cuda(0),
+        }
+    }
+}
+
 /// How the learning rate changes over training.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -59,6 +80,9 @@ pub struct Config {
     /// during the update.
     #[serde(default = "default_update_threads")]
     pub update_threads: usize,
+    /// Device for the policy and the update (`cpu` or `cuda`); envs always run on the CPU.
+    #[serde(default)]
+    pub device: Device,
     /// Half-width of the uniform reset noise on qpos and qvel; 0 starts exactly at qpos0
     /// (for exact comparisons with other simulators).
     pub reset_noise_scale: f64,
@@ -286,6 +310,7 @@ pub fn known_keys() -> Vec<&'static str> {
         "num_envs",
         "threads",
         "update_threads",
+        "device",
         "reset_noise_scale",
         "target_velocity",
         "track",

@@ -238,12 +238,22 @@ impl ActorCritic {
         }
     }
 
+    /// The same network with its parameters moved to `device`; they are initialised on the
+    /// CPU, so a seed gives the same weights on every device.
+    pub fn on(self, device: tch::Device) -> Self {
+        let mut me = self;
+        me.vs.set_device(device);
+        me
+    }
+
+    /// Where the parameters live.
+    pub fn device(&self) -> tch::Device {
+        self.vs.device()
+    }
+
     /// Zero recurrent state for `m` envs, `[1, m, state_size]`.
     pub fn zero_state(&self, m: i64) -> Tensor {
-        Tensor::zeros(
-            [1, m, self.spec.state_size()],
-            (Kind::Float, tch::Device::Cpu),
-        )
+        Tensor::zeros([1, m, self.spec.state_size()], (Kind::Float, self.device()))
     }
 
     /// Runs a sequence. `starts` (`[L, M]`, 1.0 where an episode starts) resets the state at

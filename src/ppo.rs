@@ -172,19 +172,27 @@ struct Chunks {
     inner_reset: Vec<bool>,
 }
 
-fn chunked(data: &[f32], t: usize, b: usize, width: usize, l: usize) -> Tensor {
+fn chunked(
+    data: &[f32],
+    t: usize,
+    b: usize,
+    width: usize,
+    l: usize,
+    device: tch::Device,
+) -> Tensor {
     let nc = (t / l) as i64;
     let (l, b, w) = (l as i64, b as i64, width as i64);
     Tensor::from_slice(data)
         .view([nc, l, b, w])
         .permute([1, 0, 2, 3])
         .reshape([l, nc * b, w])
+        .to_device(device)
 }
 
 impl Chunks {
-    fn new(r: &Rollout, l: usize) -> Self {
+    fn new(r: &Rollout, l: usize, device: tch::Device) -> Self {
         let (t, b) = (r.steps, r.envs);
-        let scalar = |v: &[f32]| chunked(v, t, b, 1, l).squeeze_dim(-1);
+        let scalar = |v: &[f32]| chunked(v, t, b, 1, l, device).squeeze_dim(-1);
         let starts_f: Vec<f32> = r.starts.iter().map(|&s| s as u8 as f32).collect();
         let nc = t / l;
         let mut inner_reset = vec![false; nc * b];
@@ -197,10 +205,11 @@ impl Chunks {
         let init_state = Tensor::from_slice(&r.states)
             .view([nc as i64, l as i64, b as i64, s])
             .select(1, 0)
-            .reshape([1, (nc * b) as i64, s]);
+            .reshape([1, (nc * b) as i64, s])
+            .to_device(device);
         Self {
-            obs: chunked(&r.obs, t, b, r.obs_dim, l),
-            actions: chunked(&r.actions, t, b, r.act_dim, l),
+            obs: chunked(&r.obs, t, b, r.obs_dim, l, device),
+            actions: chunked(&r.actions, t, b, r.act_dim, l, device),
             log_probs: scalar(&r.log_probs),
             values: scalar(&r.values),
             advantages: scalar(&r.advantages),
@@ -228,7 +237,7 @@ struct Picked {
 
 impl Chunks {
     fn pick(&self, idx: &[i64]) -> Picked {
-        let t = Tensor::from_slice(idx);
+        let t = Tensor::from_slice(idx).to_device(self.obs.device());
         let pick = |x: &Tensor| x.index_select(1, &t);
         Picked {
             obs: pick(&self.obs),
@@ -382,7 +391,7 @@ impl Ppo {
             lr: cfg.lr,
             consecutive_skips: 0,
             replicas: (1..cfg.update_threads)
-                .map(|_| ActorCritic::new(policy.spec.clone(), 0))
+                .map(|_| ActorCritic::new(policy.spec.clone(), 0).on(policy.device()))
                 .collect(),
         }
     }
@@ -407,7 +416,7 @@ impl Ppo {
         if cfg.lr_schedule == LrSchedule::Linear {
             self.lr = cfg.lr * (1.0 - progress).max(0.0);
         }
-        let chunks = Chunks::new(rollout, cfg.seq_len);
+        let chunks = Chunks::new(rollout, cfg.seq_len, policy.device());
         let b = rollout.envs;
         let (first_env, all_envs) = (comm.rank() * b, comm.size() * b);
         let n_chunks = (rollout.steps / cfg.seq_len) * all_envs;

@@ -93,17 +93,22 @@ pub struct Trainer {
     model_path: Option<String>,
 }
 
-/// Copies a float tensor into `out` (its length must match).
+/// Copies a float tensor (on any device) into `out` (its length must match).
 fn copy_into(t: &Tensor, out: &mut [f32]) {
     let n = out.len();
-    t.to_kind(Kind::Float)
+    t.to_device(tch::Device::Cpu)
+        .to_kind(Kind::Float)
         .contiguous()
         .view([-1])
         .copy_data(out, n);
 }
 
 fn to_vec(t: &Tensor) -> Vec<f32> {
-    let t = t.to_kind(Kind::Float).contiguous().view([-1]);
+    let t = t
+        .to_device(tch::Device::Cpu)
+        .to_kind(Kind::Float)
+        .contiguous()
+        .view([-1]);
     let n = t.numel();
     let mut v = vec![0f32; n];
     t.copy_data(&mut v, n);
@@ -132,7 +137,8 @@ impl Trainer {
         let spec = task.spec().clone();
         let mut venv = VecEnv::new(task.clone(), &model, cfg.num_envs, cfg.threads)?;
         venv.reset_with(|i| derive_seed(cfg.seed, first_env + i as u64));
-        let policy = ActorCritic::new(PolicySpec::for_task(&cfg, &spec), cfg.seed as i64);
+        let policy = ActorCritic::new(PolicySpec::for_task(&cfg, &spec), cfg.seed as i64)
+            .on(cfg.device.torch());
         let mut ppo = Ppo::new(&policy, &cfg);
         if comm.size() > 1 {
             let mut params = ppo.adam.flat_params();
@@ -208,7 +214,8 @@ impl Trainer {
             ckpt.display()
         );
         t.state = Tensor::from_slice(&st.recurrent_state[mine.start * s..mine.end * s])
-            .view([1, b as i64, s as i64]);
+            .view([1, b as i64, s as i64])
+            .to_device(t.policy.device());
         if st.env_rngs.len() == b * ranks {
             t.env_rngs = st.env_rngs[mine].to_vec();
         } else {
@@ -333,8 +340,11 @@ impl Trainer {
                     .view([-1])
                     .copy_data(&mut self.rollout.states[i0 * s..(i0 + b) * s], b * s);
             }
-            let obs_t = Tensor::from_slice(obs_row).view([1, b as i64, d as i64]);
-            let starts_t = starts_tensor(&self.starts);
+            let dev = self.policy.device();
+            let obs_t = Tensor::from_slice(obs_row)
+                .view([1, b as i64, d as i64])
+                .to_device(dev);
+            let starts_t = starts_tensor(&self.starts).to_device(dev);
             let out = self.policy.forward(&obs_t, &self.state, &starts_t, false);
             copy_into(&out.mean, &mut mean);
             copy_into(&out.value, &mut value);
@@ -378,8 +388,10 @@ impl Trainer {
                 // seen with the memory the episode built up.
                 self.normalizer
                     .normalize_into(&self.venv.final_obs, &mut final_norm);
-                let fin = Tensor::from_slice(&final_norm).view([1, b as i64, d as i64]);
-                let no_start = Tensor::zeros([1, b as i64], (Kind::Float, tch::Device::Cpu));
+                let fin = Tensor::from_slice(&final_norm)
+                    .view([1, b as i64, d as i64])
+                    .to_device(dev);
+                let no_start = Tensor::zeros([1, b as i64], (Kind::Float, dev));
                 let fin_out = self.policy.forward(&fin, &out.state, &no_start, false);
                 copy_into(&fin_out.value, &mut final_value);
                 for (e, &ve) in final_value.iter().enumerate() {
@@ -393,10 +405,12 @@ impl Trainer {
         let mut last_norm = vec![0f32; b * d];
         self.normalizer
             .normalize_into(&self.venv.obs, &mut last_norm);
-        let obs_t = Tensor::from_slice(&last_norm).view([1, b as i64, d as i64]);
-        let out = self
-            .policy
-            .forward(&obs_t, &self.state, &starts_tensor(&self.starts), false);
+        let dev = self.policy.device();
+        let obs_t = Tensor::from_slice(&last_norm)
+            .view([1, b as i64, d as i64])
+            .to_device(dev);
+        let starts_t = starts_tensor(&self.starts).to_device(dev);
+        let out = self.policy.forward(&obs_t, &self.state, &starts_t, false);
         self.rollout.last_values = to_vec(&out.value);
         Ok((episodes, sim_resets))
     }

@@ -35,6 +35,12 @@ fn bad_inputs_get_one_line_errors_and_exit_2() {
         &["train", "--task", "cartpole", "--set", "lr=-1", "-o", o],
         "'lr'",
     );
+    if !tch::Cuda::is_available() {
+        assert_input_error(
+            &["train", "--task", "cartpole", "--device", "cuda", "-o", o],
+            "device = cuda: no CUDA GPU is available",
+        );
+    }
     assert_input_error(&["inspect", "/no/such/file.xml"], "/no/such/file.xml");
     let bad = dir.join("bad.xml");
     std::fs::write(&bad, "<mujoco><worldbody><geom type='box'/></worldbody>").unwrap();
