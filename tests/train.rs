@@ -263,3 +263,36 @@ fn update_threads_split_minibatches_without_changing_the_update() {
         assert_eq!(a.episodes, b.episodes);
     }
 }
+
+/// A two-rank group in one process whose other rank always reports different parameters.
+struct DivergedPeer;
+
+impl gruppo::dist::Comm for DivergedPeer {
+    fn rank(&self) -> usize {
+        0
+    }
+    fn size(&self) -> usize {
+        2
+    }
+    fn allreduce_sum(&self, _buf: &mut [f64]) {}
+    fn allreduce_max(&self, _buf: &mut [f64]) {}
+    fn broadcast(&self, _buf: &mut [f32]) {}
+    fn gather_bytes(&self, bytes: &[u8]) -> Vec<Vec<u8>> {
+        vec![bytes.to_vec(), bytes.to_vec()]
+    }
+    fn allgather_u64(&self, x: u64) -> Vec<u64> {
+        vec![x, x ^ 1]
+    }
+    fn abort(&self, code: i32) -> ! {
+        panic!("abort({code})")
+    }
+}
+
+#[test]
+fn a_rank_whose_parameters_diverge_stops_training() {
+    let cfg = small_config("cartpole", &["param_check_every=1"]);
+    let comm: std::rc::Rc<dyn gruppo::dist::Comm> = std::rc::Rc::new(DivergedPeer);
+    let mut t = Trainer::with_comm(cfg, None, comm).unwrap();
+    let err = t.iterate().unwrap_err().to_string();
+    assert!(err.contains("rank(s) [1] differ from rank 0"), "{err}");
+}
