@@ -42,13 +42,19 @@ impl ObsNormalizer {
         }
     }
 
-    /// Merges a batch of rows (`[n, dim]`, row-major) into the statistics.
+    /// Merges a batch of rows (`[n, dim]`, row-major) into the statistics. It runs at every
+    /// env step, so it allocates nothing.
     pub fn update(&mut self, batch: &[f32]) {
-        if !self.enabled || self.mean.is_empty() || batch.is_empty() {
+        let dim = self.mean.len();
+        if !self.enabled || dim == 0 || batch.is_empty() {
             return;
         }
-        let m = self.batch_moments(batch);
-        self.merge(&m);
+        let n = (batch.len() / dim) as f64;
+        for j in 0..dim {
+            let (bmean, bvar) = column_moments(batch, dim, j);
+            self.merge_column(j, bmean, bvar, n);
+        }
+        self.count += n;
     }
 
     /// Merges every rank's batch into the statistics, in rank order, so that all ranks keep
@@ -85,34 +91,30 @@ impl ObsNormalizer {
     /// Per-dimension mean and population variance of a batch of rows.
     pub fn batch_moments(&self, batch: &[f32]) -> BatchMoments {
         let dim = self.mean.len();
-        let n = (batch.len() / dim) as f64;
-        let mut mean = vec![0f64; dim];
-        let mut var = vec![0f64; dim];
-        for j in 0..dim {
-            let col = batch.iter().skip(j).step_by(dim).map(|&x| x as f64);
-            let bmean = col.clone().sum::<f64>() / n;
-            mean[j] = bmean;
-            var[j] = col.map(|x| (x - bmean) * (x - bmean)).sum::<f64>() / n;
-        }
+        let (mean, var) = (0..dim).map(|j| column_moments(batch, dim, j)).unzip();
         BatchMoments {
             mean,
             var,
-            count: n,
+            count: (batch.len() / dim) as f64,
         }
     }
 
     /// Merges a batch's moments into the running ones (the parallel-variance formula).
     pub fn merge(&mut self, b: &BatchMoments) {
-        let n = b.count;
-        let total = self.count + n;
         for j in 0..self.mean.len() {
-            let delta = b.mean[j] - self.mean[j];
-            self.mean[j] += delta * n / total;
-            let m2 =
-                self.var[j] * self.count + b.var[j] * n + delta * delta * self.count * n / total;
-            self.var[j] = m2 / total;
+            self.merge_column(j, b.mean[j], b.var[j], b.count);
         }
-        self.count = total;
+        self.count += b.count;
+    }
+
+    /// Merges one dimension of a batch of `n` rows; the caller adds `n` to the count after
+    /// every dimension is merged.
+    fn merge_column(&mut self, j: usize, bmean: f64, bvar: f64, n: f64) {
+        let total = self.count + n;
+        let delta = bmean - self.mean[j];
+        self.mean[j] += delta * n / total;
+        let m2 = self.var[j] * self.count + bvar * n + delta * delta * self.count * n / total;
+        self.var[j] = m2 / total;
     }
 
     /// Writes normalized, clipped rows of `raw` into `out` (same shape).
@@ -129,4 +131,13 @@ impl ObsNormalizer {
             }
         }
     }
+}
+
+/// Mean and population variance of column `j` of row-major `[n, dim]` data.
+fn column_moments(batch: &[f32], dim: usize, j: usize) -> (f64, f64) {
+    let n = (batch.len() / dim) as f64;
+    let col = batch.iter().skip(j).step_by(dim).map(|&x| x as f64);
+    let mean = col.clone().sum::<f64>() / n;
+    let var = col.map(|x| (x - mean) * (x - mean)).sum::<f64>() / n;
+    (mean, var)
 }

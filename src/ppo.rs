@@ -253,6 +253,25 @@ impl Chunks {
     }
 }
 
+impl Picked {
+    /// Chunks `ids`, which sit at `start..` of these picked chunks.
+    fn part(&self, start: usize, ids: &[i64], chunks: &Chunks) -> Picked {
+        let (s, n) = (start as i64, ids.len() as i64);
+        let cut = |x: &Tensor| x.narrow(1, s, n);
+        Picked {
+            obs: cut(&self.obs),
+            init_state: cut(&self.init_state),
+            starts: cut(&self.starts),
+            actions: cut(&self.actions),
+            log_probs: cut(&self.log_probs),
+            values: cut(&self.values),
+            advantages: cut(&self.advantages),
+            returns: cut(&self.returns),
+            inner_reset: ids.iter().any(|&j| chunks.inner_reset[j as usize]),
+        }
+    }
+}
+
 /// The loss over picked chunks, with advantages normalized by `advantage_norm`.
 fn picked_loss(
     policy: &ActorCritic,
@@ -475,11 +494,11 @@ impl Ppo {
                         Vec::new()
                     });
                     let mut sent = 0;
-                    for (part, (job_tx, _)) in shares.zip(&lanes) {
+                    for (k, (part, (job_tx, _))) in shares.zip(&lanes).enumerate() {
                         job_tx
                             .send(Job {
                                 params: params.clone(),
-                                x: chunks.pick(part),
+                                x: picked.part((k + 1) * share, part, &chunks),
                                 weight: part.len() as f64 / mb.len() as f64,
                                 coefs,
                                 advantage_norm: norm,
@@ -491,7 +510,11 @@ impl Ppo {
                     // shares and ranks, with a count of shares whose loss was not finite.
                     let mut reduced = [0f64; 6];
                     if !own.is_empty() {
-                        let x = if parts > 1 { chunks.pick(own) } else { picked };
+                        let x = if parts > 1 {
+                            picked.part(0, own, &chunks)
+                        } else {
+                            picked
+                        };
                         let w = own.len() as f64 / mb.len() as f64;
                         let l = picked_loss(policy, &x, coefs, norm);
                         if l.finite {
