@@ -159,15 +159,8 @@ pub const MAX_CONSECUTIVE_SKIPS: u32 = 3;
 /// The rollout rearranged into `[L, C, ...]` chunks, C = (T / L) · B; chunk `c·B + b` holds
 /// steps `c·L .. (c+1)·L` of env `b`.
 struct Chunks {
-    obs: Tensor,
-    actions: Tensor,
-    log_probs: Tensor,
-    values: Tensor,
-    advantages: Tensor,
-    returns: Tensor,
-    starts: Tensor,
-    /// `[1, C, S]` state entering each chunk.
-    init_state: Tensor,
+    /// Every chunk's tensors (`init_state` is `[1, C, S]`, the state entering each chunk).
+    all: Picked,
     /// Chunk has an episode start at some `t > 0`.
     inner_reset: Vec<bool>,
 }
@@ -208,14 +201,17 @@ impl Chunks {
             .reshape([1, (nc * b) as i64, s])
             .to_device(device);
         Self {
-            obs: chunked(&r.obs, t, b, r.obs_dim, l, device),
-            actions: chunked(&r.actions, t, b, r.act_dim, l, device),
-            log_probs: scalar(&r.log_probs),
-            values: scalar(&r.values),
-            advantages: scalar(&r.advantages),
-            returns: scalar(&r.returns),
-            starts: scalar(&starts_f),
-            init_state,
+            all: Picked {
+                obs: chunked(&r.obs, t, b, r.obs_dim, l, device),
+                actions: chunked(&r.actions, t, b, r.act_dim, l, device),
+                log_probs: scalar(&r.log_probs),
+                values: scalar(&r.values),
+                advantages: scalar(&r.advantages),
+                returns: scalar(&r.returns),
+                starts: scalar(&starts_f),
+                init_state,
+                inner_reset: inner_reset.iter().any(|&x| x),
+            },
             inner_reset,
         }
     }
@@ -236,38 +232,36 @@ struct Picked {
 }
 
 impl Chunks {
+    /// Chunks `idx`, copied out.
     fn pick(&self, idx: &[i64]) -> Picked {
-        let t = Tensor::from_slice(idx).to_device(self.obs.device());
-        let pick = |x: &Tensor| x.index_select(1, &t);
-        Picked {
-            obs: pick(&self.obs),
-            init_state: pick(&self.init_state),
-            starts: pick(&self.starts),
-            actions: pick(&self.actions),
-            log_probs: pick(&self.log_probs),
-            values: pick(&self.values),
-            advantages: pick(&self.advantages),
-            returns: pick(&self.returns),
-            inner_reset: idx.iter().any(|&j| self.inner_reset[j as usize]),
-        }
+        let t = Tensor::from_slice(idx).to_device(self.all.obs.device());
+        self.all.map(|x| x.index_select(1, &t), self.any_reset(idx))
+    }
+
+    fn any_reset(&self, idx: &[i64]) -> bool {
+        idx.iter().any(|&j| self.inner_reset[j as usize])
     }
 }
 
 impl Picked {
-    /// Chunks `ids`, which sit at `start..` of these picked chunks.
+    /// Chunks `ids`, which sit at `start..` of these picked chunks (views, not copies).
     fn part(&self, start: usize, ids: &[i64], chunks: &Chunks) -> Picked {
         let (s, n) = (start as i64, ids.len() as i64);
-        let cut = |x: &Tensor| x.narrow(1, s, n);
+        self.map(|x| x.narrow(1, s, n), chunks.any_reset(ids))
+    }
+
+    /// `f` applied to every tensor (all are indexed by chunk along dim 1).
+    fn map(&self, f: impl Fn(&Tensor) -> Tensor, inner_reset: bool) -> Picked {
         Picked {
-            obs: cut(&self.obs),
-            init_state: cut(&self.init_state),
-            starts: cut(&self.starts),
-            actions: cut(&self.actions),
-            log_probs: cut(&self.log_probs),
-            values: cut(&self.values),
-            advantages: cut(&self.advantages),
-            returns: cut(&self.returns),
-            inner_reset: ids.iter().any(|&j| chunks.inner_reset[j as usize]),
+            obs: f(&self.obs),
+            init_state: f(&self.init_state),
+            starts: f(&self.starts),
+            actions: f(&self.actions),
+            log_probs: f(&self.log_probs),
+            values: f(&self.values),
+            advantages: f(&self.advantages),
+            returns: f(&self.returns),
+            inner_reset,
         }
     }
 }
