@@ -78,12 +78,12 @@ impl ObsNormalizer {
         }
         comm.allreduce_sum(&mut all);
         for slot in all.chunks(width) {
-            if slot[2 * dim] > 0.0 {
-                self.merge(&BatchMoments {
-                    mean: slot[..dim].to_vec(),
-                    var: slot[dim..2 * dim].to_vec(),
-                    count: slot[2 * dim],
-                });
+            let n = slot[2 * dim];
+            if n > 0.0 {
+                for j in 0..dim {
+                    self.merge_column(j, slot[j], slot[dim + j], n);
+                }
+                self.count += n;
             }
         }
     }
@@ -99,16 +99,8 @@ impl ObsNormalizer {
         }
     }
 
-    /// Merges a batch's moments into the running ones (the parallel-variance formula).
-    pub fn merge(&mut self, b: &BatchMoments) {
-        for j in 0..self.mean.len() {
-            self.merge_column(j, b.mean[j], b.var[j], b.count);
-        }
-        self.count += b.count;
-    }
-
-    /// Merges one dimension of a batch of `n` rows; the caller adds `n` to the count after
-    /// every dimension is merged.
+    /// Merges one dimension of a batch of `n` rows into the running moments (the
+    /// parallel-variance formula); the caller adds `n` to the count after every dimension.
     fn merge_column(&mut self, j: usize, bmean: f64, bvar: f64, n: f64) {
         let total = self.count + n;
         let delta = bmean - self.mean[j];
