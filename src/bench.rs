@@ -34,6 +34,8 @@ pub struct BenchReport {
     pub env_steps_per_s_1t: f64,
     /// The vectorized envs with random actions on all threads.
     pub env_steps_per_s: f64,
+    /// The same vectorized envs (same N) on 1 thread: the base of their thread speed-up.
+    pub vec_env_steps_per_s_1t: f64,
     /// Batched inference for `envs` envs (GRU step), no physics.
     pub policy_steps_per_s: f64,
     /// Rollout collection with policy and physics.
@@ -175,13 +177,21 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
             .sum::<Result<f64>>()
     })?;
 
-    let mut venv = VecEnv::new(task.clone(), &model, cfg.num_envs, cfg.threads)?;
-    venv.reset_with(|i| cfg.seed + i as u64);
-    let mut k = 0;
-    let env_n = rate(secs, cfg.num_envs as f64, || {
-        k += 1;
-        venv.step(&pool[k % pool.len()])
-    })?;
+    let vec_env_rate = |threads: usize| -> Result<f64> {
+        let mut venv = VecEnv::new(task.clone(), &model, cfg.num_envs, threads)?;
+        venv.reset_with(|i| cfg.seed + i as u64);
+        let mut k = 0;
+        rate(secs, cfg.num_envs as f64, || {
+            k += 1;
+            venv.step(&pool[k % pool.len()])
+        })
+    };
+    let env_n = vec_env_rate(cfg.threads)?;
+    let env_n_1t = if cfg.threads > 1 {
+        vec_env_rate(1)?
+    } else {
+        env_n
+    };
 
     let policy = ActorCritic::new(PolicySpec::for_task(cfg, &spec), 0);
     let b = cfg.num_envs as i64;
@@ -219,6 +229,7 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
         physics_steps_per_s_2t: physics_2t,
         env_steps_per_s_1t: env_1t,
         env_steps_per_s: env_n,
+        vec_env_steps_per_s_1t: env_n_1t,
         policy_steps_per_s: policy_rate,
         collect_steps_per_s: steps / collect_s,
         train_steps_per_s: steps / (collect_s + learn_s),

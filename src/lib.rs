@@ -7,6 +7,7 @@ pub mod bench;
 pub mod checkpoint;
 pub mod cli;
 pub mod config;
+pub mod crew;
 pub mod dist;
 pub mod env;
 pub mod error;

@@ -1,12 +1,12 @@
-//! N environments stepped together, optionally on a persistent thread pool. Observations are
+//! N environments stepped together, optionally on a persistent `Crew` of threads. Observations are
 //! written straight into one contiguous `[N, obs_dim]` buffer. Finished episodes auto-reset; the
 //! true final observation is kept so that a truncated episode can be bootstrapped.
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use anyhow::Result;
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::crew::Crew;
 use crate::env::{self, Env, EnvState, Step, Task};
 use crate::sim::Model;
 
@@ -45,7 +45,8 @@ pub struct SlotState {
 /// A set of environments stepped in lockstep.
 pub struct VecEnv {
     slots: Vec<Slot>,
-    pool: Option<rayon::ThreadPool>,
+    /// Helper threads when stepping on more than one: each steps a fixed share of the envs.
+    crew: Option<Crew>,
     obs_dim: usize,
     act_dim: usize,
     /// Current observations, `[N, obs_dim]`.
@@ -98,6 +99,59 @@ fn step_slot(
     Ok(())
 }
 
+/// Steps a contiguous run of envs; `dims` is (obs_dim, act_dim).
+fn step_share(
+    slots: &mut [Slot],
+    obs: &mut [f32],
+    final_obs: &mut [f32],
+    actions: &[f32],
+    (d, a): (usize, usize),
+    auto_reset: bool,
+) -> Result<()> {
+    slots
+        .iter_mut()
+        .zip(obs.chunks_mut(d))
+        .zip(final_obs.chunks_mut(d))
+        .zip(actions.chunks(a))
+        .try_for_each(|(((s, o), f), act)| step_slot(s, act, o, f, auto_reset))
+}
+
+/// The envs and their observation rows, handed out one env at a time to the crew.
+struct Rows {
+    slots: *mut Slot,
+    obs: *mut f32,
+    final_obs: *mut f32,
+    dims: (usize, usize),
+}
+
+// SAFETY: `Rows` is only used inside `Crew::run`, which hands each env index to exactly one
+// thread, so no two threads touch the same slot or row; `Slot` is `Send`.
+unsafe impl Sync for Rows {}
+
+impl Rows {
+    /// Steps env `i` with `actions`' row `i`.
+    ///
+    /// # Safety
+    /// No other reference to env `i` or its rows may be live, and `i` must be in range.
+    unsafe fn step(&self, i: usize, actions: &[f32], auto_reset: bool) -> Result<()> {
+        let (d, a) = self.dims;
+        let (slot, obs, final_obs) = unsafe {
+            (
+                &mut *self.slots.add(i),
+                std::slice::from_raw_parts_mut(self.obs.add(i * d), d),
+                std::slice::from_raw_parts_mut(self.final_obs.add(i * d), d),
+            )
+        };
+        step_slot(
+            slot,
+            &actions[i * a..(i + 1) * a],
+            obs,
+            final_obs,
+            auto_reset,
+        )
+    }
+}
+
 impl VecEnv {
     /// `n` envs of `task` on `model`, stepped on `threads` worker threads (1 = inline).
     pub fn new(task: Arc<dyn Task>, model: &Model, n: usize, threads: usize) -> Result<Self> {
@@ -121,19 +175,14 @@ impl VecEnv {
         // Read after the envs exist: building one binds the task to the model.
         env::check_model(task.as_ref(), model)?;
         let spec = task.spec().clone();
-        let pool = if threads > 1 {
-            Some(
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads)
-                    .thread_name(|i| format!("env-worker-{i}"))
-                    .build()?,
-            )
+        let crew = if threads > 1 && n > 1 {
+            Some(Crew::new(threads.min(n), "env-worker")?)
         } else {
             None
         };
         Ok(Self {
             slots,
-            pool,
+            crew,
             obs_dim: spec.obs_dim,
             act_dim: spec.act_dim,
             obs: vec![0.0; n * spec.obs_dim],
@@ -190,24 +239,37 @@ impl VecEnv {
             self.slots.len() * a,
             actions.len()
         );
-        match &self.pool {
-            None => self
-                .slots
-                .iter_mut()
-                .zip(self.obs.chunks_mut(d))
-                .zip(self.final_obs.chunks_mut(d))
-                .zip(actions.chunks(a))
-                .try_for_each(|(((s, o), f), act)| step_slot(s, act, o, f, auto_reset)),
-            Some(pool) => {
-                let (slots, obs, final_obs) = (&mut self.slots, &mut self.obs, &mut self.final_obs);
-                pool.install(|| {
-                    slots
-                        .par_iter_mut()
-                        .zip(obs.par_chunks_mut(d))
-                        .zip(final_obs.par_chunks_mut(d))
-                        .zip(actions.par_chunks(a))
-                        .try_for_each(|(((s, o), f), act)| step_slot(s, act, o, f, auto_reset))
-                })
+        match &mut self.crew {
+            None => step_share(
+                &mut self.slots,
+                &mut self.obs,
+                &mut self.final_obs,
+                actions,
+                (d, a),
+                auto_reset,
+            ),
+            Some(crew) => {
+                let rows = Rows {
+                    slots: self.slots.as_mut_ptr(),
+                    obs: self.obs.as_mut_ptr(),
+                    final_obs: self.final_obs.as_mut_ptr(),
+                    dims: (d, a),
+                };
+                let error = Mutex::new(None);
+                crew.run(self.slots.len(), &|i| {
+                    // SAFETY: the crew calls each index below `slots.len()` once, and
+                    // `self` stays mutably borrowed for the whole run.
+                    if let Err(e) = unsafe { rows.step(i, actions, auto_reset) } {
+                        error
+                            .lock()
+                            .unwrap_or_else(|p| p.into_inner())
+                            .get_or_insert(e);
+                    }
+                })?;
+                error
+                    .into_inner()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .map_or(Ok(()), Err)
             }
         }
     }

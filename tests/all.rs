@@ -1,6 +1,7 @@
 //! All integration tests, linked into one binary so that libtorch is linked once.
 mod cli;
 mod config;
+mod crew;
 mod env;
 mod fuzz;
 mod gae;

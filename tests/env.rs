@@ -164,16 +164,25 @@ fn vec_env_auto_resets_and_keeps_the_final_observation() {
 fn threaded_and_inline_vec_envs_agree() {
     let t = env::task("cartpole-swingup").unwrap();
     let m = env::default_model(t.as_ref()).unwrap();
+    // 7 envs: the 2- and 3-thread shares are uneven, so envs also move between threads.
     let run = |threads| {
-        let mut v = VecEnv::new(t.clone(), &m, 4, threads).unwrap();
+        let mut v = VecEnv::new(t.clone(), &m, 7, threads).unwrap();
         v.reset_with(|i| i as u64);
-        for k in 0..50 {
-            let a: Vec<f32> = (0..4).map(|i| ((k * 4 + i) as f32).sin()).collect();
+        let mut returns = vec![0.0; 7];
+        for k in 0..300 {
+            let a: Vec<f32> = (0..7).map(|i| ((k * 7 + i) as f32).sin()).collect();
             v.step(&a).unwrap();
+            for (i, r) in returns.iter_mut().enumerate() {
+                if let Some(ep) = v.finished(i) {
+                    *r += ep.ret;
+                }
+            }
         }
-        v.obs.clone()
+        (v.obs.clone(), v.final_obs.clone(), returns)
     };
-    assert_eq!(run(1), run(2));
+    let inline = run(1);
+    assert_eq!(inline, run(2));
+    assert_eq!(inline, run(3));
 }
 
 #[test]
