@@ -40,7 +40,7 @@ pub struct BenchReport {
     pub policy_steps_per_s: f64,
     /// Rollout collection with policy and physics.
     pub collect_steps_per_s: f64,
-    /// End-to-end training (collect + update) with the task's default config.
+    /// End-to-end training (collect and update, wall clock) with the task's default config.
     pub train_steps_per_s: f64,
     /// Seconds per PPO update.
     pub update_s_per_iter: f64,
@@ -212,6 +212,8 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
 
     let mut trainer = Trainer::new(cfg.clone(), None)?;
     let (mut collect_s, mut learn_s, mut steps) = (0.0, 0.0, 0.0);
+    // Wall time, not collect + update: with `overlap` the two run at the same time.
+    let train_start = Instant::now();
     for _ in 0..train_iters.max(1) {
         let m = trainer.iterate()?;
         let n = cfg.steps_per_iter() as f64;
@@ -219,6 +221,7 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
         learn_s += n / m.sps_learn;
         steps += n;
     }
+    let train_s = train_start.elapsed().as_secs_f64();
     let iters = train_iters.max(1) as f64;
     Ok(BenchReport {
         task: cfg.task.clone(),
@@ -232,7 +235,7 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
         vec_env_steps_per_s_1t: env_n_1t,
         policy_steps_per_s: policy_rate,
         collect_steps_per_s: steps / collect_s,
-        train_steps_per_s: steps / (collect_s + learn_s),
+        train_steps_per_s: steps / train_s,
         update_s_per_iter: learn_s / iters,
         peak_rss_mb: peak_rss_mb(),
     })

@@ -739,10 +739,15 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
         let mut signal_max = [SIGNAL.load(Ordering::SeqCst) as f64];
         comm.allreduce_max(&mut signal_max);
         let signal = signal_max[0] as i64;
+        last = Some(m);
+        if signal != 0 && trainer.in_flight() {
+            // Learn the rollout already collected first, so that the checkpoint holds it.
+            trainer.drain();
+            continue;
+        }
         if trainer.iteration % cfg.checkpoint_every as u64 == 0 || trainer.done() || signal != 0 {
             trainer.save_checkpoint(&run)?;
         }
-        last = Some(m);
         if signal != 0 {
             if let Some(b) = &bar {
                 b.abandon();

@@ -80,6 +80,11 @@ pub struct Config {
     /// during the update.
     #[serde(default = "default_update_threads")]
     pub update_threads: usize,
+    /// Collect the next rollout while the PPO update runs on another thread, with the
+    /// weights from before that update (a policy lag of one iteration). Takes one of
+    /// `threads` for the update; needs `threads >= 2` and `update_threads = 1`.
+    #[serde(default)]
+    pub overlap: bool,
     /// Device for the policy and the update (`cpu` or `cuda`); envs always run on the CPU.
     #[serde(default)]
     pub device: Device,
@@ -310,6 +315,7 @@ pub fn known_keys() -> Vec<&'static str> {
         "num_envs",
         "threads",
         "update_threads",
+        "overlap",
         "device",
         "reset_noise_scale",
         "target_velocity",
@@ -365,6 +371,15 @@ impl Config {
         self.num_envs * self.n_steps / self.seq_len
     }
 
+    /// Threads that step envs: all of `threads`, less the one `overlap` gives the update.
+    pub fn env_threads(&self) -> usize {
+        if self.overlap {
+            self.threads - 1
+        } else {
+            self.threads
+        }
+    }
+
     /// Env steps per iteration.
     pub fn steps_per_iter(&self) -> u64 {
         (self.num_envs * self.n_steps) as u64
@@ -400,6 +415,20 @@ impl Config {
         }
         if self.threads == 0 {
             return bad("threads", "at least 1", self.threads.to_string());
+        }
+        if self.overlap && self.threads < 2 {
+            return bad(
+                "threads",
+                "at least 2 with overlap = true (one runs the update)",
+                self.threads.to_string(),
+            );
+        }
+        if self.overlap && self.update_threads > 1 {
+            return bad(
+                "update_threads",
+                "1 with overlap = true (the update shares the cores with collection)",
+                self.update_threads.to_string(),
+            );
         }
         if self.total_steps == 0 {
             return bad("total_steps", "at least 1", "0".into());

@@ -64,7 +64,14 @@ pub struct LossInputs<'a> {
     /// Mean and std to normalize the advantages with; `None` uses this minibatch's own
     /// (distributed training passes those of the whole minibatch over all ranks).
     pub advantage_norm: Option<(f64, f64)>,
+    /// Importance weights π_old / π_behaviour when the actions came from another policy
+    /// than `old_log_prob`'s (the decoupled objective); `None` when they are the same.
+    pub behaviour_weights: Option<&'a Tensor>,
 }
+
+/// Upper bound on the importance weights of the decoupled objective, so that an action the
+/// behaviour policy found unlikely cannot dominate a minibatch.
+pub const MAX_BEHAVIOUR_WEIGHT: f64 = 2.0;
 
 /// PPO loss from new log-probs and values against the collected ones. Advantages are
 /// normalized per minibatch.
@@ -78,6 +85,7 @@ pub fn ppo_loss(x: &LossInputs, c: LossCoefs) -> LossTerms {
         returns,
         entropy,
         advantage_norm,
+        behaviour_weights,
     } = *x;
     let adv = match advantage_norm {
         Some((mean, std)) => (advantages - mean) / (std + 1e-8),
@@ -87,7 +95,13 @@ pub fn ppo_loss(x: &LossInputs, c: LossCoefs) -> LossTerms {
     let ratio = log_ratio.exp();
     let pg1 = -&adv * &ratio;
     let pg2 = -&adv * ratio.clamp(1.0 - c.clip_eps, 1.0 + c.clip_eps);
-    let policy_loss = pg1.maximum(&pg2).mean(Kind::Float);
+    let surrogate = pg1.maximum(&pg2);
+    // Decoupled PPO (Hilton et al. 2021): clip against `old` (the proximal policy) and
+    // reweight to the policy that acted; the weights are >= 0, so they commute with max.
+    let policy_loss = match behaviour_weights {
+        Some(w) => (surrogate * w).mean(Kind::Float),
+        None => surrogate.mean(Kind::Float),
+    };
     let v_err = (new_values - returns).square();
     let value_loss = if c.clip_value > 0.0 {
         let clipped = old_values + (new_values - old_values).clamp(-c.clip_value, c.clip_value);
@@ -210,10 +224,27 @@ impl Chunks {
                 returns: scalar(&r.returns),
                 starts: scalar(&starts_f),
                 init_state,
+                weights: None,
                 inner_reset: inner_reset.iter().any(|&x| x),
             },
             inner_reset,
         }
+    }
+
+    /// For a rollout collected by an older policy (`overlap`): makes `policy`, as it is at
+    /// the start of the update, the proximal policy the ratios are clipped against, and
+    /// keeps π_proximal / π_behaviour as importance weights (at most
+    /// [`MAX_BEHAVIOUR_WEIGHT`]), so that the update is as on-policy as a serial one.
+    fn make_proximal(&mut self, policy: &ActorCritic) {
+        let _guard = tch::no_grad_guard();
+        let a = &self.all;
+        let out = policy.forward(&a.obs, &a.init_state, &a.starts, a.inner_reset);
+        let proximal = policy.log_prob(&out.mean, &a.actions);
+        let weights = (&proximal - &a.log_probs)
+            .exp()
+            .clamp_max(MAX_BEHAVIOUR_WEIGHT);
+        self.all.log_probs = proximal;
+        self.all.weights = Some(weights);
     }
 }
 
@@ -228,6 +259,8 @@ struct Picked {
     values: Tensor,
     advantages: Tensor,
     returns: Tensor,
+    /// Importance weights of the decoupled objective (see [`Chunks::make_proximal`]).
+    weights: Option<Tensor>,
     inner_reset: bool,
 }
 
@@ -261,6 +294,7 @@ impl Picked {
             values: f(&self.values),
             advantages: f(&self.advantages),
             returns: f(&self.returns),
+            weights: self.weights.as_ref().map(&f),
             inner_reset,
         }
     }
@@ -285,6 +319,7 @@ fn picked_loss(
             returns: &x.returns,
             entropy: &policy.entropy(&out.mean),
             advantage_norm: Some(advantage_norm),
+            behaviour_weights: x.weights.as_ref(),
         },
         coefs,
     );
@@ -429,7 +464,10 @@ impl Ppo {
         if cfg.lr_schedule == LrSchedule::Linear {
             self.lr = cfg.lr * (1.0 - progress).max(0.0);
         }
-        let chunks = Chunks::new(rollout, cfg.seq_len, policy.device());
+        let mut chunks = Chunks::new(rollout, cfg.seq_len, policy.device());
+        if rollout.off_policy {
+            chunks.make_proximal(policy);
+        }
         let b = rollout.envs;
         let (first_env, all_envs) = (comm.rank() * b, comm.size() * b);
         let n_chunks = (rollout.steps / cfg.seq_len) * all_envs;

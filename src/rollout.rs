@@ -41,6 +41,9 @@ pub struct Rollout {
     pub advantages: Vec<f32>,
     /// Value targets (advantages + values), `[T, B]`.
     pub returns: Vec<f32>,
+    /// Collected by the weights from before the latest update (with `overlap`), so the
+    /// update treats it as off-policy by one update.
+    pub off_policy: bool,
 }
 
 impl Rollout {
@@ -72,6 +75,7 @@ impl Rollout {
             last_values: vec![0.0; envs],
             advantages: vec![0.0; tb],
             returns: vec![0.0; tb],
+            off_policy: false,
         }
     }
 

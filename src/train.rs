@@ -70,19 +70,22 @@ pub struct Trainer {
     /// The resolved config.
     pub cfg: Config,
     task: Arc<dyn Task>,
-    venv: VecEnv,
+    collector: Collector,
     /// The policy being trained.
     pub policy: ActorCritic,
     ppo: Ppo,
-    normalizer: ObsNormalizer,
     /// Minibatch order; the same on every rank.
     rng: ChaCha8Rng,
-    /// Action noise, one stream per env, keyed by the env's index over all ranks.
-    env_rngs: Vec<ChaCha8Rng>,
     comm: Rc<dyn Comm>,
-    state: Tensor,
-    starts: Vec<bool>,
     rollout: Rollout,
+    /// With `overlap`: the next rollout, collected during the last update with the weights
+    /// from before it, and a copy of those weights to collect with.
+    ahead: Option<Ahead>,
+    overlap: Option<Overlap>,
+    /// Learn the rollout in flight without collecting another (see [`Trainer::drain`]).
+    drain_next: bool,
+    /// Seconds of the last update that ran beside a collection.
+    last_update_s: f64,
     /// Env steps so far.
     pub global_step: u64,
     /// Iterations completed.
@@ -91,6 +94,142 @@ pub struct Trainer {
     started: Instant,
     /// The `--model` file, when the run does not use the task's built-in model.
     model_path: Option<String>,
+}
+
+/// What collecting a rollout reads and advances: the envs, their action-noise streams, the
+/// recurrent state, the episode-start flags and the observation normalizer.
+struct Collector {
+    venv: VecEnv,
+    normalizer: ObsNormalizer,
+    /// Action noise, one stream per env, keyed by the env's index over all ranks.
+    env_rngs: Vec<ChaCha8Rng>,
+    state: Tensor,
+    starts: Vec<bool>,
+}
+
+/// A rollout collected ahead, with what its collection reported.
+struct Ahead {
+    episodes: Vec<Episode>,
+    sim_resets: u64,
+    collect_s: f64,
+}
+
+/// The second rollout buffer and the behaviour policy of the overlapped pipeline.
+struct Overlap {
+    spare: Rollout,
+    behaviour: ActorCritic,
+}
+
+impl Collector {
+    /// Collects one rollout; returns the episodes that finished during it and the number of
+    /// simulation blow-ups.
+    fn collect(
+        &mut self,
+        policy: &ActorCritic,
+        rollout: &mut Rollout,
+        cfg: &Config,
+        comm: &dyn Comm,
+    ) -> Result<(Vec<Episode>, u64)> {
+        let _guard = tch::no_grad_guard();
+        let (b, d, a) = (cfg.num_envs, rollout.obs_dim, rollout.act_dim);
+        let s = rollout.state_size;
+        let log_std = to_vec(&policy.log_std());
+        let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
+        let mut episodes = Vec::new();
+        let mut sim_resets = 0u64;
+        // Scratch reused by every step: the loop itself allocates no Rust buffers.
+        let mut actions = vec![0f32; b * a];
+        let mut final_norm = vec![0f32; b * d];
+        let h = policy.spec.head_dim() as usize;
+        let discrete = policy.spec.discrete > 0;
+        let mut mean = vec![0f32; b * h];
+        let mut value = vec![0f32; b];
+        let mut final_value = vec![0f32; b];
+        for t in 0..cfg.n_steps {
+            let i0 = t * b;
+            self.normalizer.update_across(&self.venv.obs, comm);
+            let obs_row = &mut rollout.obs[i0 * d..(i0 + b) * d];
+            self.normalizer.normalize_into(&self.venv.obs, obs_row);
+            rollout.starts[i0..i0 + b].copy_from_slice(&self.starts);
+            if s > 0 {
+                self.state
+                    .view([-1])
+                    .copy_data(&mut rollout.states[i0 * s..(i0 + b) * s], b * s);
+            }
+            let dev = policy.device();
+            let obs_t = Tensor::from_slice(obs_row)
+                .view([1, b as i64, d as i64])
+                .to_device(dev);
+            let starts_t = starts_tensor(&self.starts).to_device(dev);
+            let out = policy.forward(&obs_t, &self.state, &starts_t, false);
+            copy_into(&out.mean, &mut mean);
+            copy_into(&out.value, &mut value);
+            for e in 0..b {
+                if discrete {
+                    let lsm = log_softmax(&mean[e * h..(e + 1) * h]);
+                    let i = sample_categorical(&lsm, &mut self.env_rngs[e]);
+                    actions[e] = i as f32;
+                    rollout.log_probs[i0 + e] = lsm[i];
+                    rollout.actions[i0 + e] = i as f32;
+                    rollout.values[i0 + e] = value[e];
+                    continue;
+                }
+                let row = e * a..(e + 1) * a;
+                for k in 0..a {
+                    let eps: f32 = StandardNormal.sample(&mut self.env_rngs[e]);
+                    actions[e * a + k] = mean[e * a + k] + std[k] * eps;
+                }
+                rollout.log_probs[i0 + e] =
+                    gaussian_log_prob(&mean[row.clone()], &log_std, &actions[row.clone()]);
+                rollout.actions[(i0 + e) * a..(i0 + e + 1) * a].copy_from_slice(&actions[row]);
+                rollout.values[i0 + e] = value[e];
+            }
+            self.venv.step(&actions)?;
+            let mut any_truncated = false;
+            for e in 0..b {
+                let st = self.venv.last_step(e);
+                rollout.rewards[i0 + e] = (st.reward * cfg.reward_scale) as f32;
+                rollout.terminated[i0 + e] = st.terminated;
+                rollout.truncated[i0 + e] = st.truncated;
+                rollout.final_values[i0 + e] = 0.0;
+                any_truncated |= st.truncated;
+                sim_resets += st.sim_reset as u64;
+                self.starts[e] = st.terminated || st.truncated;
+                if let Some(ep) = self.venv.finished(e) {
+                    episodes.push(ep);
+                }
+            }
+            if any_truncated {
+                // Bootstrap a time-limit end from the value of the true final observation,
+                // seen with the memory the episode built up.
+                self.normalizer
+                    .normalize_into(&self.venv.final_obs, &mut final_norm);
+                let fin = Tensor::from_slice(&final_norm)
+                    .view([1, b as i64, d as i64])
+                    .to_device(dev);
+                let no_start = Tensor::zeros([1, b as i64], (Kind::Float, dev));
+                let fin_out = policy.forward(&fin, &out.state, &no_start, false);
+                copy_into(&fin_out.value, &mut final_value);
+                for (e, &ve) in final_value.iter().enumerate() {
+                    if rollout.truncated[i0 + e] {
+                        rollout.final_values[i0 + e] = ve;
+                    }
+                }
+            }
+            self.state = out.state;
+        }
+        let mut last_norm = vec![0f32; b * d];
+        self.normalizer
+            .normalize_into(&self.venv.obs, &mut last_norm);
+        let dev = policy.device();
+        let obs_t = Tensor::from_slice(&last_norm)
+            .view([1, b as i64, d as i64])
+            .to_device(dev);
+        let starts_t = starts_tensor(&self.starts).to_device(dev);
+        let out = policy.forward(&obs_t, &self.state, &starts_t, false);
+        rollout.last_values = to_vec(&out.value);
+        Ok((episodes, sim_resets))
+    }
 }
 
 /// Copies a float tensor (on any device) into `out` (its length must match).
@@ -135,7 +274,11 @@ impl Trainer {
         };
         env::check_model(task.as_ref(), &model)?;
         let spec = task.spec().clone();
-        let mut venv = VecEnv::new(task.clone(), &model, cfg.num_envs, cfg.threads)?;
+        anyhow::ensure!(
+            !(cfg.overlap && comm.size() > 1),
+            "overlap = true runs in one process; under MPI set overlap = false (--set overlap=false)"
+        );
+        let mut venv = VecEnv::new(task.clone(), &model, cfg.num_envs, cfg.env_threads())?;
         venv.reset_with(|i| derive_seed(cfg.seed, first_env + i as u64));
         let policy = ActorCritic::new(PolicySpec::for_task(&cfg, &spec), cfg.seed as i64)
             .on(cfg.device.torch());
@@ -150,25 +293,38 @@ impl Trainer {
             .map(|i| ChaCha8Rng::seed_from_u64(derive_seed(noise_seed, first_env + i)))
             .collect();
         let state = policy.zero_state(cfg.num_envs as i64);
-        let rollout = Rollout::new(
-            cfg.n_steps,
-            cfg.num_envs,
-            spec.obs_dim,
-            spec.act_dim,
-            policy.spec.state_size() as usize,
-        );
+        let new_rollout = || {
+            Rollout::new(
+                cfg.n_steps,
+                cfg.num_envs,
+                spec.obs_dim,
+                spec.act_dim,
+                policy.spec.state_size() as usize,
+            )
+        };
+        let rollout = new_rollout();
+        let overlap = cfg.overlap.then(|| Overlap {
+            spare: new_rollout(),
+            behaviour: ActorCritic::new(policy.spec.clone(), 0).on(policy.device()),
+        });
         Ok(Self {
-            normalizer: ObsNormalizer::new(spec.obs_dim, cfg.obs_clip, cfg.obs_norm),
+            collector: Collector {
+                venv,
+                normalizer: ObsNormalizer::new(spec.obs_dim, cfg.obs_clip, cfg.obs_norm),
+                env_rngs,
+                state,
+                starts: vec![true; cfg.num_envs],
+            },
             rng: ChaCha8Rng::seed_from_u64(derive_seed(cfg.seed, u64::MAX)),
-            env_rngs,
             comm,
-            starts: vec![true; cfg.num_envs],
             task,
-            venv,
             policy,
             ppo,
-            state,
             rollout,
+            ahead: None,
+            overlap,
+            drain_next: false,
+            last_update_s: 0.0,
             global_step: 0,
             iteration: 0,
             wall_offset_s: 0.0,
@@ -205,19 +361,19 @@ impl Trainer {
             b * ranks
         );
         let mine = t.comm.rank() * b..(t.comm.rank() + 1) * b;
-        t.venv.restore(&st.envs[mine.clone()])?;
-        t.starts = st.starts[mine.clone()].to_vec();
+        t.collector.venv.restore(&st.envs[mine.clone()])?;
+        t.collector.starts = st.starts[mine.clone()].to_vec();
         let s = t.policy.spec.state_size() as usize;
         anyhow::ensure!(
             st.recurrent_state.len() == b * ranks * s,
             "{}: recurrent state size does not match the policy",
             ckpt.display()
         );
-        t.state = Tensor::from_slice(&st.recurrent_state[mine.start * s..mine.end * s])
+        t.collector.state = Tensor::from_slice(&st.recurrent_state[mine.start * s..mine.end * s])
             .view([1, b as i64, s as i64])
             .to_device(t.policy.device());
         if st.env_rngs.len() == b * ranks {
-            t.env_rngs = st.env_rngs[mine].to_vec();
+            t.collector.env_rngs = st.env_rngs[mine].to_vec();
         } else {
             eprintln!(
                 "warning: {}: no action-noise streams in this checkpoint (written by gruppo {}); \
@@ -226,7 +382,7 @@ impl Trainer {
                 st.gruppo_version
             );
         }
-        t.normalizer = st.normalizer;
+        t.collector.normalizer = st.normalizer;
         t.rng = st.rng;
         t.ppo.lr = st.lr;
         t.global_step = st.global_step;
@@ -282,10 +438,10 @@ impl Trainer {
     ) -> Result<crate::eval::EvalReport> {
         let actor = crate::eval::Actor::Policy {
             policy: &self.policy,
-            normalizer: &self.normalizer,
+            normalizer: &self.collector.normalizer,
             stochastic: false,
         };
-        let model = self.venv.env(0).sim().model().clone();
+        let model = self.collector.venv.env(0).sim().model().clone();
         crate::eval::evaluate_observed(
             self.task.clone(),
             &model,
@@ -306,133 +462,52 @@ impl Trainer {
         self.wall_offset_s + self.started.elapsed().as_secs_f64()
     }
 
-    /// Collects one rollout; returns the episodes that finished during it and the number of
-    /// simulation blow-ups.
-    fn collect(&mut self) -> Result<(Vec<Episode>, u64)> {
-        let _guard = tch::no_grad_guard();
-        let (b, d, a) = (
-            self.cfg.num_envs,
-            self.rollout.obs_dim,
-            self.rollout.act_dim,
-        );
-        let s = self.rollout.state_size;
-        let log_std = to_vec(&self.policy.log_std());
-        let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
-        let mut episodes = Vec::new();
-        let mut sim_resets = 0u64;
-        // Scratch reused by every step: the loop itself allocates no Rust buffers.
-        let mut actions = vec![0f32; b * a];
-        let mut final_norm = vec![0f32; b * d];
-        let h = self.policy.spec.head_dim() as usize;
-        let discrete = self.policy.spec.discrete > 0;
-        let mut mean = vec![0f32; b * h];
-        let mut value = vec![0f32; b];
-        let mut final_value = vec![0f32; b];
-        for t in 0..self.cfg.n_steps {
-            let i0 = t * b;
-            self.normalizer
-                .update_across(&self.venv.obs, self.comm.as_ref());
-            let obs_row = &mut self.rollout.obs[i0 * d..(i0 + b) * d];
-            self.normalizer.normalize_into(&self.venv.obs, obs_row);
-            self.rollout.starts[i0..i0 + b].copy_from_slice(&self.starts);
-            if s > 0 {
-                self.state
-                    .view([-1])
-                    .copy_data(&mut self.rollout.states[i0 * s..(i0 + b) * s], b * s);
-            }
-            let dev = self.policy.device();
-            let obs_t = Tensor::from_slice(obs_row)
-                .view([1, b as i64, d as i64])
-                .to_device(dev);
-            let starts_t = starts_tensor(&self.starts).to_device(dev);
-            let out = self.policy.forward(&obs_t, &self.state, &starts_t, false);
-            copy_into(&out.mean, &mut mean);
-            copy_into(&out.value, &mut value);
-            for e in 0..b {
-                if discrete {
-                    let lsm = log_softmax(&mean[e * h..(e + 1) * h]);
-                    let i = sample_categorical(&lsm, &mut self.env_rngs[e]);
-                    actions[e] = i as f32;
-                    self.rollout.log_probs[i0 + e] = lsm[i];
-                    self.rollout.actions[i0 + e] = i as f32;
-                    self.rollout.values[i0 + e] = value[e];
-                    continue;
-                }
-                let row = e * a..(e + 1) * a;
-                for k in 0..a {
-                    let eps: f32 = StandardNormal.sample(&mut self.env_rngs[e]);
-                    actions[e * a + k] = mean[e * a + k] + std[k] * eps;
-                }
-                self.rollout.log_probs[i0 + e] =
-                    gaussian_log_prob(&mean[row.clone()], &log_std, &actions[row.clone()]);
-                self.rollout.actions[(i0 + e) * a..(i0 + e + 1) * a].copy_from_slice(&actions[row]);
-                self.rollout.values[i0 + e] = value[e];
-            }
-            self.venv.step(&actions)?;
-            let mut any_truncated = false;
-            for e in 0..b {
-                let st = self.venv.last_step(e);
-                self.rollout.rewards[i0 + e] = (st.reward * self.cfg.reward_scale) as f32;
-                self.rollout.terminated[i0 + e] = st.terminated;
-                self.rollout.truncated[i0 + e] = st.truncated;
-                self.rollout.final_values[i0 + e] = 0.0;
-                any_truncated |= st.truncated;
-                sim_resets += st.sim_reset as u64;
-                self.starts[e] = st.terminated || st.truncated;
-                if let Some(ep) = self.venv.finished(e) {
-                    episodes.push(ep);
-                }
-            }
-            if any_truncated {
-                // Bootstrap a time-limit end from the value of the true final observation,
-                // seen with the memory the episode built up.
-                self.normalizer
-                    .normalize_into(&self.venv.final_obs, &mut final_norm);
-                let fin = Tensor::from_slice(&final_norm)
-                    .view([1, b as i64, d as i64])
-                    .to_device(dev);
-                let no_start = Tensor::zeros([1, b as i64], (Kind::Float, dev));
-                let fin_out = self.policy.forward(&fin, &out.state, &no_start, false);
-                copy_into(&fin_out.value, &mut final_value);
-                for (e, &ve) in final_value.iter().enumerate() {
-                    if self.rollout.truncated[i0 + e] {
-                        self.rollout.final_values[i0 + e] = ve;
-                    }
-                }
-            }
-            self.state = out.state;
-        }
-        let mut last_norm = vec![0f32; b * d];
-        self.normalizer
-            .normalize_into(&self.venv.obs, &mut last_norm);
-        let dev = self.policy.device();
-        let obs_t = Tensor::from_slice(&last_norm)
-            .view([1, b as i64, d as i64])
-            .to_device(dev);
-        let starts_t = starts_tensor(&self.starts).to_device(dev);
-        let out = self.policy.forward(&obs_t, &self.state, &starts_t, false);
-        self.rollout.last_values = to_vec(&out.value);
-        Ok((episodes, sim_resets))
-    }
-
     /// Runs one collect + update iteration and returns its metrics.
     pub fn iterate(&mut self) -> Result<Metrics> {
-        let t0 = Instant::now();
-        let (episodes, sim_resets) = self.collect()?;
-        let collect_s = t0.elapsed().as_secs_f64();
+        let Ahead {
+            episodes,
+            sim_resets,
+            collect_s,
+        } = match self.ahead.take() {
+            Some(ahead) => ahead,
+            None => {
+                let t0 = Instant::now();
+                let (episodes, sim_resets) = self.collector.collect(
+                    &self.policy,
+                    &mut self.rollout,
+                    &self.cfg,
+                    self.comm.as_ref(),
+                )?;
+                self.rollout.off_policy = false;
+                Ahead {
+                    episodes,
+                    sim_resets,
+                    collect_s: t0.elapsed().as_secs_f64(),
+                }
+            }
+        };
         self.rollout
             .compute_returns(self.cfg.gamma, self.cfg.gae_lambda);
-        let t1 = Instant::now();
         let progress = self.global_step as f64 / self.cfg.total_steps as f64;
-        let stats: UpdateStats = self.ppo.update(
-            &self.policy,
-            &self.rollout,
-            &self.cfg,
-            progress,
-            &mut self.rng,
-            self.comm.as_ref(),
-        )?;
-        let learn_s = t1.elapsed().as_secs_f64();
+        let t1 = Instant::now();
+        let stats: UpdateStats = if self.collects_ahead() {
+            self.update_and_collect_ahead(progress)?
+        } else {
+            self.ppo.update(
+                &self.policy,
+                &self.rollout,
+                &self.cfg,
+                progress,
+                &mut self.rng,
+                self.comm.as_ref(),
+            )?
+        };
+        let learn_s = if self.ahead.is_some() {
+            self.last_update_s
+        } else {
+            t1.elapsed().as_secs_f64()
+        };
+        self.drain_next = false;
         let steps = self.steps_per_iter();
         self.global_step += steps;
         self.iteration += 1;
@@ -477,15 +552,96 @@ impl Trainer {
         })
     }
 
+    /// Whether this iteration's update runs beside the collection of the next rollout: with
+    /// `overlap`, unless a checkpoint or the end of the run follows it (so that every
+    /// checkpoint holds no rollout in flight and a resume continues the same curve) or a
+    /// drain was asked for.
+    fn collects_ahead(&self) -> bool {
+        let next = self.iteration + 1;
+        self.overlap.is_some()
+            && !self.drain_next
+            && !next.is_multiple_of(self.cfg.checkpoint_every as u64)
+            && self.global_step + self.steps_per_iter() < self.cfg.total_steps
+    }
+
+    /// The PPO update on a worker thread while this thread collects the next rollout with a
+    /// copy of the weights from before the update (a policy lag of one iteration: the next
+    /// update's probability ratios start off-policy by one update, which the clipping bounds).
+    fn update_and_collect_ahead(&mut self, progress: f64) -> Result<UpdateStats> {
+        let ov = self
+            .overlap
+            .as_mut()
+            .expect("collects_ahead checks overlap");
+        ov.behaviour
+            .vs
+            .copy(&self.policy.vs)
+            .map_err(|e| anyhow::anyhow!("copying the weights for collection: {e}"))?;
+        let (ppo, policy, rollout, cfg, rng) = (
+            &mut self.ppo,
+            &mut self.policy,
+            &self.rollout,
+            &self.cfg,
+            &mut self.rng,
+        );
+        let (collector, comm) = (&mut self.collector, self.comm.as_ref());
+        let (update, collected) = std::thread::scope(|scope| {
+            let learner = std::thread::Builder::new()
+                .name("update".into())
+                .spawn_scoped(scope, move || {
+                    tch::set_num_threads(1);
+                    let t = Instant::now();
+                    // Overlap is refused under MPI, so the update needs no communicator.
+                    let r = ppo.update(policy, rollout, cfg, progress, rng, &Single);
+                    (r, t.elapsed().as_secs_f64())
+                })
+                .map_err(|e| anyhow::anyhow!("starting the update thread: {e}"));
+            let t = Instant::now();
+            let collected = collector.collect(&ov.behaviour, &mut ov.spare, cfg, comm);
+            let collect_s = t.elapsed().as_secs_f64();
+            let update = learner.and_then(|h| {
+                h.join()
+                    .map_err(|_| anyhow::anyhow!("the update thread panicked"))
+            });
+            (update, collected.map(|c| (c, collect_s)))
+        });
+        let (stats, update_s) = update?;
+        let stats = stats?;
+        let ((episodes, sim_resets), collect_s) = collected?;
+        std::mem::swap(&mut self.rollout, &mut ov.spare);
+        self.rollout.off_policy = true;
+        self.last_update_s = update_s;
+        self.ahead = Some(Ahead {
+            episodes,
+            sim_resets,
+            collect_s,
+        });
+        Ok(stats)
+    }
+
+    /// True while a rollout collected ahead waits for its update (only with `overlap`).
+    pub fn in_flight(&self) -> bool {
+        self.ahead.is_some()
+    }
+
+    /// Makes the next [`Trainer::iterate`] learn the rollout in flight without collecting
+    /// another, so that a checkpoint can follow it (for a stop between planned checkpoints).
+    pub fn drain(&mut self) {
+        self.drain_next = true;
+    }
+
     /// Writes a checkpoint of the current state into `run`. Under MPI every rank must call
     /// it: rank 0 gathers the others' envs and writes one checkpoint holding all of them, in
     /// global env order, like a single process with every env; the others return `None`.
     pub fn save_checkpoint(&self, run: &Path) -> Result<Option<PathBuf>> {
+        anyhow::ensure!(
+            self.ahead.is_none(),
+            "internal: a checkpoint with a rollout in flight would not resume exactly; drain first"
+        );
         let mut part = RankPart {
-            envs: self.venv.snapshot(),
-            starts: self.starts.clone(),
-            recurrent_state: to_vec(&self.state),
-            env_rngs: self.env_rngs.clone(),
+            envs: self.collector.venv.snapshot(),
+            starts: self.collector.starts.clone(),
+            recurrent_state: to_vec(&self.collector.state),
+            env_rngs: self.collector.env_rngs.clone(),
         };
         if self.comm.size() > 1 {
             let gathered = self.comm.gather_bytes(&serde_json::to_vec(&part)?);
@@ -514,7 +670,7 @@ impl Trainer {
             adam_t: self.ppo.adam.t,
             rng: self.rng.clone(),
             env_rngs: part.env_rngs,
-            normalizer: self.normalizer.clone(),
+            normalizer: self.collector.normalizer.clone(),
             envs: part.envs,
             starts: part.starts,
             recurrent_state: part.recurrent_state,
@@ -533,7 +689,7 @@ impl Trainer {
 
     /// The observation normalizer (for evaluation after training).
     pub fn normalizer(&self) -> &ObsNormalizer {
-        &self.normalizer
+        &self.collector.normalizer
     }
 }
 

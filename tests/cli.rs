@@ -259,7 +259,33 @@ fn kill_9_at_seeded_moments_always_leaves_a_loadable_checkpoint() {
 
 #[test]
 fn sigint_writes_a_checkpoint_and_exits_130() {
-    let dir = tempdir("sigint");
+    sigint_run("sigint", &[]);
+    // With overlap a rollout is in flight when the signal comes: it is learned first, and
+    // the checkpoint resumes.
+    let run = sigint_run(
+        "sigint-overlap",
+        &["--threads", "2", "--set", "overlap=true"],
+    );
+    let ckpt = gruppo::checkpoint::latest(&run).unwrap();
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ckpt.join("state.json")).unwrap()).unwrap();
+    let step = state["global_step"].as_u64().unwrap();
+    let more = (step + 2048).to_string();
+    let (code, _, err) = gruppo(&[
+        "train",
+        "--resume",
+        "-o",
+        run.to_str().unwrap(),
+        "--steps",
+        &more,
+        "--no-rrd",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains(&format!("to step {more}")), "{err}");
+}
+
+fn sigint_run(name: &str, extra: &[&str]) -> std::path::PathBuf {
+    let dir = tempdir(name);
     let run = dir.join("run");
     let child = Command::new(env!("CARGO_BIN_EXE_gruppo"))
         .args([
@@ -273,6 +299,7 @@ fn sigint_writes_a_checkpoint_and_exits_130() {
             "-o",
             run.to_str().unwrap(),
         ])
+        .args(extra)
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
@@ -301,6 +328,7 @@ fn sigint_writes_a_checkpoint_and_exits_130() {
         gruppo::checkpoint::latest(&run).is_ok(),
         "checkpoint written on SIGINT"
     );
+    run
 }
 
 #[test]

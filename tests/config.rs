@@ -35,6 +35,18 @@ fn set_overrides_and_rejects_bad_values() {
     assert!(err(b().set("num_envs=0").unwrap().build("t")).contains("'num_envs'"));
     assert!(err(b().set("gamma=1.5").unwrap().build("t")).contains("'gamma'"));
     assert!(err(b().set("seq_len=7").unwrap().build("t")).contains("'seq_len'"));
+    // overlap takes a thread for the update, and the update then runs on one.
+    let e = err(b().set("overlap=true").unwrap().build("t"));
+    assert!(e.contains("'threads'") && e.contains("overlap"), "{e}");
+    let e = err(b()
+        .set("overlap=true")
+        .unwrap()
+        .set("threads=2")
+        .unwrap()
+        .set("update_threads=2")
+        .unwrap()
+        .build("t"));
+    assert!(e.contains("'update_threads'"), "{e}");
     let e = err(b().set("lr=\"fast\"").unwrap().build("t"));
     assert!(e.contains("lr") || e.contains("invalid type"), "{e}");
     assert!(!e.contains('\n'));

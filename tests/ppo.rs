@@ -11,6 +11,12 @@ const COEFS: LossCoefs = LossCoefs {
 
 /// Gradient of the policy loss w.r.t. the new log-probs.
 fn grad(new_lp: &[f32], old_lp: &[f32], adv: &[f32]) -> Vec<f64> {
+    weighted_grad(new_lp, old_lp, adv, None)
+}
+
+/// [`grad`] with importance weights for the decoupled objective.
+fn weighted_grad(new_lp: &[f32], old_lp: &[f32], adv: &[f32], w: Option<&[f32]>) -> Vec<f64> {
+    let w = w.map(Tensor::from_slice);
     let new = Tensor::from_slice(new_lp).set_requires_grad(true);
     let old = Tensor::from_slice(old_lp);
     let a = Tensor::from_slice(adv);
@@ -26,6 +32,7 @@ fn grad(new_lp: &[f32], old_lp: &[f32], adv: &[f32]) -> Vec<f64> {
             returns: &z,
             entropy: &ent,
             advantage_norm: None,
+            behaviour_weights: w.as_ref(),
         },
         COEFS,
     );
@@ -36,15 +43,16 @@ fn grad(new_lp: &[f32], old_lp: &[f32], adv: &[f32]) -> Vec<f64> {
         .collect()
 }
 
+// Six samples: ratios e^{0.5} ≈ 1.65 (above 1 + ε) and e^{-0.5} ≈ 0.61 (below 1 − ε), for
+// both signs of advantage, plus two at ratio 1. The advantages have mean 0 and unbiased std
+// √(6/5), so they normalize to ±0.913.
+const NEW: [f32; 6] = [0.5, 0.5, -0.5, -0.5, 0.0, 0.0];
+const OLD: [f32; 6] = [0.0; 6];
+const ADV: [f32; 6] = [1.0, -1.0, -1.0, 1.0, 1.0, -1.0];
+
 #[test]
 fn clip_zeroes_gradient_outside_the_trust_region() {
-    // Ratios e^{0.5} ≈ 1.65 (above 1 + ε) and e^{-0.5} ≈ 0.61 (below 1 − ε), for both signs of
-    // advantage, plus two samples at ratio 1. The advantages have mean 0 and unbiased std
-    // √(6/5), so they normalize to ±0.913.
-    let new = [0.5f32, 0.5, -0.5, -0.5, 0.0, 0.0];
-    let old = [0.0f32; 6];
-    let adv = [1.0f32, -1.0, -1.0, 1.0, 1.0, -1.0];
-    let g = grad(&new, &old, &adv);
+    let g = grad(&NEW, &OLD, &ADV);
     // Clipped: ratio > 1+ε with A > 0, and ratio < 1−ε with A < 0 → no gradient.
     assert_eq!(g[0], 0.0);
     assert_eq!(g[2], 0.0);
@@ -61,4 +69,20 @@ fn explained_variance_hand_cases() {
     assert!((explained_variance(&[1.0, 2.0, 3.0], &[1.0, 2.0, 3.0]) - 1.0).abs() < 1e-12);
     // A constant prediction explains nothing.
     assert!(explained_variance(&[2.0, 2.0, 2.0], &[1.0, 2.0, 3.0]).abs() < 1e-12);
+}
+
+#[test]
+fn behaviour_weights_scale_each_sample_after_the_clip() {
+    // Weight 2 doubles a sample's gradient, weight 0 removes it, and the clipped samples
+    // stay at 0 whatever their weight.
+    let plain = grad(&NEW, &OLD, &ADV);
+    let w = [3.0f32, 2.0, 3.0, 0.0, 2.0, 1.0];
+    let g = weighted_grad(&NEW, &OLD, &ADV, Some(&w));
+    assert_eq!((g[0], g[2], g[3]), (0.0, 0.0, 0.0));
+    for i in [1, 4, 5] {
+        let want = plain[i] * w[i] as f64;
+        assert!((g[i] - want).abs() < 1e-7, "sample {i}: {} vs {want}", g[i]);
+    }
+    // Unit weights are the plain objective, bitwise.
+    assert_eq!(weighted_grad(&NEW, &OLD, &ADV, Some(&[1.0; 6])), plain);
 }

@@ -67,6 +67,61 @@ fn resume_gives_the_same_next_iterations() {
 }
 
 #[test]
+fn overlap_is_deterministic_drains_at_checkpoints_and_resumes_exactly() {
+    let dir = super::cli::tempdir("overlap");
+    let common = ["checkpoint_every=3", "total_steps=100000"];
+    let serial_cfg = small_config("cartpole", &common);
+    let cfg = small_config(
+        "cartpole",
+        &[common[0], common[1], "threads=2", "overlap=true"],
+    );
+    let mut serial = Trainer::new(serial_cfg, None).unwrap();
+    let mut straight = Trainer::new(cfg.clone(), None).unwrap();
+    let mut first = Trainer::new(cfg.clone(), None).unwrap();
+    // Iteration 1 collects before any update, as the serial loop does.
+    let (s1, o1) = (serial.iterate().unwrap(), straight.iterate().unwrap());
+    assert_eq!(untimed(&s1), untimed(&o1));
+    assert!(
+        straight.in_flight(),
+        "rollout 2 is collected during update 1"
+    );
+    // Rollout 2 came from the weights before update 1, so iteration 2 learns other data.
+    let (s2, o2) = (serial.iterate().unwrap(), straight.iterate().unwrap());
+    assert_ne!(s2.policy_loss, o2.policy_loss);
+    let o3 = straight.iterate().unwrap();
+    assert!(
+        !straight.in_flight(),
+        "drained before the checkpoint after iteration 3"
+    );
+    for _ in 0..2 {
+        first.iterate().unwrap();
+        assert!(
+            first.save_checkpoint(&dir.join("early")).is_err(),
+            "in flight"
+        );
+    }
+    assert_eq!(
+        untimed(&first.iterate().unwrap()),
+        untimed(&o3),
+        "deterministic"
+    );
+    let ckpt = first.save_checkpoint(&dir.join("run")).unwrap().unwrap();
+    drop(first);
+    let mut resumed = Trainer::resume(cfg.clone(), None, &ckpt).unwrap();
+    for _ in 0..4 {
+        let (a, b) = (straight.iterate().unwrap(), resumed.iterate().unwrap());
+        assert_eq!(untimed(&a), untimed(&b));
+    }
+    assert_eq!(straight.params_hash(), resumed.params_hash());
+    // A drain asked for mid-way learns the rollout in flight without collecting another.
+    assert!(straight.in_flight());
+    straight.drain();
+    straight.iterate().unwrap();
+    assert!(!straight.in_flight());
+    assert!(straight.save_checkpoint(&dir.join("drained")).is_ok());
+}
+
+#[test]
 fn corrupt_checkpoint_is_an_input_error() {
     let dir = super::cli::tempdir("corrupt");
     let cfg = small_config("cartpole", &[]);
@@ -295,4 +350,12 @@ fn a_rank_whose_parameters_diverge_stops_training() {
     let mut t = Trainer::with_comm(cfg, None, comm).unwrap();
     let err = t.iterate().unwrap_err().to_string();
     assert!(err.contains("rank(s) [1] differ from rank 0"), "{err}");
+    // The overlapped pipeline is single-process: refused with more than one rank.
+    let cfg = small_config("cartpole", &["threads=2", "overlap=true"]);
+    let comm: std::rc::Rc<dyn gruppo::dist::Comm> = std::rc::Rc::new(DivergedPeer);
+    let err = Trainer::with_comm(cfg, None, comm)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("overlap = false"), "{err}");
 }
