@@ -593,6 +593,24 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
         builder = builder.set_value("device", name);
     }
     let cfg = builder.build("config")?;
+    if cfg.overlap && comm.size() > 1 {
+        return Err(input_error(
+            "overlap = true runs in one process; under MPI pass --threads 1 --set overlap=false",
+        ));
+    }
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if root && cfg.threads > cores {
+        eprintln!(
+            "warning: threads = {} but this machine has {cores} core(s); the threads will \
+             compete (pass --threads {cores}{})",
+            cfg.threads,
+            if cfg.overlap && cores < 2 {
+                " --set overlap=false"
+            } else {
+                ""
+            }
+        );
+    }
     if cfg.device == crate::config::Device::Cuda && !tch::Cuda::is_available() {
         return Err(input_error(
             "device = cuda: no CUDA GPU is available (or this gruppo links the CPU-only \

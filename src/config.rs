@@ -95,6 +95,10 @@ pub struct Config {
     /// defaults to 1.0 so that configs written before the key existed still load).
     #[serde(default = "default_target_velocity")]
     pub target_velocity: f64,
+    /// Standard deviation of Gaussian noise on every observed value of the `quadruped` tasks
+    /// (0 = exact sensors; unused by other tasks).
+    #[serde(default)]
+    pub sensor_noise: f64,
     /// Track of the `racetrack` tasks (unused by other tasks).
     #[serde(default)]
     pub track: crate::env::Track,
@@ -319,6 +323,7 @@ pub fn known_keys() -> Vec<&'static str> {
         "device",
         "reset_noise_scale",
         "target_velocity",
+        "sensor_noise",
         "track",
         "track_seed",
         "arch",
@@ -361,6 +366,7 @@ impl Config {
         crate::env::TaskParams {
             reset_noise_scale: self.reset_noise_scale,
             target_velocity: self.target_velocity,
+            sensor_noise: self.sensor_noise,
             track: self.track,
             track_seed: self.track_seed,
         }
@@ -410,6 +416,13 @@ impl Config {
                 self.reset_noise_scale.to_string(),
             );
         }
+        if !(self.sensor_noise >= 0.0 && self.sensor_noise.is_finite()) {
+            return bad(
+                "sensor_noise",
+                "a finite value >= 0",
+                self.sensor_noise.to_string(),
+            );
+        }
         if self.update_threads == 0 || self.update_threads > 64 {
             return bad("update_threads", "1 to 64", self.update_threads.to_string());
         }
@@ -419,7 +432,7 @@ impl Config {
         if self.overlap && self.threads < 2 {
             return bad(
                 "threads",
-                "at least 2 with overlap = true (one runs the update)",
+                "at least 2 with overlap = true (one runs the update; or set overlap = false)",
                 self.threads.to_string(),
             );
         }

@@ -393,7 +393,8 @@ pub struct Sim {
     model: Model,
 }
 
-/// The full integration state of a simulation, for exact snapshot and restore.
+/// The full integration state of a simulation and its sensor readings, for exact snapshot
+/// and restore.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SimState(pub Vec<f64>);
 
@@ -519,22 +520,32 @@ impl Sim {
     pub fn snapshot(&self) -> SimState {
         let mut buf = vec![0.0; self.model.inner.state_size(STATE_SPEC)];
         self.data.read_state_into(STATE_SPEC, &mut buf);
+        // The sensors as the last step left them: `mj_step` evaluates them before its final
+        // integration, so recomputing them from the restored state would read one substep
+        // ahead, and a resumed run would see other IMU values than an uninterrupted one.
+        buf.extend_from_slice(self.data.sensordata());
         SimState(buf)
     }
 
     /// Restores a state taken by [`Sim::snapshot`] on the same model.
     pub fn restore(&mut self, state: &SimState) -> Result<()> {
         let need = self.model.inner.state_size(STATE_SPEC);
-        if state.0.len() != need {
+        let sensors = self.data.sensordata().len();
+        // Snapshots written before the sensors were kept hold the integration state alone.
+        if state.0.len() != need && state.0.len() != need + sensors {
             return Err(input_error(format!(
-                "simulation state has {} values, the model needs {need}",
-                state.0.len()
+                "simulation state has {} values, the model needs {} ({need} without sensors)",
+                state.0.len(),
+                need + sensors
             )));
         }
         self.data
-            .set_state(&state.0, STATE_SPEC)
+            .set_state(&state.0[..need], STATE_SPEC)
             .map_err(|e| anyhow::anyhow!("restoring the simulation state failed: {e}"))?;
         self.data.forward();
+        if state.0.len() == need + sensors {
+            self.data.sensordata_mut().copy_from_slice(&state.0[need..]);
+        }
         Ok(())
     }
 }

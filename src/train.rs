@@ -276,7 +276,7 @@ impl Trainer {
         let spec = task.spec().clone();
         anyhow::ensure!(
             !(cfg.overlap && comm.size() > 1),
-            "overlap = true runs in one process; under MPI set overlap = false (--set overlap=false)"
+            "overlap = true runs in one process; under MPI pass --threads 1 --set overlap=false"
         );
         let mut venv = VecEnv::new(task.clone(), &model, cfg.num_envs, cfg.env_threads())?;
         venv.reset_with(|i| derive_seed(cfg.seed, first_env + i as u64));

@@ -275,3 +275,49 @@ fn cartpole_discrete_has_cartpole_v1_semantics() {
         assert!(k < 500);
     }
 }
+
+#[test]
+fn sensor_noise_is_gaussian_and_a_restore_observes_the_same_noise() {
+    let task = |sd| {
+        let p = env::TaskParams {
+            reset_noise_scale: 0.01,
+            target_velocity: 1.0,
+            sensor_noise: sd,
+            track: Default::default(),
+            track_seed: 0,
+        };
+        env::task_with("quadruped-pomdp", p).unwrap()
+    };
+    let m = env::default_model(task(0.0).as_ref()).unwrap();
+    let mut clean = Env::new(task(0.0), &m).unwrap();
+    let mut noisy = Env::new(task(0.1), &m).unwrap();
+    let mut diffs = Vec::new();
+    let mut push =
+        |a: &[f32], b: &[f32]| diffs.extend(a.iter().zip(b).map(|(x, y)| (y - x) as f64));
+    push(&clean.reset(Some(3)), &noisy.reset(Some(3)));
+    let action = [0.1f32; 12];
+    let mut last = Vec::new();
+    for _ in 0..30 {
+        // The noise is on the observation only: the physics stay the same.
+        last = noisy.step(&action).unwrap().obs;
+        push(&clean.step(&action).unwrap().obs, &last);
+    }
+    let n = diffs.len() as f64;
+    let mean = diffs.iter().sum::<f64>() / n;
+    let sd = (diffs.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+    assert!(
+        mean.abs() < 0.02 && (sd - 0.1).abs() < 0.015,
+        "mean {mean}, sd {sd} over {n}"
+    );
+    // A restored env re-observes its state with the noise it had, and goes on the same way.
+    let snap = noisy.snapshot();
+    let next = noisy.step(&action).unwrap().obs;
+    let mut obs = vec![0.0; 16];
+    noisy.restore(&snap, &mut obs).unwrap();
+    assert_eq!(obs, last);
+    let mut again = Env::new(task(0.1), &m).unwrap();
+    let mut obs2 = vec![0.0; 16];
+    again.restore(&snap, &mut obs2).unwrap();
+    assert_eq!(obs, obs2);
+    assert_eq!(noisy.step(&action).unwrap().obs, next);
+}

@@ -11,6 +11,7 @@ fn racetrack(task: &str, track: Track) -> Env {
     let params = env::TaskParams {
         reset_noise_scale: 0.0,
         target_velocity: 1.0,
+        sensor_noise: 0.0,
         track,
         track_seed: 0,
     };

@@ -287,7 +287,10 @@ fn update_threads_split_minibatches_without_changing_the_update() {
     // humanoid: the GRU policy with separate critic, 2 iterations; 3 update threads
     // (2 workers) against 1. Only the order of the gradient sums differs.
     let run = |threads: &str| {
-        let cfg = small_config("humanoid", &[&format!("update_threads={threads}")]);
+        let cfg = small_config(
+            "humanoid",
+            &["overlap=false", &format!("update_threads={threads}")],
+        );
         let mut t = Trainer::new(cfg, None).unwrap();
         let m: Vec<Metrics> = (0..2).map(|_| untimed(&t.iterate().unwrap())).collect();
         let params: Vec<f32> = t
@@ -357,5 +360,5 @@ fn a_rank_whose_parameters_diverge_stops_training() {
         .err()
         .unwrap()
         .to_string();
-    assert!(err.contains("overlap = false"), "{err}");
+    assert!(err.contains("overlap=false"), "{err}");
 }

@@ -11,8 +11,9 @@ pub use racetrack::Track;
 use std::sync::Arc;
 
 use anyhow::Result;
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rand_distr::Distribution;
 use serde::{Deserialize, Serialize};
 
 use crate::error::input_error;
@@ -62,6 +63,9 @@ pub struct TaskParams {
     pub track: Track,
     /// Seed of the generated `wavy` track.
     pub track_seed: u64,
+    /// Standard deviation of Gaussian noise added to every observed value (`quadruped`
+    /// tasks; 0 = exact sensors).
+    pub sensor_noise: f64,
 }
 
 /// Task logic: how a simulation is reset, observed and rewarded. Stateless, shared by all envs.
@@ -90,6 +94,10 @@ pub trait Task: Send + Sync {
     /// [`Task::apply_action`] and needs no actuators.
     fn actuated(&self) -> bool {
         true
+    }
+    /// Standard deviation of the Gaussian noise [`Env`] adds to every observed value.
+    fn sensor_noise(&self) -> f64 {
+        0.0
     }
     /// For tasks that are not [`Task::actuated`]: applies a validated action to the state.
     fn apply_action(&self, _sim: &mut Sim, _action: &[f32]) {}
@@ -145,6 +153,9 @@ pub struct EnvState {
     pub elapsed: u32,
     /// Reset-noise generator.
     pub rng: ChaCha8Rng,
+    /// Key of this episode's sensor-noise sequence.
+    #[serde(default)]
+    pub noise_key: u64,
 }
 
 /// The names of all tasks, in the order `gruppo tasks` lists them.
@@ -255,6 +266,9 @@ pub struct Env {
     sim: Sim,
     task: Arc<dyn Task>,
     rng: ChaCha8Rng,
+    /// Sensor noise of step k of an episode comes from `derive_seed(noise_key, k)`: a
+    /// function of the step, so that re-observing a restored state draws the same noise.
+    noise_key: u64,
     elapsed: u32,
     ctrl_range: Vec<[f64; 2]>,
     terms: Vec<f64>,
@@ -270,6 +284,7 @@ impl Env {
             ctrl_range: model.ctrl_range(),
             task,
             rng: ChaCha8Rng::seed_from_u64(0),
+            noise_key: 0,
             elapsed: 0,
             terms: vec![0.0; nterms],
         })
@@ -293,7 +308,24 @@ impl Env {
         }
         self.task.reset(&mut self.sim, &mut self.rng);
         self.elapsed = 0;
+        if self.task.sensor_noise() > 0.0 {
+            self.noise_key = self.rng.random();
+        }
+        self.observe(obs);
+    }
+
+    /// The task's observation, plus sensor noise when the task has any.
+    fn observe(&self, obs: &mut [f32]) {
         self.task.observe(&self.sim, obs);
+        let sd = self.task.sensor_noise();
+        if sd > 0.0 {
+            let key = crate::vec_env::derive_seed(self.noise_key, self.elapsed as u64);
+            let mut rng = ChaCha8Rng::seed_from_u64(key);
+            for x in obs.iter_mut() {
+                let z: f64 = rand_distr::StandardNormal.sample(&mut rng);
+                *x += (sd * z) as f32;
+            }
+        }
     }
 
     /// [`Env::reset_into`] returning an owned observation.
@@ -352,7 +384,7 @@ impl Env {
         let (reward, terminated) = self
             .task
             .reward(&self.sim, &before, action, &mut self.terms);
-        self.task.observe(&self.sim, obs);
+        self.observe(obs);
         let truncated = sim_reset || (!terminated && self.elapsed >= spec.max_steps);
         Ok(Step {
             reward,
@@ -419,6 +451,7 @@ impl Env {
             sim: self.sim.snapshot(),
             elapsed: self.elapsed,
             rng: self.rng.clone(),
+            noise_key: self.noise_key,
         }
     }
 
@@ -427,7 +460,8 @@ impl Env {
         self.sim.restore(&state.sim)?;
         self.elapsed = state.elapsed;
         self.rng = state.rng.clone();
-        self.task.observe(&self.sim, obs);
+        self.noise_key = state.noise_key;
+        self.observe(obs);
         Ok(())
     }
 }

@@ -48,6 +48,7 @@ struct Quadruped {
     positions_only: bool,
     reset_noise: f64,
     target_velocity: f64,
+    sensor_noise: f64,
     layout: OnceLock<Layout>,
 }
 
@@ -71,6 +72,7 @@ pub(super) fn all(params: Option<TaskParams>) -> Vec<Arc<dyn Task>> {
             positions_only,
             reset_noise: params.map_or(0.01, |p| p.reset_noise_scale),
             target_velocity: params.map_or(1.0, |p| p.target_velocity),
+            sensor_noise: params.map_or(0.0, |p| p.sensor_noise),
             layout: OnceLock::new(),
         })
     };
@@ -226,6 +228,10 @@ impl Task for Quadruped {
             sim.qvel_mut()[va] = uniform(rng, self.reset_noise);
         }
         sim.forward();
+    }
+
+    fn sensor_noise(&self) -> f64 {
+        self.sensor_noise
     }
 
     fn observe(&self, sim: &Sim, obs: &mut [f32]) {
