@@ -146,3 +146,17 @@ fn a_two_rank_resume_continues_the_same_run() {
     assert_eq!(resumed.len(), 2);
     assert_eq!(resumed, straight, "resume continues exactly");
 }
+
+#[test]
+fn the_overlapped_humanoid_default_is_refused_before_the_run_folder_exists() {
+    let run = tempdir("mpi-overlap").join("run");
+    let args: Vec<String> = ["train", "--task", "humanoid", "--steps", "4096", "-o"]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([run.display().to_string()])
+        .collect();
+    let (code, err) = gruppo_on(2, &args);
+    assert_ne!(code, 0, "{err}");
+    assert!(err.contains("--set overlap=false"), "{err}");
+    assert!(!run.exists(), "nothing written");
+}
