@@ -78,14 +78,13 @@ pub struct Trainer {
     rng: ChaCha8Rng,
     comm: Rc<dyn Comm>,
     rollout: Rollout,
-    /// With `overlap`: the next rollout, collected during the last update with the weights
-    /// from before it, and a copy of those weights to collect with.
+    /// With `overlap`: the report of the rollout now in `rollout` when it was collected
+    /// during the last update, with the weights from before it (it waits for its update).
     ahead: Option<Ahead>,
+    /// The spare rollout and behaviour weights, when `overlap` is on.
     overlap: Option<Overlap>,
     /// Learn the rollout in flight without collecting another (see [`Trainer::drain`]).
     drain_next: bool,
-    /// Seconds of the last update that ran beside a collection.
-    last_update_s: f64,
     /// Env steps so far.
     pub global_step: u64,
     /// Iterations completed.
@@ -324,7 +323,6 @@ impl Trainer {
             ahead: None,
             overlap,
             drain_next: false,
-            last_update_s: 0.0,
             global_step: 0,
             iteration: 0,
             wall_offset_s: 0.0,
@@ -489,23 +487,19 @@ impl Trainer {
         self.rollout
             .compute_returns(self.cfg.gamma, self.cfg.gae_lambda);
         let progress = self.global_step as f64 / self.cfg.total_steps as f64;
-        let t1 = Instant::now();
-        let stats: UpdateStats = if self.collects_ahead() {
+        let (stats, learn_s): (UpdateStats, f64) = if self.collects_ahead() {
             self.update_and_collect_ahead(progress)?
         } else {
-            self.ppo.update(
+            let t1 = Instant::now();
+            let stats = self.ppo.update(
                 &self.policy,
                 &self.rollout,
                 &self.cfg,
                 progress,
                 &mut self.rng,
                 self.comm.as_ref(),
-            )?
-        };
-        let learn_s = if self.ahead.is_some() {
-            self.last_update_s
-        } else {
-            t1.elapsed().as_secs_f64()
+            )?;
+            (stats, t1.elapsed().as_secs_f64())
         };
         self.drain_next = false;
         let steps = self.steps_per_iter();
@@ -567,7 +561,8 @@ impl Trainer {
     /// The PPO update on a worker thread while this thread collects the next rollout with a
     /// copy of the weights from before the update (a policy lag of one iteration: the next
     /// update's probability ratios start off-policy by one update, which the clipping bounds).
-    fn update_and_collect_ahead(&mut self, progress: f64) -> Result<UpdateStats> {
+    /// Returns the update's statistics and its seconds.
+    fn update_and_collect_ahead(&mut self, progress: f64) -> Result<(UpdateStats, f64)> {
         let ov = self
             .overlap
             .as_mut()
@@ -609,13 +604,12 @@ impl Trainer {
         let ((episodes, sim_resets), collect_s) = collected?;
         std::mem::swap(&mut self.rollout, &mut ov.spare);
         self.rollout.off_policy = true;
-        self.last_update_s = update_s;
         self.ahead = Some(Ahead {
             episodes,
             sim_resets,
             collect_s,
         });
-        Ok(stats)
+        Ok((stats, update_s))
     }
 
     /// True while a rollout collected ahead waits for its update (only with `overlap`).
