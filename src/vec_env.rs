@@ -125,8 +125,13 @@ struct Rows {
 }
 
 // SAFETY: `Rows` is only used inside `Crew::run`, which hands each env index to exactly one
-// thread, so no two threads touch the same slot or row; `Slot` is `Send`.
+// thread, so no two threads touch the same slot or row; `Slot` is `Send` (checked below).
 unsafe impl Sync for Rows {}
+
+const _: () = {
+    const fn assert_send<T: Send>() {}
+    assert_send::<Slot>();
+};
 
 impl Rows {
     /// Steps env `i` with `actions`' row `i`.
