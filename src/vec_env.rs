@@ -45,7 +45,8 @@ pub struct SlotState {
 /// A set of environments stepped in lockstep.
 pub struct VecEnv {
     slots: Vec<Slot>,
-    /// Helper threads when stepping on more than one: each steps a fixed share of the envs.
+    /// Helper threads when stepping on more than one: each starts every step on its own
+    /// share of the envs and then takes what the others have left.
     crew: Option<Crew>,
     obs_dim: usize,
     act_dim: usize,
