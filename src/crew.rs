@@ -203,3 +203,115 @@ impl Drop for Crew {
         }
     }
 }
+
+const IDLE: u8 = 0;
+const OFFERED: u8 = 1;
+const TAKEN: u8 = 2;
+const DONE: u8 = 3;
+
+/// One job at a time that its owner offers to another thread while it works on something
+/// else, and runs itself if nobody has taken it by then. The owner never waits for a
+/// volunteer that is not there; a thread with nothing else to do (the collector, once its
+/// rollout is in) calls [`Offer::volunteer`] to take jobs as they come.
+#[derive(Default)]
+pub struct Offer {
+    state: std::sync::atomic::AtomicU8,
+    job: Mutex<Option<OfferedJob>>,
+    panicked: AtomicBool,
+    volunteered: AtomicU64,
+}
+
+/// An offered job with its lifetime erased; [`Offer::split`] keeps it alive until it is done.
+#[derive(Clone, Copy)]
+struct OfferedJob(*const (dyn Fn() + Sync));
+
+// SAFETY: the pointee is `Sync`, and `Offer::split` outlives every use of the pointer.
+unsafe impl Send for OfferedJob {}
+
+/// Withdraws the offer, or waits until the volunteer who took it is done, on every exit
+/// from [`Offer::split`], so that no job outlives its call.
+struct Withdraw<'a>(&'a Offer);
+
+impl Withdraw<'_> {
+    /// True when the offer was still open (the caller must then run the job itself).
+    fn withdraw(&self) -> bool {
+        let offer = self.0;
+        let open = offer
+            .state
+            .compare_exchange(OFFERED, IDLE, Ordering::AcqRel, Ordering::Acquire)
+            .is_ok();
+        if !open {
+            spin_until(
+                || offer.state.load(Ordering::Acquire) != TAKEN,
+                thread::yield_now,
+            );
+            offer.state.store(IDLE, Ordering::Release);
+        }
+        *offer.job.lock().unwrap_or_else(|e| e.into_inner()) = None;
+        open
+    }
+}
+
+impl Drop for Withdraw<'_> {
+    fn drop(&mut self) {
+        if self.0.state.load(Ordering::Acquire) != IDLE {
+            self.withdraw();
+        }
+    }
+}
+
+impl Offer {
+    /// Runs `own` on this thread while `other` is on offer, then `other` here too unless a
+    /// volunteer took it, and returns when both are done.
+    pub fn split<R>(
+        &self,
+        own: impl FnOnce() -> R,
+        other: &(dyn Fn() + Sync),
+    ) -> Result<R, HelperPanicked> {
+        // SAFETY: only the lifetime is erased; `Withdraw` keeps `other` alive until the
+        // volunteer, if any, is done with it.
+        let job: &'static (dyn Fn() + Sync) = unsafe { std::mem::transmute(other) };
+        *self.job.lock().unwrap_or_else(|e| e.into_inner()) = Some(OfferedJob(job));
+        self.state.store(OFFERED, Ordering::Release);
+        let guard = Withdraw(self);
+        let r = own();
+        if guard.withdraw() {
+            other();
+        }
+        if self.panicked.swap(false, Ordering::AcqRel) {
+            return Err(HelperPanicked("offer volunteer".into()));
+        }
+        Ok(r)
+    }
+
+    /// How many offered jobs volunteers have run so far.
+    pub fn volunteered(&self) -> u64 {
+        self.volunteered.load(Ordering::Relaxed)
+    }
+
+    /// Takes and runs offered jobs until `stop()` is true.
+    pub fn volunteer(&self, stop: impl Fn() -> bool) {
+        while !stop() {
+            if self
+                .state
+                .compare_exchange(OFFERED, TAKEN, Ordering::AcqRel, Ordering::Acquire)
+                .is_err()
+            {
+                std::hint::spin_loop();
+                continue;
+            }
+            let job = self
+                .job
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .expect("a job is set before it is offered");
+            // SAFETY: the owner waits in `Withdraw` until the state leaves TAKEN.
+            let f = unsafe { &*job.0 };
+            if catch_unwind(AssertUnwindSafe(f)).is_err() {
+                self.panicked.store(true, Ordering::Release);
+            }
+            self.volunteered.fetch_add(1, Ordering::Relaxed);
+            self.state.store(DONE, Ordering::Release);
+        }
+    }
+}

@@ -168,6 +168,11 @@ impl Trunk {
     }
 }
 
+/// `[L, M, 1]`: 1 − episode start.
+fn keep_mask(starts: &Tensor) -> Tensor {
+    (starts.ones_like() - starts).unsqueeze(-1)
+}
+
 fn orthogonal_linear(p: nn::Path, i: i64, o: i64, gain: f64) -> nn::Linear {
     nn::linear(
         p,
@@ -266,17 +271,12 @@ impl ActorCritic {
         starts: &Tensor,
         inner_reset: bool,
     ) -> PolicyOut {
-        let keep = (starts.ones_like() - starts).unsqueeze(-1);
-        let h = self.spec.hidden_size;
-        let (actor_state, critic_state) = match (&self.critic, self.spec.arch) {
-            (Some(_), Arch::Gru) => (state.narrow(2, 0, h), Some(state.narrow(2, h, h))),
-            _ => (state.shallow_clone(), None),
-        };
-        let (a_out, a_state) = self.actor.forward(obs, &actor_state, &keep, inner_reset);
+        let keep = keep_mask(starts);
+        let (a_out, a_state) = self.actor_trunk(obs, state, &keep, inner_reset);
         let (c_out, new_state) = match &self.critic {
             Some(c) => {
-                let cs = critic_state.unwrap_or_else(|| state.shallow_clone());
-                let (c_out, c_state) = c.forward(obs, &cs, &keep, inner_reset);
+                let (c_out, c_state) =
+                    c.forward(obs, &self.critic_state(state), &keep, inner_reset);
                 let st = if self.spec.arch == Arch::Gru {
                     Tensor::cat(&[&a_state, &c_state], 2)
                 } else {
@@ -290,6 +290,67 @@ impl ActorCritic {
             mean: self.mean_head.forward(&a_out),
             value: self.value_head.forward(&c_out).squeeze_dim(-1),
             state: new_state,
+        }
+    }
+
+    /// With separate trunks, the actor and the critic are two networks: a loss that adds
+    /// their terms can run each one's forward and backward on its own thread.
+    pub fn critic_is_separate(&self) -> bool {
+        self.critic.is_some()
+    }
+
+    /// The actor's head output alone (`mean` of [`ActorCritic::forward`]); the arguments
+    /// are those of `forward`.
+    pub fn actor_forward(
+        &self,
+        obs: &Tensor,
+        state: &Tensor,
+        starts: &Tensor,
+        inner_reset: bool,
+    ) -> Tensor {
+        let (a_out, _) = self.actor_trunk(obs, state, &keep_mask(starts), inner_reset);
+        self.mean_head.forward(&a_out)
+    }
+
+    /// The critic's values alone (`value` of [`ActorCritic::forward`]), for a policy whose
+    /// critic is separate; `None` otherwise.
+    pub fn critic_forward(
+        &self,
+        obs: &Tensor,
+        state: &Tensor,
+        starts: &Tensor,
+        inner_reset: bool,
+    ) -> Option<Tensor> {
+        let c = self.critic.as_ref()?;
+        let (c_out, _) = c.forward(
+            obs,
+            &self.critic_state(state),
+            &keep_mask(starts),
+            inner_reset,
+        );
+        Some(self.value_head.forward(&c_out).squeeze_dim(-1))
+    }
+
+    fn actor_trunk(
+        &self,
+        obs: &Tensor,
+        state: &Tensor,
+        keep: &Tensor,
+        inner_reset: bool,
+    ) -> (Tensor, Tensor) {
+        let actor_state = match (&self.critic, self.spec.arch) {
+            (Some(_), Arch::Gru) => state.narrow(2, 0, self.spec.hidden_size),
+            _ => state.shallow_clone(),
+        };
+        self.actor.forward(obs, &actor_state, keep, inner_reset)
+    }
+
+    /// The critic's part of a recurrent state (the whole state without a separate GRU).
+    fn critic_state(&self, state: &Tensor) -> Tensor {
+        let h = self.spec.hidden_size;
+        match (&self.critic, self.spec.arch) {
+            (Some(_), Arch::Gru) => state.narrow(2, h, h),
+            _ => state.shallow_clone(),
         }
     }
 

@@ -3,7 +3,7 @@
 //! gradient-norm clipping and an adaptive or scheduled learning rate. It sees a rollout and a
 //! policy, never an env.
 use std::sync::mpsc::{channel, Receiver, Sender};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
@@ -11,6 +11,7 @@ use tch::{Kind, Tensor};
 
 use crate::adam::{self, Adam};
 use crate::config::{Config, LrSchedule};
+use crate::crew::Offer;
 use crate::dist::Comm;
 use crate::policy::ActorCritic;
 use crate::rollout::Rollout;
@@ -76,16 +77,40 @@ pub const MAX_BEHAVIOUR_WEIGHT: f64 = 2.0;
 /// PPO loss from new log-probs and values against the collected ones. Advantages are
 /// normalized per minibatch.
 pub fn ppo_loss(x: &LossInputs, c: LossCoefs) -> LossTerms {
+    let actor = actor_terms(x, c);
+    let value_loss = value_loss(x, c);
+    // Written as actor + critic so that each half's gradient is the same as from
+    // `actor_terms` and `value_loss` differentiated on their own (see `picked_backward`).
+    let loss = &actor.loss + c.vf_coef * &value_loss;
+    LossTerms {
+        loss,
+        policy_loss: actor.policy_loss,
+        value_loss,
+        entropy: actor.entropy,
+        approx_kl: actor.approx_kl,
+        clip_frac: actor.clip_frac,
+    }
+}
+
+/// The terms of the loss that depend on the actor: `loss` is the clipped surrogate minus
+/// the entropy bonus.
+struct ActorTerms {
+    loss: Tensor,
+    policy_loss: Tensor,
+    entropy: Tensor,
+    approx_kl: Tensor,
+    clip_frac: Tensor,
+}
+
+fn actor_terms(x: &LossInputs, c: LossCoefs) -> ActorTerms {
     let LossInputs {
         new_log_prob,
         old_log_prob,
         advantages,
-        new_values,
-        old_values,
-        returns,
         entropy,
         advantage_norm,
         behaviour_weights,
+        ..
     } = *x;
     let adv = match advantage_norm {
         Some((mean, std)) => (advantages - mean) / (std + 1e-8),
@@ -102,16 +127,7 @@ pub fn ppo_loss(x: &LossInputs, c: LossCoefs) -> LossTerms {
         Some(w) => (surrogate * w).mean(Kind::Float),
         None => surrogate.mean(Kind::Float),
     };
-    let v_err = (new_values - returns).square();
-    let value_loss = if c.clip_value > 0.0 {
-        let clipped = old_values + (new_values - old_values).clamp(-c.clip_value, c.clip_value);
-        0.5 * v_err
-            .maximum(&(clipped - returns).square())
-            .mean(Kind::Float)
-    } else {
-        0.5 * v_err.mean(Kind::Float)
-    };
-    let loss = &policy_loss + c.vf_coef * &value_loss - c.ent_coef * entropy;
+    let loss = &policy_loss - c.ent_coef * entropy;
     let (approx_kl, clip_frac) = tch::no_grad(|| {
         (
             ((&ratio - 1.0) - &log_ratio).mean(Kind::Float),
@@ -122,13 +138,31 @@ pub fn ppo_loss(x: &LossInputs, c: LossCoefs) -> LossTerms {
                 .mean(Kind::Float),
         )
     });
-    LossTerms {
+    ActorTerms {
         loss,
         policy_loss,
-        value_loss,
         entropy: entropy.shallow_clone(),
         approx_kl,
         clip_frac,
+    }
+}
+
+/// The (clipped) value loss, before its weight `vf_coef`.
+fn value_loss(x: &LossInputs, c: LossCoefs) -> Tensor {
+    let LossInputs {
+        new_values,
+        old_values,
+        returns,
+        ..
+    } = *x;
+    let v_err = (new_values - returns).square();
+    if c.clip_value > 0.0 {
+        let clipped = old_values + (new_values - old_values).clamp(-c.clip_value, c.clip_value);
+        0.5 * v_err
+            .maximum(&(clipped - returns).square())
+            .mean(Kind::Float)
+    } else {
+        0.5 * v_err.mean(Kind::Float)
     }
 }
 
@@ -165,6 +199,9 @@ pub struct Ppo {
     consecutive_skips: u32,
     /// One policy replica per extra update thread (`update_threads − 1`).
     replicas: Vec<ActorCritic>,
+    /// Where each minibatch's critic half is offered to another thread (see
+    /// [`Ppo::set_helper`]).
+    helper: Option<Arc<Offer>>,
 }
 
 /// Skipped minibatch updates in a row after which training stops.
@@ -310,17 +347,12 @@ fn picked_loss(
     let out = policy.forward(&x.obs, &x.init_state, &x.starts, x.inner_reset);
     let new_log_prob = policy.log_prob(&out.mean, &x.actions);
     let terms = ppo_loss(
-        &LossInputs {
-            new_log_prob: &new_log_prob,
-            old_log_prob: &x.log_probs,
-            advantages: &x.advantages,
-            new_values: &out.value,
-            old_values: &x.values,
-            returns: &x.returns,
-            entropy: &policy.entropy(&out.mean),
-            advantage_norm: Some(advantage_norm),
-            behaviour_weights: x.weights.as_ref(),
-        },
+        &x.loss_inputs(
+            &new_log_prob,
+            &out.value,
+            &policy.entropy(&out.mean),
+            advantage_norm,
+        ),
         coefs,
     );
     let finite = terms.loss.double_value(&[]).is_finite();
@@ -334,6 +366,133 @@ fn picked_loss(
         ],
         loss: terms.loss,
         finite,
+    }
+}
+
+impl Picked {
+    fn loss_inputs<'a>(
+        &'a self,
+        new_log_prob: &'a Tensor,
+        new_values: &'a Tensor,
+        entropy: &'a Tensor,
+        advantage_norm: (f64, f64),
+    ) -> LossInputs<'a> {
+        LossInputs {
+            new_log_prob,
+            old_log_prob: &self.log_probs,
+            advantages: &self.advantages,
+            new_values,
+            old_values: &self.values,
+            returns: &self.returns,
+            entropy,
+            advantage_norm: Some(advantage_norm),
+            behaviour_weights: self.weights.as_ref(),
+        }
+    }
+}
+
+/// Accumulates the gradient of `weight` × the loss over picked chunks and returns its
+/// statistics and whether it was finite (a non-finite half adds no gradient). With separate
+/// actor and critic trunks the two halves of the loss share no parameter, so the critic's
+/// forward and backward are offered to `helper` while this thread runs the actor's; the
+/// gradients are the same whichever thread runs them.
+fn picked_backward(
+    policy: &ActorCritic,
+    x: &Picked,
+    coefs: LossCoefs,
+    advantage_norm: (f64, f64),
+    weight: f64,
+    helper: Option<&Offer>,
+) -> anyhow::Result<([f64; 5], bool)> {
+    if !policy.critic_is_separate() {
+        let l = picked_loss(policy, x, coefs, advantage_norm);
+        if l.finite {
+            (l.loss * weight).backward();
+        }
+        return Ok((l.stats, l.finite));
+    }
+    let critic = CriticHalf {
+        policy,
+        x,
+        coefs,
+        weight,
+        result: Mutex::new(None),
+    };
+    let run_critic = || critic.run();
+    let actor = || {
+        let mean = policy.actor_forward(&x.obs, &x.init_state, &x.starts, x.inner_reset);
+        let new_log_prob = policy.log_prob(&mean, &x.actions);
+        let entropy = policy.entropy(&mean);
+        // The values are not read by the actor's terms.
+        let unused = Tensor::new();
+        let t = actor_terms(
+            &x.loss_inputs(&new_log_prob, &unused, &entropy, advantage_norm),
+            coefs,
+        );
+        let finite = t.loss.double_value(&[]).is_finite();
+        if finite {
+            (t.loss * weight).backward();
+        }
+        let stats = [
+            t.policy_loss.double_value(&[]),
+            0.0,
+            t.entropy.double_value(&[]),
+            t.approx_kl.double_value(&[]),
+            t.clip_frac.double_value(&[]),
+        ];
+        (stats, finite)
+    };
+    let (mut stats, actor_finite) = match helper {
+        Some(offer) => offer.split(actor, &run_critic)?,
+        None => {
+            let a = actor();
+            run_critic();
+            a
+        }
+    };
+    let (value_loss, critic_finite) = critic
+        .result
+        .into_inner()
+        .unwrap_or_else(|e| e.into_inner())
+        .ok_or_else(|| anyhow::anyhow!("the critic half of a minibatch did not run"))?;
+    stats[1] = value_loss;
+    Ok((stats, actor_finite && critic_finite))
+}
+
+/// The critic half of a minibatch loss: its forward, `weight · vf_coef · value_loss`'s
+/// backward, and the value loss with whether it was finite.
+struct CriticHalf<'a> {
+    policy: &'a ActorCritic,
+    x: &'a Picked,
+    coefs: LossCoefs,
+    weight: f64,
+    result: Mutex<Option<(f64, bool)>>,
+}
+
+// SAFETY: a `CriticHalf` runs on one thread at a time (`Offer::split` hands it to one), and
+// while it runs, the thread that made it works only on the actor: the two touch disjoint
+// parameters and gradients and share only input tensors that both merely read. libtorch
+// allows concurrent reads of a tensor and concurrent backward passes over disjoint graphs.
+unsafe impl Sync for CriticHalf<'_> {}
+
+impl CriticHalf<'_> {
+    fn run(&self) {
+        let x = self.x;
+        let Some(values) =
+            self.policy
+                .critic_forward(&x.obs, &x.init_state, &x.starts, x.inner_reset)
+        else {
+            return;
+        };
+        let unused = Tensor::new();
+        let inputs = x.loss_inputs(&unused, &values, &unused, (0.0, 1.0));
+        let value_loss = value_loss(&inputs, self.coefs);
+        let v = value_loss.double_value(&[]);
+        let finite = v.is_finite();
+        if finite {
+            (self.coefs.vf_coef * value_loss * self.weight).backward();
+        }
+        *self.result.lock().unwrap_or_else(|e| e.into_inner()) = Some((v, finite));
     }
 }
 
@@ -361,14 +520,20 @@ fn update_worker(replica: &mut ActorCritic, jobs: Receiver<Job>, results: Sender
     for job in jobs {
         adam::set_flat_params(&mut params, &job.params);
         adam::zero_grads(&mut params);
-        let l = picked_loss(replica, &job.x, job.coefs, job.advantage_norm);
-        if l.finite {
-            (l.loss * job.weight).backward();
-        }
+        let Ok((stats, finite)) = picked_backward(
+            replica,
+            &job.x,
+            job.coefs,
+            job.advantage_norm,
+            job.weight,
+            None,
+        ) else {
+            return;
+        };
         let sent = results.send(JobResult {
             grads: adam::flat_grads(&params),
-            stats: l.stats.map(|v| v * job.weight),
-            finite: l.finite,
+            stats: stats.map(|v| v * job.weight),
+            finite,
         });
         if sent.is_err() {
             return;
@@ -441,7 +606,14 @@ impl Ppo {
             replicas: (1..cfg.update_threads)
                 .map(|_| ActorCritic::new(policy.spec.clone(), 0).on(policy.device()))
                 .collect(),
+            helper: None,
         }
+    }
+
+    /// From now on, each minibatch's critic half (with separate trunks) is offered on
+    /// `offer`, so that a thread with nothing else to do can run it beside the actor half.
+    pub fn set_helper(&mut self, offer: Arc<Offer>) {
+        self.helper = Some(offer);
     }
 
     /// Runs the update on a rollout whose returns are computed; `progress` ∈ [0, 1] is the
@@ -548,14 +720,12 @@ impl Ppo {
                             picked
                         };
                         let w = own.len() as f64 / mb.len() as f64;
-                        let l = picked_loss(policy, &x, coefs, norm);
-                        if l.finite {
-                            (l.loss * w).backward();
-                        }
-                        for (r, v) in reduced.iter_mut().zip(l.stats) {
+                        let (stats, finite) =
+                            picked_backward(policy, &x, coefs, norm, w, self.helper.as_deref())?;
+                        for (r, v) in reduced.iter_mut().zip(stats) {
                             *r += v * w;
                         }
-                        reduced[5] += if l.finite { 0.0 } else { 1.0 };
+                        reduced[5] += if finite { 0.0 } else { 1.0 };
                     }
                     if sent > 0 || comm.size() > 1 {
                         let mut flat = self.adam.flat_grads();

@@ -15,6 +15,7 @@ use tch::{Kind, Tensor};
 
 use crate::checkpoint::{self, TrainState};
 use crate::config::Config;
+use crate::crew::Offer;
 use crate::dist::{Comm, Single};
 use crate::env::{self, Task};
 use crate::normalizer::ObsNormalizer;
@@ -113,10 +114,12 @@ struct Ahead {
     collect_s: f64,
 }
 
-/// The second rollout buffer and the behaviour policy of the overlapped pipeline.
+/// The second rollout buffer and the behaviour policy of the overlapped pipeline, and where
+/// the update offers each minibatch's critic half to the collector once its rollout is in.
 struct Overlap {
     spare: Rollout,
     behaviour: ActorCritic,
+    offer: Arc<Offer>,
 }
 
 impl Collector {
@@ -305,7 +308,11 @@ impl Trainer {
         let overlap = cfg.overlap.then(|| Overlap {
             spare: new_rollout(),
             behaviour: ActorCritic::new(policy.spec.clone(), 0).on(policy.device()),
+            offer: Arc::new(Offer::default()),
         });
+        if let Some(ov) = &overlap {
+            ppo.set_helper(ov.offer.clone());
+        }
         Ok(Self {
             collector: Collector {
                 venv,
@@ -593,6 +600,10 @@ impl Trainer {
             let t = Instant::now();
             let collected = collector.collect(&ov.behaviour, &mut ov.spare, cfg, comm);
             let collect_s = t.elapsed().as_secs_f64();
+            // The rollout is in: help the update with its critic halves until it is done.
+            if let Ok(h) = &learner {
+                ov.offer.volunteer(|| h.is_finished());
+            }
             let update = learner.and_then(|h| {
                 h.join()
                     .map_err(|_| anyhow::anyhow!("the update thread panicked"))

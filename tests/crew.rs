@@ -46,3 +46,51 @@ fn a_panicking_helper_is_an_error_and_the_crew_goes_on() {
     .unwrap();
     assert_eq!(sum.load(Ordering::Relaxed), 45);
 }
+
+#[test]
+fn an_offered_job_runs_once_here_or_on_a_volunteer() {
+    use gruppo::crew::Offer;
+    use std::sync::atomic::AtomicBool;
+    let offer = Offer::default();
+    // Nobody volunteers: the owner runs both halves itself.
+    let other = AtomicUsize::new(0);
+    let own = offer
+        .split(|| 7, &|| {
+            other.fetch_add(1, Ordering::Relaxed);
+        })
+        .unwrap();
+    assert_eq!((own, other.load(Ordering::Relaxed)), (7, 1));
+    assert_eq!(offer.volunteered(), 0);
+    // A volunteer waits: while the owner sleeps, the volunteer takes the offered half.
+    let done = AtomicBool::new(false);
+    let main = std::thread::current().id();
+    let ran_on = std::sync::Mutex::new(Vec::new());
+    std::thread::scope(|s| {
+        s.spawn(|| offer.volunteer(|| done.load(Ordering::Acquire)));
+        for _ in 0..5 {
+            offer
+                .split(
+                    || std::thread::sleep(std::time::Duration::from_millis(5)),
+                    &|| ran_on.lock().unwrap().push(std::thread::current().id()),
+                )
+                .unwrap();
+        }
+        // A panic on the volunteer comes back to the owner as an error.
+        let err = offer
+            .split(
+                || std::thread::sleep(std::time::Duration::from_millis(5)),
+                &|| {
+                    if std::thread::current().id() != main {
+                        panic!("boom");
+                    }
+                },
+            )
+            .expect_err("the volunteer's panic is reported");
+        assert!(err.to_string().contains("volunteer"), "{err}");
+        done.store(true, Ordering::Release);
+    });
+    let ran_on = ran_on.into_inner().unwrap();
+    assert_eq!(ran_on.len(), 5, "each offered half ran exactly once");
+    assert!(ran_on.iter().all(|&t| t != main), "{ran_on:?}");
+    assert_eq!(offer.volunteered(), 6);
+}

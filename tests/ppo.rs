@@ -1,5 +1,16 @@
-//! The PPO clipped surrogate: no gradient flows from samples outside the trust region.
-use gruppo::ppo::{explained_variance, ppo_loss, LossCoefs, LossInputs};
+//! The PPO clipped surrogate: no gradient flows from samples outside the trust region; and
+//! the critic halves of an update may run on another thread without changing it.
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use gruppo::config::ConfigBuilder;
+use gruppo::crew::Offer;
+use gruppo::dist::Single;
+use gruppo::policy::{ActorCritic, PolicySpec};
+use gruppo::ppo::{explained_variance, ppo_loss, LossCoefs, LossInputs, Ppo};
+use gruppo::rollout::Rollout;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
 const COEFS: LossCoefs = LossCoefs {
@@ -85,4 +96,88 @@ fn behaviour_weights_scale_each_sample_after_the_clip() {
     }
     // Unit weights are the plain objective, bitwise.
     assert_eq!(weighted_grad(&NEW, &OLD, &ADV, Some(&[1.0; 6])), plain);
+}
+
+/// A rollout of random numbers for `policy`, with episode starts inside some chunks.
+fn random_rollout(policy: &ActorCritic, steps: usize, envs: usize) -> Rollout {
+    let s = &policy.spec;
+    let mut r = Rollout::new(
+        steps,
+        envs,
+        s.obs_dim as usize,
+        s.act_dim as usize,
+        s.state_size() as usize,
+    );
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut fill = |v: &mut Vec<f32>| v.iter_mut().for_each(|x| *x = rng.random_range(-1.0..1.0));
+    fill(&mut r.obs);
+    fill(&mut r.actions);
+    fill(&mut r.advantages);
+    fill(&mut r.returns);
+    fill(&mut r.values);
+    r.log_probs.iter_mut().for_each(|x| *x = -20.0);
+    for (i, s) in r.starts.iter_mut().enumerate() {
+        *s = i % 13 == 0;
+    }
+    r
+}
+
+#[test]
+fn a_volunteer_running_critic_halves_leaves_the_update_unchanged() {
+    let cfg = ConfigBuilder::for_task("humanoid")
+        .unwrap()
+        .set("num_envs=4")
+        .unwrap()
+        .set("n_steps=32")
+        .unwrap()
+        .set("seq_len=8")
+        .unwrap()
+        .set("minibatches=2")
+        .unwrap()
+        .set("epochs=2")
+        .unwrap()
+        .build("test")
+        .unwrap();
+    let task = gruppo::env::task("humanoid").unwrap();
+    let spec = PolicySpec::for_task(&cfg, task.spec());
+    let run = |volunteer: bool| {
+        let policy = ActorCritic::new(spec.clone(), 5);
+        assert!(policy.critic_is_separate());
+        let rollout = random_rollout(&policy, cfg.n_steps, cfg.num_envs);
+        let mut ppo = Ppo::new(&policy, &cfg);
+        let offer = Arc::new(Offer::default());
+        ppo.set_helper(offer.clone());
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let done = AtomicBool::new(false);
+        let stats = std::thread::scope(|s| {
+            if volunteer {
+                s.spawn(|| offer.volunteer(|| done.load(Ordering::Acquire)));
+            }
+            let stats = ppo
+                .update(&policy, &rollout, &cfg, 0.0, &mut rng, &Single)
+                .unwrap();
+            done.store(true, Ordering::Release);
+            stats
+        });
+        (stats, policy, offer.volunteered())
+    };
+    let (alone, p, none) = run(false);
+    assert_eq!(none, 0);
+    // The volunteer may not get a core in time on a busy machine; try until it has helped.
+    let mut helped_runs = 0;
+    for _ in 0..20 {
+        let (helped, q, jobs) = run(true);
+        assert_eq!(alone, helped);
+        for ((n, a), (_, b)) in p.named_params().iter().zip(q.named_params()) {
+            assert!(
+                a.equal(&b),
+                "parameter {n} differs after {jobs} volunteered halves"
+            );
+        }
+        if jobs > 0 {
+            helped_runs += 1;
+            break;
+        }
+    }
+    assert_eq!(helped_runs, 1, "the volunteer never took a critic half");
 }
