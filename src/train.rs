@@ -86,6 +86,10 @@ pub struct Trainer {
     overlap: Option<Overlap>,
     /// Learn the rollout in flight without collecting another (see [`Trainer::drain`]).
     drain_next: bool,
+    /// With 2 or more threads, where the update offers each minibatch's critic half to a
+    /// second thread: the collector once its rollout is in (`overlap`), else a helper
+    /// started for the update.
+    update_helper: Option<Arc<Offer>>,
     /// Env steps so far.
     pub global_step: u64,
     /// Iterations completed.
@@ -114,12 +118,19 @@ struct Ahead {
     collect_s: f64,
 }
 
-/// The second rollout buffer and the behaviour policy of the overlapped pipeline, and where
-/// the update offers each minibatch's critic half to the collector once its rollout is in.
+/// Sets its flag when dropped.
+struct StopOnDrop<'a>(&'a std::sync::atomic::AtomicBool);
+
+impl Drop for StopOnDrop<'_> {
+    fn drop(&mut self) {
+        self.0.store(true, std::sync::atomic::Ordering::Release);
+    }
+}
+
+/// The second rollout buffer and the behaviour policy of the overlapped pipeline.
 struct Overlap {
     spare: Rollout,
     behaviour: ActorCritic,
-    offer: Arc<Offer>,
 }
 
 impl Collector {
@@ -308,10 +319,13 @@ impl Trainer {
         let overlap = cfg.overlap.then(|| Overlap {
             spare: new_rollout(),
             behaviour: ActorCritic::new(policy.spec.clone(), 0).on(policy.device()),
-            offer: Arc::new(Offer::default()),
         });
-        if let Some(ov) = &overlap {
-            ppo.set_helper(ov.offer.clone());
+        // Only without update workers: their threads already fill the cores.
+        let update_helper =
+            (cfg.threads >= 2 && cfg.update_threads == 1 && policy.critic_is_separate())
+                .then(|| Arc::new(Offer::default()));
+        if let Some(offer) = &update_helper {
+            ppo.set_helper(offer.clone());
         }
         Ok(Self {
             collector: Collector {
@@ -329,6 +343,7 @@ impl Trainer {
             rollout,
             ahead: None,
             overlap,
+            update_helper,
             drain_next: false,
             global_step: 0,
             iteration: 0,
@@ -498,14 +513,7 @@ impl Trainer {
             self.update_and_collect_ahead(progress)?
         } else {
             let t1 = Instant::now();
-            let stats = self.ppo.update(
-                &self.policy,
-                &self.rollout,
-                &self.cfg,
-                progress,
-                &mut self.rng,
-                self.comm.as_ref(),
-            )?;
+            let stats = self.update_with_helper(progress)?;
             (stats, t1.elapsed().as_secs_f64())
         };
         self.drain_next = false;
@@ -553,6 +561,35 @@ impl Trainer {
         })
     }
 
+    /// The update on this thread, with a helper thread for the critic halves when there is
+    /// a second thread to spare.
+    fn update_with_helper(&mut self, progress: f64) -> Result<UpdateStats> {
+        let (ppo, policy, rollout, cfg, rng) = (
+            &mut self.ppo,
+            &self.policy,
+            &self.rollout,
+            &self.cfg,
+            &mut self.rng,
+        );
+        let comm = self.comm.as_ref();
+        let Some(offer) = &self.update_helper else {
+            return ppo.update(policy, rollout, cfg, progress, rng, comm);
+        };
+        let done = std::sync::atomic::AtomicBool::new(false);
+        std::thread::scope(|scope| {
+            std::thread::Builder::new()
+                .name("update-helper".into())
+                .spawn_scoped(scope, || {
+                    tch::set_num_threads(1);
+                    offer.volunteer(|| done.load(std::sync::atomic::Ordering::Acquire));
+                })
+                .map_err(|e| anyhow::anyhow!("starting the update helper thread: {e}"))?;
+            // Stops the helper however the update ends, a panic included.
+            let _stop = StopOnDrop(&done);
+            ppo.update(policy, rollout, cfg, progress, rng, comm)
+        })
+    }
+
     /// Whether this iteration's update runs beside the collection of the next rollout: with
     /// `overlap`, unless a checkpoint or the end of the run follows it (so that every
     /// checkpoint holds no rollout in flight and a resume continues the same curve) or a
@@ -586,6 +623,7 @@ impl Trainer {
             &mut self.rng,
         );
         let (collector, comm) = (&mut self.collector, self.comm.as_ref());
+        let helper = self.update_helper.as_deref();
         let (update, collected) = std::thread::scope(|scope| {
             let learner = std::thread::Builder::new()
                 .name("update".into())
@@ -601,8 +639,8 @@ impl Trainer {
             let collected = collector.collect(&ov.behaviour, &mut ov.spare, cfg, comm);
             let collect_s = t.elapsed().as_secs_f64();
             // The rollout is in: help the update with its critic halves until it is done.
-            if let Ok(h) = &learner {
-                ov.offer.volunteer(|| h.is_finished());
+            if let (Ok(h), Some(offer)) = (&learner, helper) {
+                offer.volunteer(|| h.is_finished());
             }
             let update = learner.and_then(|h| {
                 h.join()

@@ -282,17 +282,20 @@ fn only_the_newest_checkpoints_are_kept() {
     assert!(checkpoint::latest(&dir).unwrap().ends_with("step_512"));
 }
 
+/// Two serial iterations of a small humanoid run with `setting`, and the trainer after them.
+fn two_humanoid_iterations(setting: &str) -> (Vec<Metrics>, Trainer) {
+    let cfg = small_config("humanoid", &["overlap=false", setting]);
+    let mut t = Trainer::new(cfg, None).unwrap();
+    let m = (0..2).map(|_| untimed(&t.iterate().unwrap())).collect();
+    (m, t)
+}
+
 #[test]
 fn update_threads_split_minibatches_without_changing_the_update() {
     // humanoid: the GRU policy with separate critic, 2 iterations; 3 update threads
     // (2 workers) against 1. Only the order of the gradient sums differs.
     let run = |threads: &str| {
-        let cfg = small_config(
-            "humanoid",
-            &["overlap=false", &format!("update_threads={threads}")],
-        );
-        let mut t = Trainer::new(cfg, None).unwrap();
-        let m: Vec<Metrics> = (0..2).map(|_| untimed(&t.iterate().unwrap())).collect();
+        let (m, t) = two_humanoid_iterations(&format!("update_threads={threads}"));
         let params: Vec<f32> = t
             .policy
             .named_params()
@@ -361,4 +364,15 @@ fn a_rank_whose_parameters_diverge_stops_training() {
         .unwrap()
         .to_string();
     assert!(err.contains("overlap=false"), "{err}");
+}
+
+#[test]
+fn a_second_thread_changes_only_the_speed() {
+    // humanoid has separate trunks: with 2 threads the envs step on a crew and a helper
+    // runs the critic halves of the update; the result must be bitwise the same.
+    let run = |threads: &str| {
+        let (m, t) = two_humanoid_iterations(&format!("threads={threads}"));
+        (m, t.params_hash())
+    };
+    assert_eq!(run("1"), run("2"));
 }
