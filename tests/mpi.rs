@@ -148,9 +148,18 @@ fn a_two_rank_resume_continues_the_same_run() {
 }
 
 #[test]
-fn the_overlapped_humanoid_default_is_refused_before_the_run_folder_exists() {
+fn overlap_under_mpi_is_refused_before_the_run_folder_exists() {
     let run = tempdir("mpi-overlap").join("run");
-    let args: Vec<String> = ["train", "--task", "humanoid", "--steps", "4096", "-o"]
+    let args: Vec<String> = [
+        "train",
+        "--task",
+        "humanoid",
+        "--steps",
+        "4096",
+        "--set",
+        "overlap=true",
+        "-o",
+    ]
         .iter()
         .map(|s| s.to_string())
         .chain([run.display().to_string()])
