@@ -127,13 +127,7 @@ impl Trunk {
     }
 
     /// `x`: `[L, M, obs_dim]`; `h0`: `[1, M, H]`; `keep`: `[L, M, 1]` = 1 − episode start.
-    fn forward(
-        &self,
-        x: &Tensor,
-        h0: &Tensor,
-        keep: &Tensor,
-        inner_reset: bool,
-    ) -> (Tensor, Tensor) {
+    fn forward(&self, x: &Tensor, h0: &Tensor, keep: &Tensor, cuts: &[i64]) -> (Tensor, Tensor) {
         let mut y = x.shallow_clone();
         for l in &self.layers {
             y = l.forward(&y);
@@ -147,25 +141,48 @@ impl Trunk {
         };
         // The state entering step 0 is zeroed where an episode starts there.
         let h = h0 * keep.get(0).unsqueeze(0);
-        if !inner_reset {
-            // No episode starts inside the chunk: one fused call over the whole sequence.
+        if cuts.is_empty() {
+            // No episode starts inside the chunks: one fused call over the whole sequence.
             let (out, s) = gru.seq_init(&y, &nn::GRUState(h));
             return (out, s.0);
         }
-        // Masked step loop: zero the state before each step that starts an episode.
+        // Cut the sequence at every step where some chunk starts an episode, run each piece
+        // as one fused call, and zero the state of the chunks that start one at the cut.
         let len = y.size()[0];
         let mut state = h;
-        let mut outs = Vec::with_capacity(len as usize);
-        for t in 0..len {
-            if t > 0 {
-                state *= keep.get(t).unsqueeze(0);
+        let mut outs = Vec::with_capacity(cuts.len() + 1);
+        let bounds: Vec<i64> = std::iter::once(0)
+            .chain(cuts.iter().copied())
+            .chain(std::iter::once(len))
+            .collect();
+        for w in bounds.windows(2) {
+            let (from, to) = (w[0], w[1]);
+            if from > 0 {
+                state *= keep.get(from).unsqueeze(0);
             }
-            let (out, s) = gru.seq_init(&y.narrow(0, t, 1), &nn::GRUState(state));
+            let (out, s) = gru.seq_init(&y.narrow(0, from, to - from), &nn::GRUState(state));
             outs.push(out);
             state = s.0;
         }
         (Tensor::cat(&outs, 0), state)
     }
+}
+
+/// The steps `t > 0` at which some chunk of `starts` (`[L, M]`) starts an episode (none
+/// are looked for without `inner_reset`).
+fn cuts(starts: &Tensor, inner_reset: bool) -> Vec<i64> {
+    let (true, Ok((len, chunks))) = (inner_reset, starts.size2()) else {
+        return Vec::new();
+    };
+    let flags =
+        Vec::<f32>::try_from(starts.to_device(tch::Device::Cpu).reshape([-1])).unwrap_or_default();
+    (1..len)
+        .filter(|&t| {
+            flags[(t * chunks) as usize..((t + 1) * chunks) as usize]
+                .iter()
+                .any(|&f| f != 0.0)
+        })
+        .collect()
 }
 
 /// `[L, M, 1]`: 1 − episode start.
@@ -262,8 +279,9 @@ impl ActorCritic {
     }
 
     /// Runs a sequence. `starts` (`[L, M]`, 1.0 where an episode starts) resets the state at
-    /// those steps; `inner_reset` must be true when any start lies at `t > 0`, and selects the
-    /// masked step loop over the fused sequence call.
+    /// those steps; `inner_reset` must be true when any start lies at `t > 0`: the sequence
+    /// is then cut at those steps into pieces, each one fused call. Without it the whole
+    /// sequence is one fused call.
     pub fn forward(
         &self,
         obs: &Tensor,
@@ -271,12 +289,11 @@ impl ActorCritic {
         starts: &Tensor,
         inner_reset: bool,
     ) -> PolicyOut {
-        let keep = keep_mask(starts);
-        let (a_out, a_state) = self.actor_trunk(obs, state, &keep, inner_reset);
+        let (keep, cuts) = (keep_mask(starts), cuts(starts, inner_reset));
+        let (a_out, a_state) = self.actor_trunk(obs, state, &keep, &cuts);
         let (c_out, new_state) = match &self.critic {
             Some(c) => {
-                let (c_out, c_state) =
-                    c.forward(obs, &self.critic_state(state), &keep, inner_reset);
+                let (c_out, c_state) = c.forward(obs, &self.critic_state(state), &keep, &cuts);
                 let st = if self.spec.arch == Arch::Gru {
                     Tensor::cat(&[&a_state, &c_state], 2)
                 } else {
@@ -308,7 +325,8 @@ impl ActorCritic {
         starts: &Tensor,
         inner_reset: bool,
     ) -> Tensor {
-        let (a_out, _) = self.actor_trunk(obs, state, &keep_mask(starts), inner_reset);
+        let cuts = cuts(starts, inner_reset);
+        let (a_out, _) = self.actor_trunk(obs, state, &keep_mask(starts), &cuts);
         self.mean_head.forward(&a_out)
     }
 
@@ -322,12 +340,8 @@ impl ActorCritic {
         inner_reset: bool,
     ) -> Option<Tensor> {
         let c = self.critic.as_ref()?;
-        let (c_out, _) = c.forward(
-            obs,
-            &self.critic_state(state),
-            &keep_mask(starts),
-            inner_reset,
-        );
+        let cuts = cuts(starts, inner_reset);
+        let (c_out, _) = c.forward(obs, &self.critic_state(state), &keep_mask(starts), &cuts);
         Some(self.value_head.forward(&c_out).squeeze_dim(-1))
     }
 
@@ -336,13 +350,13 @@ impl ActorCritic {
         obs: &Tensor,
         state: &Tensor,
         keep: &Tensor,
-        inner_reset: bool,
+        cuts: &[i64],
     ) -> (Tensor, Tensor) {
         let actor_state = match (&self.critic, self.spec.arch) {
             (Some(_), Arch::Gru) => state.narrow(2, 0, self.spec.hidden_size),
             _ => state.shallow_clone(),
         };
-        self.actor.forward(obs, &actor_state, keep, inner_reset)
+        self.actor.forward(obs, &actor_state, keep, cuts)
     }
 
     /// The critic's part of a recurrent state (the whole state without a separate GRU).

@@ -160,10 +160,10 @@ fn overlap_under_mpi_is_refused_before_the_run_folder_exists() {
         "overlap=true",
         "-o",
     ]
-        .iter()
-        .map(|s| s.to_string())
-        .chain([run.display().to_string()])
-        .collect();
+    .iter()
+    .map(|s| s.to_string())
+    .chain([run.display().to_string()])
+    .collect();
     let (code, err) = gruppo_on(2, &args);
     assert_ne!(code, 0, "{err}");
     assert!(err.contains("--set overlap=false"), "{err}");

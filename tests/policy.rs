@@ -1,4 +1,4 @@
-//! The masked GRU path against the fused one, and resets against a fresh state.
+//! The GRU cut at episode starts against the fused call, and resets against a fresh state.
 use gruppo::config::{Activation, Arch};
 use gruppo::policy::{gaussian_log_prob, ActorCritic, PolicySpec};
 use tch::{Kind, Tensor};
@@ -23,17 +23,17 @@ fn max_diff(a: &Tensor, b: &Tensor) -> f64 {
 }
 
 #[test]
-fn masked_loop_equals_fused_gru_without_resets() {
+fn inner_reset_without_starts_equals_the_fused_call() {
     for shared in [true, false] {
         let p = ActorCritic::new(spec(shared), 0);
         let obs = Tensor::randn([7, 4, 3], (Kind::Float, tch::Device::Cpu));
         let h0 = Tensor::randn([1, 4, p.spec.state_size()], (Kind::Float, tch::Device::Cpu));
         let starts = Tensor::zeros([7, 4], (Kind::Float, tch::Device::Cpu));
         let fused = p.forward(&obs, &h0, &starts, false);
-        let looped = p.forward(&obs, &h0, &starts, true);
-        assert!(max_diff(&fused.mean, &looped.mean) < 1e-6);
-        assert!(max_diff(&fused.value, &looped.value) < 1e-6);
-        assert!(max_diff(&fused.state, &looped.state) < 1e-6);
+        let cut = p.forward(&obs, &h0, &starts, true);
+        assert!(max_diff(&fused.mean, &cut.mean) < 1e-6);
+        assert!(max_diff(&fused.value, &cut.value) < 1e-6);
+        assert!(max_diff(&fused.state, &cut.state) < 1e-6);
     }
 }
 
@@ -69,6 +69,52 @@ fn reset_inside_a_chunk_equals_a_fresh_state() {
         assert!(max_diff(&out.mean.narrow(1, 0, 1), &fused.mean.narrow(1, 0, 1)) < 1e-6);
         // And the reset really changed env 1 (the test can fail).
         assert!(max_diff(&got, &fused.mean.narrow(0, k, l - k).narrow(1, 1, 1)) > 1e-4);
+    }
+}
+
+#[test]
+fn resets_at_several_steps_equal_each_piece_run_alone() {
+    // Chunk 0 starts an episode at t = 2, chunk 2 at t = 2 and t = 4, chunk 1 never: the
+    // sequence is cut at 2 and 4, and every chunk's piece must equal a fresh run of it.
+    let (l, m) = (7i64, 3i64);
+    let p = ActorCritic::new(spec(false), 4);
+    let obs = Tensor::randn([l, m, 3], (Kind::Float, tch::Device::Cpu));
+    let h0 = Tensor::randn([1, m, p.spec.state_size()], (Kind::Float, tch::Device::Cpu));
+    let starts = Tensor::zeros([l, m], (Kind::Float, tch::Device::Cpu));
+    for (t, c) in [(2, 0), (2, 2), (4, 2)] {
+        let _ = starts.get(t).get(c).fill_(1.0);
+    }
+    let out = p.forward(&obs, &h0, &starts, true);
+    let pieces = [
+        (0, 0, 2),
+        (0, 2, 7),
+        (1, 0, 7),
+        (2, 0, 2),
+        (2, 2, 4),
+        (2, 4, 7),
+    ];
+    for (c, from, to) in pieces {
+        let state = if from == 0 {
+            h0.narrow(1, c, 1)
+        } else {
+            p.zero_state(1)
+        };
+        let alone = p.forward(
+            &obs.narrow(0, from, to - from).narrow(1, c, 1),
+            &state,
+            &Tensor::zeros([to - from, 1], (Kind::Float, tch::Device::Cpu)),
+            false,
+        );
+        let got = out.mean.narrow(0, from, to - from).narrow(1, c, 1);
+        assert!(max_diff(&got, &alone.mean) < 1e-6, "chunk {c} {from}..{to}");
+        let got_v = out.value.narrow(0, from, to - from).narrow(1, c, 1);
+        assert!(
+            max_diff(&got_v, &alone.value) < 1e-6,
+            "chunk {c} {from}..{to}"
+        );
+        if to == l {
+            assert!(max_diff(&out.state.narrow(1, c, 1), &alone.state) < 1e-6);
+        }
     }
 }
 
