@@ -1,6 +1,10 @@
 //! Adam on tensors, written here because tch exposes no optimizer state; the moments are
 //! plain tensors that checkpoints save and restore exactly.
+use std::sync::Mutex;
+
 use tch::Tensor;
+
+use crate::crew::{HelperPanicked, Offer};
 
 /// Adam (Kingma & Ba) with bias correction and no weight decay.
 pub struct Adam {
@@ -47,25 +51,80 @@ impl Adam {
     /// is non-finite exactly when some gradient is: then nothing is scaled, and the caller
     /// skips the update. This doubles as the NaN check, with no separate pass over the grads.
     pub fn clip_grad_norm(&mut self, max_norm: f64) -> f64 {
+        self.clip_grad_norm_with(max_norm, None)
+            .expect("no helper, so no helper can fail")
+    }
+
+    /// [`Adam::clip_grad_norm`], with the parameters `part` handled on whichever thread
+    /// takes them from `helper`; the result is the same to the bit.
+    pub fn clip_grad_norm_with(
+        &mut self,
+        max_norm: f64,
+        helper: Option<(&Offer, &[usize])>,
+    ) -> Result<f64, HelperPanicked> {
         let _guard = tch::no_grad_guard();
-        let grads: Vec<Tensor> = self
-            .params
-            .iter()
-            .map(|(_, p)| p.grad())
-            .filter(|g| g.defined())
-            .collect();
-        let total: f64 = grads
-            .iter()
-            .map(|g| g.square().sum(tch::Kind::Double).double_value(&[]))
-            .sum::<f64>()
-            .sqrt();
+        let sums = self.split(helper, |idx| self.grad_square_sums(idx))?;
+        // Summed in parameter order, whichever thread computed each term.
+        let total = sums.into_iter().flatten().sum::<f64>().sqrt();
         if total.is_finite() && total > max_norm {
             let coef = max_norm / (total + 1e-6);
-            for mut g in grads {
+            self.split(helper, |idx| self.scale_grads(idx, coef))?;
+        }
+        Ok(total)
+    }
+
+    /// Runs `f` on all parameter indices, or on all but `part` here and on `part` on the
+    /// helper's thread, and returns the results in index order.
+    fn split<R: Send>(
+        &self,
+        helper: Option<(&Offer, &[usize])>,
+        f: impl Fn(&[usize]) -> Vec<(usize, R)>,
+    ) -> Result<Vec<R>, HelperPanicked> {
+        let n = self.params.len();
+        let mut parts = match helper {
+            None => f(&(0..n).collect::<Vec<_>>()),
+            Some((offer, part)) => {
+                let own: Vec<usize> = (0..n).filter(|i| !part.contains(i)).collect();
+                let theirs = Mutex::new(Vec::new());
+                let shared = SharedSteps(&f);
+                let job = || {
+                    let r = shared.run(part);
+                    *theirs.lock().unwrap_or_else(|e| e.into_inner()) = r;
+                };
+                let mut mine = offer.split(|| f(&own), &job)?;
+                mine.extend(theirs.into_inner().unwrap_or_else(|e| e.into_inner()));
+                mine
+            }
+        };
+        parts.sort_by_key(|(i, _)| *i);
+        Ok(parts.into_iter().map(|(_, r)| r).collect())
+    }
+
+    /// Σ g² in f64 of each parameter in `idx` that has a gradient.
+    fn grad_square_sums(&self, idx: &[usize]) -> Vec<(usize, Option<f64>)> {
+        // Grad mode is per thread: these may run on the helper's.
+        let _guard = tch::no_grad_guard();
+        idx.iter()
+            .map(|&i| {
+                let g = self.params[i].1.grad();
+                let s = g
+                    .defined()
+                    .then(|| g.square().sum(tch::Kind::Double).double_value(&[]));
+                (i, s)
+            })
+            .collect()
+    }
+
+    /// Multiplies the gradients of the parameters in `idx` by `coef`, in place.
+    fn scale_grads(&self, idx: &[usize], coef: f64) -> Vec<(usize, ())> {
+        let _guard = tch::no_grad_guard();
+        for &i in idx {
+            let mut g = self.params[i].1.grad();
+            if g.defined() {
                 g *= coef;
             }
         }
-        total
+        Vec::new()
     }
 
     /// Copies of the parameters and moments, for [`Adam::restore`].
@@ -130,23 +189,70 @@ impl Adam {
 
     /// One Adam step with learning rate `lr`.
     pub fn step(&mut self, lr: f64) {
+        self.step_with(lr, None)
+            .expect("no helper, so no helper can fail");
+    }
+
+    /// [`Adam::step`], with the parameters `part` stepped on whichever thread takes them
+    /// from `helper`; the result is the same to the bit.
+    pub fn step_with(
+        &mut self,
+        lr: f64,
+        helper: Option<(&Offer, &[usize])>,
+    ) -> Result<(), HelperPanicked> {
         let _guard = tch::no_grad_guard();
         self.t += 1;
         let bc1 = 1.0 - self.beta1.powi(self.t as i32);
         let bc2 = 1.0 - self.beta2.powi(self.t as i32);
-        for (((_, p), m), v) in self.params.iter_mut().zip(&mut self.m).zip(&mut self.v) {
+        self.split(helper, |idx| self.step_params(idx, lr, bc1, bc2))?;
+        Ok(())
+    }
+
+    /// The Adam update of the parameters in `idx`, with bias corrections `bc1` and `bc2`.
+    fn step_params(&self, idx: &[usize], lr: f64, bc1: f64, bc2: f64) -> Vec<(usize, ())> {
+        let _guard = tch::no_grad_guard();
+        for &i in idx {
+            // Shallow clones share storage with the parameter and its moments, so the
+            // in-place operations below update them.
+            let mut p = self.params[i].1.shallow_clone();
             let g = p.grad();
             if !g.defined() {
                 continue;
             }
-            *m *= self.beta1;
-            *m += &g * (1.0 - self.beta1);
-            *v *= self.beta2;
-            *v += g.square() * (1.0 - self.beta2);
-            let denom = (&*v / bc2).sqrt() + self.eps;
-            let update = (&*m / bc1) / denom * lr;
-            *p -= update;
+            let (mut m, mut v) = (self.m[i].shallow_clone(), self.v[i].shallow_clone());
+            m *= self.beta1;
+            m += &g * (1.0 - self.beta1);
+            v *= self.beta2;
+            v += g.square() * (1.0 - self.beta2);
+            let denom = (&v / bc2).sqrt() + self.eps;
+            let update = (&m / bc1) / denom * lr;
+            p -= update;
         }
+        Vec::new()
+    }
+
+    /// Indices of the parameters whose names satisfy `pred`.
+    pub fn indices(&self, pred: impl Fn(&str) -> bool) -> Vec<usize> {
+        (0..self.params.len())
+            .filter(|&i| pred(&self.params[i].0))
+            .collect()
+    }
+}
+
+/// A step function shared with the helper thread of [`Adam::split`].
+struct SharedSteps<'a, F>(&'a F);
+
+// SAFETY: `Adam::split` hands the helper a set of parameter indices disjoint from its own,
+// and every step function touches only the tensors (parameter, gradient, moments) of the
+// indices it is given. libtorch allows concurrent operations on distinct tensors.
+unsafe impl<F> Sync for SharedSteps<'_, F> {}
+
+impl<F> SharedSteps<'_, F> {
+    fn run<R>(&self, idx: &[usize]) -> Vec<(usize, R)>
+    where
+        F: Fn(&[usize]) -> Vec<(usize, R)>,
+    {
+        (self.0)(idx)
     }
 }
 

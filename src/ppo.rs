@@ -651,6 +651,13 @@ impl Ppo {
             ent_coef: cfg.ent_coef,
         };
         let mut order: Vec<usize> = (0..n_chunks).collect();
+        // With a helper, the critic's parameters are clipped and stepped on its thread.
+        let critic_params = if policy.critic_is_separate() {
+            self.adam
+                .indices(|n| matches!(n.split('.').next(), Some("critic" | "value_head")))
+        } else {
+            Vec::new()
+        };
         let mut sums = [0.0f64; 5];
         let mut count = 0u64;
         let mut nan_skips = 0u64;
@@ -747,8 +754,12 @@ impl Ppo {
                         reduced.copy_from_slice(&flat[ng..]);
                         self.adam.set_flat_grads(&flat[..ng]);
                     }
+                    let split = self.helper.as_deref().map(|o| (o, &critic_params[..]));
                     let finite = reduced[5] == 0.0
-                        && self.adam.clip_grad_norm(cfg.max_grad_norm).is_finite();
+                        && self
+                            .adam
+                            .clip_grad_norm_with(cfg.max_grad_norm, split)?
+                            .is_finite();
                     if !finite {
                         self.adam.zero_grad();
                         nan_skips += 1;
@@ -764,7 +775,7 @@ impl Ppo {
                         continue;
                     }
                     self.consecutive_skips = 0;
-                    self.adam.step(self.lr);
+                    self.adam.step_with(self.lr, split)?;
                     let kl = reduced[3];
                     for (s, v) in sums.iter_mut().zip(reduced) {
                         *s += v;
