@@ -214,6 +214,10 @@ pub struct PolicyOut {
     pub state: Tensor,
 }
 
+/// Path prefixes of the critic's parameters (its trunk and value head).
+const CRITIC: &str = "critic";
+const VALUE_HEAD: &str = "value_head";
+
 /// The actor-critic network and its parameters.
 pub struct ActorCritic {
     /// All parameters (saved with checkpoints).
@@ -238,12 +242,12 @@ impl ActorCritic {
         let vs = nn::VarStore::new(tch::Device::Cpu);
         let root = vs.root();
         let actor = Trunk::new(&root / "actor", &spec);
-        let critic = (!spec.shared_trunk).then(|| Trunk::new(&root / "critic", &spec));
+        let critic = (!spec.shared_trunk).then(|| Trunk::new(&root / CRITIC, &spec));
         let critic_dim = critic.as_ref().map_or(actor.out_dim, |c| c.out_dim);
         // CleanRL's init: a small actor head keeps initial actions near zero.
         let mean_head =
             orthogonal_linear(&root / "mean_head", actor.out_dim, spec.head_dim(), 0.01);
-        let value_head = orthogonal_linear(&root / "value_head", critic_dim, 1, 1.0);
+        let value_head = orthogonal_linear(&root / VALUE_HEAD, critic_dim, 1, 1.0);
         let log_std = root.var(
             "log_std",
             &[spec.act_dim],
@@ -308,6 +312,12 @@ impl ActorCritic {
             value: self.value_head.forward(&c_out).squeeze_dim(-1),
             state: new_state,
         }
+    }
+
+    /// Whether the parameter `name` (as in [`ActorCritic::named_params`]) belongs to the
+    /// critic: its trunk or the value head.
+    pub fn is_critic_param(&self, name: &str) -> bool {
+        self.critic.is_some() && matches!(name.split('.').next(), Some(CRITIC | VALUE_HEAD))
     }
 
     /// With separate trunks, the actor and the critic are two networks: a loss that adds

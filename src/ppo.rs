@@ -652,12 +652,7 @@ impl Ppo {
         };
         let mut order: Vec<usize> = (0..n_chunks).collect();
         // With a helper, the critic's parameters are clipped and stepped on its thread.
-        let critic_params = if policy.critic_is_separate() {
-            self.adam
-                .indices(|n| matches!(n.split('.').next(), Some("critic" | "value_head")))
-        } else {
-            Vec::new()
-        };
+        let critic_params = self.adam.indices(|n| policy.is_critic_param(n));
         let mut sums = [0.0f64; 5];
         let mut count = 0u64;
         let mut nan_skips = 0u64;
