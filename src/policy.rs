@@ -4,7 +4,9 @@
 //!
 //! Shapes are time-major: observations `[L, M, obs_dim]`, episode-start flags `[L, M]`,
 //! recurrent state `[1, M, state_size]`.
+use std::sync::Mutex;
 use tch::nn::{self, Module, RNN};
+
 use tch::{Kind, Tensor};
 
 use crate::config::{Activation, Arch, Config};
@@ -186,6 +188,44 @@ fn cuts(starts: &Tensor, inner_reset: bool) -> Vec<i64> {
 }
 
 /// `[L, M, 1]`: 1 − episode start.
+/// The two halves of [`ActorCritic::infer_split`], each an output and a recurrent state.
+struct InferenceJobs<'a> {
+    actor: Box<dyn Fn() -> (Tensor, Tensor) + 'a>,
+    critic: Box<dyn Fn() -> (Tensor, Tensor) + 'a>,
+    results: [Mutex<Option<(Tensor, Tensor)>>; 2],
+}
+
+// SAFETY: `run_both` runs each job once, possibly both at the same time on two threads.
+// They read shared input tensors and write disjoint results, and the actor's and critic's
+// parameters are disjoint; libtorch allows concurrent reads of a tensor.
+unsafe impl Sync for InferenceJobs<'_> {}
+
+impl InferenceJobs<'_> {
+    fn run(&self, job: usize) {
+        // Grad mode and the intra-op thread count are per thread; this may be a helper's.
+        let _guard = tch::no_grad_guard();
+        crate::policy::one_intra_op_thread();
+        let r = if job == 0 {
+            (self.actor)()
+        } else {
+            (self.critic)()
+        };
+        *self.results[job].lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
+    }
+}
+
+/// Limits this thread's libtorch ops to one intra-op thread (a per-thread setting), once.
+pub fn one_intra_op_thread() {
+    thread_local! {
+        static DONE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+    }
+    DONE.with(|d| {
+        if !d.replace(true) {
+            tch::set_num_threads(1);
+        }
+    });
+}
+
 fn keep_mask(starts: &Tensor) -> Tensor {
     (starts.ones_like() - starts).unsqueeze(-1)
 }
@@ -338,6 +378,48 @@ impl ActorCritic {
         let cuts = cuts(starts, inner_reset);
         let (a_out, _) = self.actor_trunk(obs, state, &keep_mask(starts), &cuts);
         self.mean_head.forward(&a_out)
+    }
+
+    /// [`ActorCritic::forward`] without gradients, as two jobs (the actor's trunk and head,
+    /// and the critic's) that `run_both` runs, on two threads if it can: the critic's is
+    /// separate, so the two share no parameter and the outputs are the same to the bit.
+    /// With a shared trunk there is one job, run here.
+    pub fn infer_split<E>(
+        &self,
+        obs: &Tensor,
+        state: &Tensor,
+        starts: &Tensor,
+        run_both: impl FnOnce(&(dyn Fn() + Sync), &(dyn Fn() + Sync)) -> Result<(), E>,
+    ) -> Result<PolicyOut, E> {
+        let _guard = tch::no_grad_guard();
+        let Some(critic) = &self.critic else {
+            return Ok(self.forward(obs, state, starts, false));
+        };
+        let keep = keep_mask(starts);
+        let critic_state = self.critic_state(state);
+        let jobs = InferenceJobs {
+            actor: Box::new(|| {
+                let (out, st) = self.actor_trunk(obs, state, &keep, &[]);
+                (self.mean_head.forward(&out), st)
+            }),
+            critic: Box::new(|| {
+                let (out, st) = critic.forward(obs, &critic_state, &keep, &[]);
+                (self.value_head.forward(&out).squeeze_dim(-1), st)
+            }),
+            results: [Mutex::new(None), Mutex::new(None)],
+        };
+        run_both(&|| jobs.run(0), &|| jobs.run(1))?;
+        let [(mean, a_state), (value, c_state)] = jobs.results.map(|r| {
+            r.into_inner()
+                .unwrap_or_else(|e| e.into_inner())
+                .expect("run_both runs both jobs")
+        });
+        let state = if self.spec.arch == Arch::Gru {
+            Tensor::cat(&[&a_state, &c_state], 2)
+        } else {
+            a_state
+        };
+        Ok(PolicyOut { mean, value, state })
     }
 
     /// The critic's values alone (`value` of [`ActorCritic::forward`]), for a policy whose

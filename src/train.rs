@@ -174,7 +174,7 @@ impl Collector {
                 .view([1, b as i64, d as i64])
                 .to_device(dev);
             let starts_t = starts_tensor(&self.starts).to_device(dev);
-            let out = policy.forward(&obs_t, &self.state, &starts_t, false);
+            let out = infer(&mut self.venv, policy, &obs_t, &self.state, &starts_t)?;
             copy_into(&out.mean, &mut mean);
             copy_into(&out.value, &mut value);
             for e in 0..b {
@@ -221,7 +221,7 @@ impl Collector {
                     .view([1, b as i64, d as i64])
                     .to_device(dev);
                 let no_start = Tensor::zeros([1, b as i64], (Kind::Float, dev));
-                let fin_out = policy.forward(&fin, &out.state, &no_start, false);
+                let fin_out = infer(&mut self.venv, policy, &fin, &out.state, &no_start)?;
                 copy_into(&fin_out.value, &mut final_value);
                 for (e, &ve) in final_value.iter().enumerate() {
                     if rollout.truncated[i0 + e] {
@@ -239,10 +239,22 @@ impl Collector {
             .view([1, b as i64, d as i64])
             .to_device(dev);
         let starts_t = starts_tensor(&self.starts).to_device(dev);
-        let out = policy.forward(&obs_t, &self.state, &starts_t, false);
+        let out = infer(&mut self.venv, policy, &obs_t, &self.state, &starts_t)?;
         rollout.last_values = to_vec(&out.value);
         Ok((episodes, sim_resets))
     }
+}
+
+/// The policy's inference for one step of every env, with the critic's half on an env
+/// worker when there is one, since the workers have nothing else to do meanwhile.
+fn infer(
+    venv: &mut VecEnv,
+    policy: &ActorCritic,
+    obs: &Tensor,
+    state: &Tensor,
+    starts: &Tensor,
+) -> Result<crate::policy::PolicyOut> {
+    Ok(policy.infer_split(obs, state, starts, |a, b| venv.run_beside(a, b))?)
 }
 
 /// Copies a float tensor (on any device) into `out` (its length must match).

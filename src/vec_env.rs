@@ -6,7 +6,7 @@ use std::sync::{Arc, Mutex};
 use anyhow::Result;
 use serde::{Deserialize, Serialize};
 
-use crate::crew::Crew;
+use crate::crew::{Crew, HelperPanicked};
 use crate::env::{self, Env, EnvState, Step, Task};
 use crate::sim::Model;
 
@@ -233,6 +233,24 @@ impl VecEnv {
             slot.ep_len = 0;
             slot.finished = None;
             slot.held = false;
+        }
+    }
+
+    /// Runs `a` on this thread and `b` on an env worker if one is free to take it, else here
+    /// after `a`; returns when both are done. For work between steps, such as the two
+    /// halves of the policy's inference, so that the workers do not sit idle through it.
+    pub fn run_beside(
+        &mut self,
+        a: &(dyn Fn() + Sync),
+        b: &(dyn Fn() + Sync),
+    ) -> Result<(), HelperPanicked> {
+        match &mut self.crew {
+            None => {
+                a();
+                b();
+                Ok(())
+            }
+            Some(crew) => crew.run(2, &|i| if i == 0 { a() } else { b() }),
         }
     }
 

@@ -171,3 +171,39 @@ fn categorical_head_log_prob_and_entropy() {
     assert!((h - 3f64.ln()).abs() < 1e-6, "{h}");
     assert_eq!(gruppo::policy::argmax(&[0.1, 0.7, 0.2]), 1);
 }
+
+#[test]
+fn split_inference_on_two_threads_equals_forward_to_the_bit() {
+    let _guard = tch::no_grad_guard();
+    for shared in [true, false] {
+        let p = ActorCritic::new(spec(shared), 3);
+        let obs = Tensor::randn([1, 5, 3], (Kind::Float, tch::Device::Cpu));
+        let h0 = Tensor::randn([1, 5, p.spec.state_size()], (Kind::Float, tch::Device::Cpu));
+        let starts = Tensor::from_slice(&[0f32, 1.0, 0.0, 0.0, 1.0]).view([1, 5]);
+        let whole = p.forward(&obs, &h0, &starts, false);
+        let mut ran_on = Vec::new();
+        let split = p
+            .infer_split(&obs, &h0, &starts, |a, b| {
+                std::thread::scope(|s| {
+                    let other = s.spawn(|| {
+                        b();
+                        std::thread::current().id()
+                    });
+                    a();
+                    ran_on.push(other.join().expect("job b"));
+                });
+                Ok::<(), ()>(())
+            })
+            .expect("run_both");
+        // Only the separate critic is split off to another thread.
+        assert_eq!(ran_on.len(), usize::from(!shared));
+        for (x, y) in [
+            (&whole.mean, &split.mean),
+            (&whole.value, &split.value),
+            (&whole.state, &split.state),
+        ] {
+            assert_eq!(x.size(), y.size());
+            assert!(x.equal(y), "shared = {shared}: {x:?} vs {y:?}");
+        }
+    }
+}
