@@ -211,22 +211,19 @@ impl Adam {
     /// The Adam update of the parameters in `idx`, with bias corrections `bc1` and `bc2`.
     fn step_params(&self, idx: &[usize], lr: f64, bc1: f64, bc2: f64) -> Vec<(usize, ())> {
         let _guard = tch::no_grad_guard();
+        let coefs = StepCoefs::new(self, lr, bc1, bc2);
         for &i in idx {
             // Shallow clones share storage with the parameter and its moments, so the
-            // in-place operations below update them.
+            // updates below write into them.
             let mut p = self.params[i].1.shallow_clone();
             let g = p.grad();
             if !g.defined() {
                 continue;
             }
             let (mut m, mut v) = (self.m[i].shallow_clone(), self.v[i].shallow_clone());
-            m *= self.beta1;
-            m += &g * (1.0 - self.beta1);
-            v *= self.beta2;
-            v += g.square() * (1.0 - self.beta2);
-            let denom = (&v / bc2).sqrt() + self.eps;
-            let update = (&m / bc1) / denom * lr;
-            p -= update;
+            if !fused_step(&mut p, &g, &mut m, &mut v, &coefs) {
+                tensor_step(&mut p, &g, &mut m, &mut v, &coefs);
+            }
         }
         Vec::new()
     }
@@ -237,6 +234,103 @@ impl Adam {
             .filter(|&i| pred(&self.params[i].0))
             .collect()
     }
+}
+
+/// The scalars of one Adam step, as the f64 values that tensor ops take.
+struct StepCoefs {
+    beta1: f64,
+    beta2: f64,
+    eps: f64,
+    lr: f64,
+    bc1: f64,
+    bc2: f64,
+}
+
+impl StepCoefs {
+    fn new(adam: &Adam, lr: f64, bc1: f64, bc2: f64) -> Self {
+        Self {
+            beta1: adam.beta1,
+            beta2: adam.beta2,
+            eps: adam.eps,
+            lr,
+            bc1,
+            bc2,
+        }
+    }
+}
+
+/// The Adam step as libtorch tensor ops, one pass over memory per op.
+fn tensor_step(p: &mut Tensor, g: &Tensor, m: &mut Tensor, v: &mut Tensor, c: &StepCoefs) {
+    *m *= c.beta1;
+    *m += g * (1.0 - c.beta1);
+    *v *= c.beta2;
+    *v += g.square() * (1.0 - c.beta2);
+    let denom = (&*v / c.bc2).sqrt() + c.eps;
+    let update = (&*m / c.bc1) / denom * c.lr;
+    *p -= update;
+}
+
+/// [`tensor_step`] in two passes over the buffers around one libtorch op, for contiguous
+/// f32 tensors on the CPU; returns false (touching nothing) for any other. Each operation
+/// is the f32 one that libtorch's kernel performs, in the same order and with its scalars
+/// rounded to f32 as libtorch rounds them. The square root stays libtorch's: its kernel is
+/// not the correctly rounded one (it differs from `f32::sqrt` in about 0.7% of values).
+/// So the result is the same to the bit (tested against [`tensor_step`]); the saving is
+/// nine of the ten passes and their temporaries.
+fn fused_step(p: &mut Tensor, g: &Tensor, m: &mut Tensor, v: &mut Tensor, c: &StepCoefs) -> bool {
+    let n = p.numel();
+    let plain = |t: &Tensor| {
+        t.device() == tch::Device::Cpu
+            && t.kind() == tch::Kind::Float
+            && t.is_contiguous()
+            && t.numel() == n
+    };
+    if ![&*p, g, &*m, &*v].into_iter().all(plain) {
+        return false;
+    }
+    let f = |x: f64| x as f32;
+    let (b1, one_b1) = (f(c.beta1), f(1.0 - c.beta1));
+    let (b2, one_b2) = (f(c.beta2), f(1.0 - c.beta2));
+    let (bc1, bc2, eps, lr) = (f(c.bc1), f(c.bc2), f(c.eps), f(c.lr));
+    let scaled_v = Tensor::empty([n as i64], (tch::Kind::Float, tch::Device::Cpu));
+    // SAFETY (both blocks): every tensor here is a contiguous f32 CPU tensor of `n`
+    // elements with its own storage (a parameter, its gradient, its two moments and two
+    // fresh temporaries), and nothing else reads or writes them during the step: the
+    // helper of `Adam::split` works on other parameters.
+    unsafe {
+        let (g, m, v, q) = (slice(g), slice_mut(m), slice_mut(v), slice_mut(&scaled_v));
+        for (((&g, m), v), q) in g.iter().zip(m).zip(v).zip(q) {
+            *m = *m * b1 + g * one_b1;
+            *v = *v * b2 + (g * g) * one_b2;
+            *q = *v / bc2;
+        }
+    }
+    let root = scaled_v.sqrt();
+    unsafe {
+        let (p, m, root) = (slice_mut(p), slice(m), slice(&root));
+        for ((p, &m), &r) in p.iter_mut().zip(m).zip(root) {
+            *p -= m / bc1 / (r + eps) * lr;
+        }
+    }
+    true
+}
+
+/// The elements of a contiguous f32 CPU tensor.
+///
+/// # Safety
+/// `t` must be a contiguous f32 CPU tensor that nothing writes while the slice lives.
+unsafe fn slice(t: &Tensor) -> &[f32] {
+    std::slice::from_raw_parts(t.data_ptr() as *const f32, t.numel())
+}
+
+/// The elements of a contiguous f32 CPU tensor, for writing.
+///
+/// # Safety
+/// `t` must be a contiguous f32 CPU tensor that nothing else reads or writes while the
+/// slice lives.
+#[allow(clippy::mut_from_ref)]
+unsafe fn slice_mut(t: &Tensor) -> &mut [f32] {
+    std::slice::from_raw_parts_mut(t.data_ptr() as *mut f32, t.numel())
 }
 
 /// A step function shared with the helper thread of [`Adam::split`].
@@ -339,5 +433,69 @@ pub fn set_flat_params(params: &mut [(String, Tensor)], flat: &[f32]) {
             .view(p.size().as_slice());
         off += n;
         p.copy_(&src);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fused_step_equals_the_tensor_ops_to_the_bit() {
+        let _guard = tch::no_grad_guard();
+        let opts = (tch::Kind::Float, tch::Device::Cpu);
+        // Moments [m, v] as after some earlier steps (v is never negative). Enough values
+        // that a kernel which rounds differently in a few per thousand is caught.
+        let n = 100_003;
+        let m = Tensor::randn([n], opts);
+        let v = Tensor::randn([n], opts).abs() * 0.01;
+        let mut fused = [m.copy(), v.copy()];
+        let mut tensor = [m, v];
+        for t in 1..=20 {
+            let g = Tensor::randn([n], opts) * (t as f64).sqrt();
+            let bc = |b: f64| 1.0 - b.powi(t);
+            let c = StepCoefs {
+                beta1: 0.9,
+                beta2: 0.999,
+                eps: 1e-8,
+                lr: 3e-4 * t as f64,
+                bc1: bc(0.9),
+                bc2: bc(0.999),
+            };
+            // From zero, the new parameter is minus the update, every bit of it.
+            let mut p = if t % 2 == 0 {
+                Tensor::zeros([n], opts)
+            } else {
+                Tensor::randn([n], opts)
+            };
+            let mut q = p.copy();
+            let [m, v] = &mut fused;
+            assert!(fused_step(&mut p, &g, m, v, &c));
+            let [m, v] = &mut tensor;
+            tensor_step(&mut q, &g, m, v, &c);
+            for (x, y) in [(&p, &q), (&fused[0], &tensor[0]), (&fused[1], &tensor[1])] {
+                assert!(
+                    x.equal(y),
+                    "step {t}: the fused step differs from the tensor ops"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn fused_step_declines_what_it_cannot_read_as_f32() {
+        let _guard = tch::no_grad_guard();
+        let opts = (tch::Kind::Double, tch::Device::Cpu);
+        let mut t = [0; 4].map(|_| Tensor::zeros([4], opts));
+        let c = StepCoefs {
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            lr: 1e-3,
+            bc1: 0.1,
+            bc2: 0.001,
+        };
+        let [p, g, m, v] = &mut t;
+        assert!(!fused_step(p, g, m, v, &c));
     }
 }
