@@ -246,7 +246,8 @@ impl Collector {
 }
 
 /// The policy's inference for one step of every env, with the critic's half on an env
-/// worker when there is one, since the workers have nothing else to do meanwhile.
+/// worker when there is one, since the workers have nothing else to do meanwhile. On a GPU
+/// both halves are queued from this thread: there the kernels run asynchronously anyway.
 fn infer(
     venv: &mut VecEnv,
     policy: &ActorCritic,
@@ -254,6 +255,13 @@ fn infer(
     state: &Tensor,
     starts: &Tensor,
 ) -> Result<crate::policy::PolicyOut> {
+    if policy.device() != tch::Device::Cpu {
+        return Ok(policy.infer_split(obs, state, starts, |a, b| {
+            a();
+            b();
+            Ok::<(), crate::crew::HelperPanicked>(())
+        })?);
+    }
     Ok(policy.infer_split(obs, state, starts, |a, b| venv.run_beside(a, b))?)
 }
 
