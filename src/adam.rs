@@ -288,6 +288,10 @@ fn fused_step(p: &mut Tensor, g: &Tensor, m: &mut Tensor, v: &mut Tensor, c: &St
     if ![&*p, g, &*m, &*v].into_iter().all(plain) {
         return false;
     }
+    if n == 0 {
+        // An empty tensor's data pointer may be null, which no slice may hold.
+        return true;
+    }
     let f = |x: f64| x as f32;
     let (b1, one_b1) = (f(c.beta1), f(1.0 - c.beta1));
     let (b2, one_b2) = (f(c.beta2), f(1.0 - c.beta2));
