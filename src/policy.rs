@@ -5,8 +5,8 @@
 //! Shapes are time-major: observations `[L, M, obs_dim]`, episode-start flags `[L, M]`,
 //! recurrent state `[1, M, state_size]`.
 use std::sync::Mutex;
-use tch::nn::{self, Module, RNN};
 
+use tch::nn::{self, Module, RNN};
 use tch::{Kind, Tensor};
 
 use crate::config::{Activation, Arch, Config};
@@ -187,7 +187,6 @@ fn cuts(starts: &Tensor, inner_reset: bool) -> Vec<i64> {
         .collect()
 }
 
-/// `[L, M, 1]`: 1 − episode start.
 /// The two halves of [`ActorCritic::infer_split`], each an output and a recurrent state.
 struct InferenceJobs<'a> {
     actor: Box<dyn Fn() -> (Tensor, Tensor) + 'a>,
@@ -204,7 +203,7 @@ impl InferenceJobs<'_> {
     fn run(&self, job: usize) {
         // Grad mode and the intra-op thread count are per thread; this may be a helper's.
         let _guard = tch::no_grad_guard();
-        crate::policy::one_intra_op_thread();
+        one_intra_op_thread();
         let r = if job == 0 {
             (self.actor)()
         } else {
@@ -226,6 +225,7 @@ pub fn one_intra_op_thread() {
     });
 }
 
+/// `[L, M, 1]`: 1 − episode start.
 fn keep_mask(starts: &Tensor) -> Tensor {
     (starts.ones_like() - starts).unsqueeze(-1)
 }
