@@ -188,18 +188,22 @@ fn cuts(starts: &Tensor, inner_reset: bool) -> Vec<i64> {
 }
 
 /// The two halves of [`ActorCritic::infer_split`], each an output and a recurrent state.
-struct InferenceJobs<'a> {
-    actor: Box<dyn Fn() -> (Tensor, Tensor) + 'a>,
-    critic: Box<dyn Fn() -> (Tensor, Tensor) + 'a>,
+struct InferenceJobs<A, C> {
+    actor: A,
+    critic: C,
     results: [Mutex<Option<(Tensor, Tensor)>>; 2],
 }
 
 // SAFETY: `run_both` runs each job once, possibly both at the same time on two threads.
 // They read shared input tensors and write disjoint results, and the actor's and critic's
 // parameters are disjoint; libtorch allows concurrent reads of a tensor.
-unsafe impl Sync for InferenceJobs<'_> {}
+unsafe impl<A, C> Sync for InferenceJobs<A, C> {}
 
-impl InferenceJobs<'_> {
+impl<A, C> InferenceJobs<A, C>
+where
+    A: Fn() -> (Tensor, Tensor),
+    C: Fn() -> (Tensor, Tensor),
+{
     fn run(&self, job: usize) {
         // Grad mode and the intra-op thread count are per thread; this may be a helper's.
         let _guard = tch::no_grad_guard();
@@ -398,14 +402,14 @@ impl ActorCritic {
         let keep = keep_mask(starts);
         let critic_state = self.critic_state(state);
         let jobs = InferenceJobs {
-            actor: Box::new(|| {
+            actor: || {
                 let (out, st) = self.actor_trunk(obs, state, &keep, &[]);
                 (self.mean_head.forward(&out), st)
-            }),
-            critic: Box::new(|| {
+            },
+            critic: || {
                 let (out, st) = critic.forward(obs, &critic_state, &keep, &[]);
                 (self.value_head.forward(&out).squeeze_dim(-1), st)
-            }),
+            },
             results: [Mutex::new(None), Mutex::new(None)],
         };
         run_both(&|| jobs.run(0), &|| jobs.run(1))?;
