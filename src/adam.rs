@@ -275,8 +275,8 @@ fn tensor_step(p: &mut Tensor, g: &Tensor, m: &mut Tensor, v: &mut Tensor, c: &S
 /// is the f32 one that libtorch's kernel performs, in the same order and with its scalars
 /// rounded to f32 as libtorch rounds them. The square root stays libtorch's: its kernel is
 /// not the correctly rounded one (it differs from `f32::sqrt` in about 0.7% of values).
-/// So the result is the same to the bit (tested against [`tensor_step`]); the saving is
-/// nine of the ten passes and their temporaries.
+/// So the result is the same to the bit (tested against [`tensor_step`]). Three passes
+/// over memory replace ten, and two temporaries the tensor ops' nine.
 fn fused_step(p: &mut Tensor, g: &Tensor, m: &mut Tensor, v: &mut Tensor, c: &StepCoefs) -> bool {
     let n = p.numel();
     let plain = |t: &Tensor| {
