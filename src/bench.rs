@@ -48,6 +48,98 @@ pub struct BenchReport {
     pub peak_rss_mb: f64,
 }
 
+impl BenchReport {
+    /// The figures as an aligned table, with the ratios that the env and thread layers are
+    /// judged by.
+    pub fn table(&self) -> String {
+        let per_env_step = self.physics_steps_per_s / self.frame_skip as f64;
+        let speedup_2t = self.physics_steps_per_s_2t / self.physics_steps_per_s;
+        let threads_note = if self.threads > 1 {
+            format!(
+                "{:.2}x of 1 thread, {:.2} of the raw 2-thread speed-up",
+                self.env_steps_per_s / self.vec_env_steps_per_s_1t,
+                self.env_steps_per_s / self.vec_env_steps_per_s_1t / speedup_2t
+            )
+        } else {
+            String::new()
+        };
+        let none = String::new;
+        let env_rate = "env-steps/s";
+        let rows = [
+            (
+                "raw physics, 1 thread",
+                self.physics_steps_per_s,
+                "mj_step/s",
+                format!(
+                    "= {per_env_step:.0} env-steps/s at frame_skip {}",
+                    self.frame_skip
+                ),
+            ),
+            (
+                "raw physics, 2 threads",
+                self.physics_steps_per_s_2t,
+                "mj_step/s",
+                format!("{speedup_2t:.2}x of 1 thread"),
+            ),
+            (
+                "one env, 1 thread",
+                self.env_steps_per_s_1t,
+                env_rate,
+                format!(
+                    "{:.2} of raw physics",
+                    self.env_steps_per_s_1t / per_env_step
+                ),
+            ),
+            (
+                "vectorized envs, 1 thread",
+                self.vec_env_steps_per_s_1t,
+                env_rate,
+                none(),
+            ),
+            (
+                "vectorized envs, all threads",
+                self.env_steps_per_s,
+                env_rate,
+                threads_note,
+            ),
+            (
+                "policy inference",
+                self.policy_steps_per_s,
+                env_rate,
+                none(),
+            ),
+            ("collection", self.collect_steps_per_s, env_rate, none()),
+            (
+                "training",
+                self.train_steps_per_s,
+                env_rate,
+                format!(
+                    "{:.2} of the vectorized envs",
+                    self.train_steps_per_s / self.env_steps_per_s
+                ),
+            ),
+            ("update", self.update_s_per_iter, "s/iteration", none()),
+            ("peak memory", self.peak_rss_mb, "MiB", none()),
+        ];
+        let mut out = format!(
+            "{}: {} envs, {} thread{}, frame_skip {}\n",
+            self.task,
+            self.envs,
+            self.threads,
+            if self.threads == 1 { "" } else { "s" },
+            self.frame_skip
+        );
+        for (name, value, unit, note) in rows {
+            // Every figure but the update's seconds is a large rate or a size.
+            let digits = if unit == "s/iteration" { 3 } else { 0 };
+            let line = format!("  {name:<30}{value:>10.digits$} {unit:<12} {note}");
+            out += line.trim_end();
+            out.push('\n');
+        }
+        out
+    }
+}
+
 /// Runs `f` repeatedly for about `secs` and returns calls per second (each call = `per` units).
 fn rate(secs: f64, per: f64, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
     let t = Instant::now();
@@ -152,6 +244,7 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
         script.resets.push(reset);
     }
 
+    eprintln!("bench {}: one env, then raw physics on 1 thread", cfg.task);
     let mut obs = e.reset(Some(cfg.seed));
     let mut k = 0;
     let env_1t = rate(secs, 1.0, || {
@@ -165,6 +258,7 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
     })?;
 
     let physics_1t = physics_loop(&model, task.as_ref(), &script, secs, cfg.seed)?;
+    eprintln!("bench {}: raw physics on 2 threads", cfg.task);
     let physics_2t = std::thread::scope(|s| {
         let hs: Vec<_> = (0..2)
             .map(|i| {
@@ -186,6 +280,12 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
             venv.step(&pool[k % pool.len()])
         })
     };
+    let on = if cfg.threads > 1 {
+        format!("on {} threads and on 1", cfg.threads)
+    } else {
+        "on 1 thread".to_string()
+    };
+    eprintln!("bench {}: {} vectorized envs {on}", cfg.task, cfg.num_envs);
     let env_n = vec_env_rate(cfg.threads)?;
     let env_n_1t = if cfg.threads > 1 {
         vec_env_rate(1)?
@@ -193,6 +293,7 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
         env_n
     };
 
+    eprintln!("bench {}: batched policy inference", cfg.task);
     let policy = ActorCritic::new(PolicySpec::for_task(cfg, &spec), 0);
     let b = cfg.num_envs as i64;
     let obs_t = Tensor::zeros([1, b, spec.obs_dim as i64], (Kind::Float, tch::Device::Cpu));
@@ -210,6 +311,12 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
         })?
     };
 
+    eprintln!(
+        "bench {}: training with the task's config, {} iteration(s) of {} env steps",
+        cfg.task,
+        train_iters.max(1),
+        cfg.steps_per_iter()
+    );
     let mut trainer = Trainer::new(cfg.clone(), None)?;
     let (mut collect_s, mut learn_s, mut steps) = (0.0, 0.0, 0.0);
     // Wall time, not collect + update: with `overlap` the two run at the same time.

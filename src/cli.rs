@@ -131,7 +131,7 @@ struct BenchArgs {
     /// Override one config value (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     set: Vec<String>,
-    /// Print one JSON line (the default output is the same JSON).
+    /// Print one JSON line instead of the table.
     #[arg(long)]
     json: bool,
 }
@@ -152,7 +152,11 @@ fn bench(a: BenchArgs) -> Result<i32> {
         return Err(input_error("--seconds must be > 0"));
     }
     let r = crate::bench::run(&cfg, a.seconds, a.iters)?;
-    println!("{}", serde_json::to_string(&r)?);
+    if a.json {
+        println!("{}", serde_json::to_string(&r)?);
+    } else {
+        print!("{}", r.table());
+    }
     Ok(0)
 }
 

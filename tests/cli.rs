@@ -537,3 +537,58 @@ fn started_by_mpirun_without_the_mpi_feature_refuses() {
     assert_eq!(err.trim_end().lines().count(), 1, "{err}");
     assert!(!dir.join("run").exists(), "nothing written");
 }
+
+#[test]
+fn bench_prints_every_figure_as_json_or_as_a_table() {
+    let args = [
+        "bench",
+        "--task",
+        "cartpole",
+        "--seconds",
+        "0.05",
+        "--iters",
+        "1",
+    ];
+    let (code, out, err) = gruppo(&[&args[..], &["--json"]].concat());
+    assert_eq!(code, 0, "{err}");
+    let r: serde_json::Value = serde_json::from_str(out.trim()).expect("one JSON line");
+    for key in [
+        "physics_steps_per_s",
+        "physics_steps_per_s_2t",
+        "env_steps_per_s_1t",
+        "env_steps_per_s",
+        "vec_env_steps_per_s_1t",
+        "policy_steps_per_s",
+        "collect_steps_per_s",
+        "train_steps_per_s",
+        "update_s_per_iter",
+        "peak_rss_mb",
+    ] {
+        let v = r[key].as_f64().unwrap_or(f64::NAN);
+        assert!(v.is_finite() && v > 0.0, "{key} = {v}");
+    }
+    assert_eq!(r["task"], "cartpole");
+    // Progress goes to stderr, one line per measurement.
+    assert!(err.contains("bench cartpole: training"), "{err}");
+    let (code, table, err) = gruppo(&args);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        table.starts_with("cartpole: 8 envs, 1 thread, frame_skip 2\n"),
+        "{table}"
+    );
+    for row in [
+        "raw physics, 2 threads",
+        "one env, 1 thread",
+        "training",
+        "peak memory",
+    ] {
+        assert!(
+            table.lines().any(|l| l.trim_start().starts_with(row)),
+            "{row}: {table}"
+        );
+    }
+    assert_input_error(
+        &["bench", "--task", "cartpole", "--seconds", "0"],
+        "--seconds",
+    );
+}
