@@ -5,6 +5,7 @@ use std::sync::Mutex;
 use tch::Tensor;
 
 use crate::crew::{HelperPanicked, Offer};
+use crate::slices::{slice, slice_mut};
 
 /// Adam (Kingma & Ba) with bias correction and no weight decay.
 pub struct Adam {
@@ -317,24 +318,6 @@ fn fused_step(p: &mut Tensor, g: &Tensor, m: &mut Tensor, v: &mut Tensor, c: &St
         }
     }
     true
-}
-
-/// The elements of a contiguous f32 CPU tensor.
-///
-/// # Safety
-/// `t` must be a contiguous f32 CPU tensor that nothing writes while the slice lives.
-unsafe fn slice(t: &Tensor) -> &[f32] {
-    std::slice::from_raw_parts(t.data_ptr() as *const f32, t.numel())
-}
-
-/// The elements of a contiguous f32 CPU tensor, for writing.
-///
-/// # Safety
-/// `t` must be a contiguous f32 CPU tensor that nothing else reads or writes while the
-/// slice lives.
-#[allow(clippy::mut_from_ref)]
-unsafe fn slice_mut(t: &Tensor) -> &mut [f32] {
-    std::slice::from_raw_parts_mut(t.data_ptr() as *mut f32, t.numel())
 }
 
 /// A step function shared with the helper thread of [`Adam::split`].

@@ -10,6 +10,8 @@ use tch::nn::{self, Module, RNN};
 use tch::{Kind, Tensor};
 
 use crate::config::{Activation, Arch, Config};
+pub use crate::gru::Backprop;
+use crate::gru::{self, GruWeights};
 
 /// Sizes and choices that fix the network's shape.
 #[derive(Debug, Clone, PartialEq)]
@@ -86,6 +88,8 @@ impl PolicySpec {
 struct Trunk {
     layers: Vec<nn::Linear>,
     gru: Option<nn::GRU>,
+    /// The GRU's parameters, for the taped forward of the update (see [`gru`]).
+    gru_weights: Option<GruWeights>,
     activation: Activation,
     out_dim: i64,
 }
@@ -102,9 +106,10 @@ impl Trunk {
             layers.push(orthogonal_linear(&p / format!("enc{i}"), dim, n, gain));
             dim = n;
         }
+        let gru_path = &p / "gru";
         let gru = (spec.arch == Arch::Gru).then(|| {
             let g = nn::gru(
-                &p / "gru",
+                &gru_path,
                 dim,
                 spec.hidden_size,
                 nn::RNNConfig {
@@ -120,16 +125,26 @@ impl Trunk {
             dim = spec.hidden_size;
             g
         });
+        let gru_weights = gru.as_ref().and_then(|_| GruWeights::from_path(&gru_path));
         Self {
             layers,
             gru,
+            gru_weights,
             activation: spec.activation,
             out_dim: dim,
         }
     }
 
     /// `x`: `[L, M, obs_dim]`; `h0`: `[1, M, H]`; `keep`: `[L, M, 1]` = 1 − episode start.
-    fn forward(&self, x: &Tensor, h0: &Tensor, keep: &Tensor, cuts: &[i64]) -> (Tensor, Tensor) {
+    /// With `bp`, on the CPU, the GRU is the taped one of [`gru`], which needs no `cuts`.
+    fn forward(
+        &self,
+        x: &Tensor,
+        h0: &Tensor,
+        keep: &Tensor,
+        cuts: &[i64],
+        bp: Option<&mut Backprop>,
+    ) -> (Tensor, Tensor) {
         let mut y = x.shallow_clone();
         for l in &self.layers {
             y = l.forward(&y);
@@ -141,6 +156,12 @@ impl Trunk {
         let Some(gru) = &self.gru else {
             return (y, h0.shallow_clone());
         };
+        if let (Some(bp), Some(w)) = (bp, &self.gru_weights) {
+            if w.on_cpu_f32() && y.numel() > 0 {
+                let flags = Vec::<f32>::try_from(keep.reshape([-1])).unwrap_or_default();
+                return gru::forward(w, &y, h0, flags, bp);
+            }
+        }
         // The state entering step 0 is zeroed where an episode starts there.
         let h = h0 * keep.get(0).unsqueeze(0);
         if cuts.is_empty() {
@@ -337,11 +358,35 @@ impl ActorCritic {
         starts: &Tensor,
         inner_reset: bool,
     ) -> PolicyOut {
+        self.forward_with(obs, state, starts, inner_reset, None)
+    }
+
+    /// [`ActorCritic::forward`] for the update: differentiate the loss with
+    /// `bp.backward(&loss)`, which on the CPU runs the GRU's hand-written backward.
+    pub fn forward_taped(
+        &self,
+        obs: &Tensor,
+        state: &Tensor,
+        starts: &Tensor,
+        inner_reset: bool,
+        bp: &mut Backprop,
+    ) -> PolicyOut {
+        self.forward_with(obs, state, starts, inner_reset, Some(bp))
+    }
+
+    fn forward_with(
+        &self,
+        obs: &Tensor,
+        state: &Tensor,
+        starts: &Tensor,
+        inner_reset: bool,
+        mut bp: Option<&mut Backprop>,
+    ) -> PolicyOut {
         let (keep, cuts) = (keep_mask(starts), cuts(starts, inner_reset));
-        let (a_out, a_state) = self.actor_trunk(obs, state, &keep, &cuts);
+        let (a_out, a_state) = self.actor_trunk(obs, state, &keep, &cuts, bp.as_deref_mut());
         let (c_out, new_state) = match &self.critic {
             Some(c) => {
-                let (c_out, c_state) = c.forward(obs, &self.critic_state(state), &keep, &cuts);
+                let (c_out, c_state) = c.forward(obs, &self.critic_state(state), &keep, &cuts, bp);
                 let st = if self.spec.arch == Arch::Gru {
                     Tensor::cat(&[&a_state, &c_state], 2)
                 } else {
@@ -370,17 +415,18 @@ impl ActorCritic {
         self.critic.is_some()
     }
 
-    /// The actor's head output alone (`mean` of [`ActorCritic::forward`]); the arguments
-    /// are those of `forward`.
+    /// The actor's head output alone (`mean` of [`ActorCritic::forward_taped`]); the
+    /// arguments are those of `forward_taped`.
     pub fn actor_forward(
         &self,
         obs: &Tensor,
         state: &Tensor,
         starts: &Tensor,
         inner_reset: bool,
+        bp: &mut Backprop,
     ) -> Tensor {
         let cuts = cuts(starts, inner_reset);
-        let (a_out, _) = self.actor_trunk(obs, state, &keep_mask(starts), &cuts);
+        let (a_out, _) = self.actor_trunk(obs, state, &keep_mask(starts), &cuts, Some(bp));
         self.mean_head.forward(&a_out)
     }
 
@@ -403,11 +449,11 @@ impl ActorCritic {
         let critic_state = self.critic_state(state);
         let jobs = InferenceJobs {
             actor: || {
-                let (out, st) = self.actor_trunk(obs, state, &keep, &[]);
+                let (out, st) = self.actor_trunk(obs, state, &keep, &[], None);
                 (self.mean_head.forward(&out), st)
             },
             critic: || {
-                let (out, st) = critic.forward(obs, &critic_state, &keep, &[]);
+                let (out, st) = critic.forward(obs, &critic_state, &keep, &[], None);
                 (self.value_head.forward(&out).squeeze_dim(-1), st)
             },
             results: [Mutex::new(None), Mutex::new(None)],
@@ -426,18 +472,20 @@ impl ActorCritic {
         Ok(PolicyOut { mean, value, state })
     }
 
-    /// The critic's values alone (`value` of [`ActorCritic::forward`]), for a policy whose
-    /// critic is separate; `None` otherwise.
+    /// The critic's values alone (`value` of [`ActorCritic::forward_taped`]), for a policy
+    /// whose critic is separate; `None` otherwise.
     pub fn critic_forward(
         &self,
         obs: &Tensor,
         state: &Tensor,
         starts: &Tensor,
         inner_reset: bool,
+        bp: &mut Backprop,
     ) -> Option<Tensor> {
         let c = self.critic.as_ref()?;
         let cuts = cuts(starts, inner_reset);
-        let (c_out, _) = c.forward(obs, &self.critic_state(state), &keep_mask(starts), &cuts);
+        let keep = keep_mask(starts);
+        let (c_out, _) = c.forward(obs, &self.critic_state(state), &keep, &cuts, Some(bp));
         Some(self.value_head.forward(&c_out).squeeze_dim(-1))
     }
 
@@ -447,12 +495,13 @@ impl ActorCritic {
         state: &Tensor,
         keep: &Tensor,
         cuts: &[i64],
+        bp: Option<&mut Backprop>,
     ) -> (Tensor, Tensor) {
         let actor_state = match (&self.critic, self.spec.arch) {
             (Some(_), Arch::Gru) => state.narrow(2, 0, self.spec.hidden_size),
             _ => state.shallow_clone(),
         };
-        self.actor.forward(obs, &actor_state, keep, cuts)
+        self.actor.forward(obs, &actor_state, keep, cuts, bp)
     }
 
     /// The critic's part of a recurrent state (the whole state without a separate GRU).

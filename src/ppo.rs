@@ -13,7 +13,7 @@ use crate::adam::{self, Adam};
 use crate::config::{Config, LrSchedule};
 use crate::crew::Offer;
 use crate::dist::Comm;
-use crate::policy::ActorCritic;
+use crate::policy::{ActorCritic, Backprop};
 use crate::rollout::Rollout;
 
 /// Loss coefficients and clips of one update.
@@ -344,7 +344,8 @@ fn picked_loss(
     coefs: LossCoefs,
     advantage_norm: (f64, f64),
 ) -> LocalLoss {
-    let out = policy.forward(&x.obs, &x.init_state, &x.starts, x.inner_reset);
+    let mut bp = Backprop::default();
+    let out = policy.forward_taped(&x.obs, &x.init_state, &x.starts, x.inner_reset, &mut bp);
     let new_log_prob = policy.log_prob(&out.mean, &x.actions);
     let terms = ppo_loss(
         &x.loss_inputs(
@@ -365,6 +366,7 @@ fn picked_loss(
             terms.clip_frac.double_value(&[]),
         ],
         loss: terms.loss,
+        bp,
         finite,
     }
 }
@@ -407,7 +409,7 @@ fn picked_backward(
     if !policy.critic_is_separate() {
         let l = picked_loss(policy, x, coefs, advantage_norm);
         if l.finite {
-            (l.loss * weight).backward();
+            l.bp.backward(&(l.loss * weight));
         }
         return Ok((l.stats, l.finite));
     }
@@ -420,7 +422,8 @@ fn picked_backward(
     };
     let run_critic = || critic.run();
     let actor = || {
-        let mean = policy.actor_forward(&x.obs, &x.init_state, &x.starts, x.inner_reset);
+        let mut bp = Backprop::default();
+        let mean = policy.actor_forward(&x.obs, &x.init_state, &x.starts, x.inner_reset, &mut bp);
         let new_log_prob = policy.log_prob(&mean, &x.actions);
         let entropy = policy.entropy(&mean);
         // The values are not read by the actor's terms.
@@ -431,7 +434,7 @@ fn picked_backward(
         );
         let finite = t.loss.double_value(&[]).is_finite();
         if finite {
-            (t.loss * weight).backward();
+            bp.backward(&(t.loss * weight));
         }
         let stats = [
             t.policy_loss.double_value(&[]),
@@ -478,9 +481,10 @@ unsafe impl Sync for CriticHalf<'_> {}
 impl CriticHalf<'_> {
     fn run(&self) {
         let x = self.x;
+        let mut bp = Backprop::default();
         let Some(values) =
             self.policy
-                .critic_forward(&x.obs, &x.init_state, &x.starts, x.inner_reset)
+                .critic_forward(&x.obs, &x.init_state, &x.starts, x.inner_reset, &mut bp)
         else {
             return;
         };
@@ -490,7 +494,7 @@ impl CriticHalf<'_> {
         let v = value_loss.double_value(&[]);
         let finite = v.is_finite();
         if finite {
-            (self.coefs.vf_coef * value_loss * self.weight).backward();
+            bp.backward(&(self.coefs.vf_coef * value_loss * self.weight));
         }
         *self.result.lock().unwrap_or_else(|e| e.into_inner()) = Some((v, finite));
     }
@@ -543,8 +547,9 @@ fn update_worker(replica: &mut ActorCritic, jobs: Receiver<Job>, results: Sender
 
 /// One rank's part of a minibatch loss.
 struct LocalLoss {
-    /// The loss over this rank's chunks, to differentiate.
+    /// The loss over this rank's chunks, to differentiate with `bp`.
     loss: Tensor,
+    bp: Backprop,
     /// Policy loss, value loss, entropy, approximate KL and clip fraction over them.
     stats: [f64; 5],
     /// Whether the loss is finite.

@@ -1,6 +1,7 @@
-//! The GRU cut at episode starts against the fused call, and resets against a fresh state.
+//! The GRU cut at episode starts against the fused call, resets against a fresh state, and
+//! the update's taped GRU against autograd.
 use gruppo::config::{Activation, Arch};
-use gruppo::policy::{gaussian_log_prob, ActorCritic, PolicySpec};
+use gruppo::policy::{gaussian_log_prob, ActorCritic, Backprop, PolicySpec};
 use tch::{Kind, Tensor};
 
 fn spec(shared: bool) -> PolicySpec {
@@ -205,5 +206,71 @@ fn split_inference_on_two_threads_equals_forward_to_the_bit() {
             assert_eq!(x.size(), y.size());
             assert!(x.equal(y), "shared = {shared}: {x:?} vs {y:?}");
         }
+    }
+}
+
+/// Every parameter's gradient, cloned, in `named_params` order; then zeroed.
+fn take_grads(p: &ActorCritic) -> Vec<(String, Tensor)> {
+    p.named_params()
+        .into_iter()
+        .map(|(name, t)| {
+            let mut g = t.grad();
+            if !g.defined() {
+                return (name, t.zeros_like());
+            }
+            let copy = g.copy();
+            let _ = g.zero_();
+            (name, copy)
+        })
+        .collect()
+}
+
+#[test]
+fn taped_gru_matches_autograd_in_outputs_and_every_gradient() {
+    let cpu = (Kind::Float, tch::Device::Cpu);
+    for (shared, hidden) in [(true, 6), (false, 6), (false, 32)] {
+        let mut s = spec(shared);
+        s.hidden_size = hidden;
+        let p = ActorCritic::new(s, 5);
+        let (l, m) = (9i64, 5i64);
+        tch::manual_seed(11);
+        let obs = Tensor::randn([l, m, 3], cpu);
+        let h0 = Tensor::randn([1, m, p.spec.state_size()], cpu);
+        let starts = Tensor::zeros([l, m], cpu);
+        // Starts at t = 0 and inside chunks, two in one chunk, one chunk with none.
+        for (t, c) in [(0, 1), (3, 0), (3, 2), (5, 2), (8, 4), (1, 3)] {
+            let _ = starts.get(t).get(c).fill_(1.0);
+        }
+        let w_mean = Tensor::randn([l, m, 2], cpu);
+        let w_value = Tensor::randn([l, m], cpu);
+        let loss = |out: &gruppo::policy::PolicyOut| {
+            (&out.mean * &w_mean).sum(Kind::Float)
+                + (&out.value * &w_value).sum(Kind::Float)
+                + p.log_std().sum(Kind::Float)
+        };
+        let _ = take_grads(&p);
+        let reference = p.forward(&obs, &h0, &starts, true);
+        loss(&reference).backward();
+        let want = take_grads(&p);
+        let mut bp = Backprop::default();
+        let taped = p.forward_taped(&obs, &h0, &starts, true, &mut bp);
+        bp.backward(&loss(&taped));
+        let got = take_grads(&p);
+        for (a, b) in [
+            (&reference.mean, &taped.mean),
+            (&reference.value, &taped.value),
+            (&reference.state, &taped.state),
+        ] {
+            assert!(max_diff(a, b) < 1e-6, "shared {shared} hidden {hidden}");
+        }
+        let mut gru_grads = 0;
+        for ((name, w), (_, g)) in want.iter().zip(&got) {
+            let scale = w.abs().max().double_value(&[]).max(1e-3);
+            let err = max_diff(w, g) / scale;
+            assert!(err < 1e-5, "{name}: relative error {err} (shared {shared})");
+            gru_grads += usize::from(name.contains(".gru.") && scale > 1e-3);
+        }
+        // The GRU's own weights got gradients (with separate trunks, both GRUs).
+        assert_eq!(gru_grads, if shared { 4 } else { 8 }, "hidden {hidden}");
     }
 }
