@@ -228,23 +228,28 @@ impl Tape {
                     let d_gh_t = &mut slice_mut(&d_gh)[t * m3h..(t + 1) * m3h];
                     let d_direct = slice_mut(&d_direct);
                     for row in 0..m {
-                        let (a, b) = (row * h, (row + 1) * h);
-                        let rz = &rz_t[2 * a..2 * b];
-                        let (gi, gh) = (&mut d_gi_t[3 * a..3 * b], &mut d_gh_t[3 * a..3 * b]);
+                        let rows = row * h..(row + 1) * h;
+                        let (r, z) = rz_t[2 * row * h..2 * (row + 1) * h].split_at(h);
+                        let (gi_r, gi) = d_gi_t[3 * row * h..3 * (row + 1) * h].split_at_mut(h);
+                        let (gi_z, gi_n) = gi.split_at_mut(h);
+                        let (gh_r, gh) = d_gh_t[3 * row * h..3 * (row + 1) * h].split_at_mut(h);
+                        let (gh_z, gh_n) = gh.split_at_mut(h);
+                        let (d_next, d_o) = (&d_h_s[rows.clone()], &d_out_t[rows.clone()]);
+                        let (n, hp) = (&n_t[rows.clone()], &h_t[rows.clone()]);
+                        let (ghn, d_dir) = (&ghn_t[rows.clone()], &mut d_direct[rows]);
                         for j in 0..h {
-                            let g = d_h_s[a + j] + d_out_t[a + j];
-                            let (r, z) = (rz[j], rz[h + j]);
-                            let (n, hp, ghn) = (n_t[a + j], h_t[a + j], ghn_t[a + j]);
+                            let g = d_next[j] + d_o[j];
+                            let (r, z, n) = (r[j], z[j], n[j]);
                             let d_an = g * (1.0 - z) * (1.0 - n * n);
-                            let d_ar = d_an * ghn * (r * (1.0 - r));
-                            let d_az = g * (hp - n) * (z * (1.0 - z));
-                            gi[j] = d_ar;
-                            gi[h + j] = d_az;
-                            gi[2 * h + j] = d_an;
-                            gh[j] = d_ar;
-                            gh[h + j] = d_az;
-                            gh[2 * h + j] = d_an * r;
-                            d_direct[a + j] = g * z;
+                            let d_ar = d_an * ghn[j] * (r * (1.0 - r));
+                            let d_az = g * (hp[j] - n) * (z * (1.0 - z));
+                            gi_r[j] = d_ar;
+                            gi_z[j] = d_az;
+                            gi_n[j] = d_an;
+                            gh_r[j] = d_ar;
+                            gh_z[j] = d_az;
+                            gh_n[j] = d_an * r;
+                            d_dir[j] = g * z;
                         }
                     }
                 }

@@ -362,7 +362,9 @@ impl ActorCritic {
     }
 
     /// [`ActorCritic::forward`] for the update: differentiate the loss with
-    /// `bp.backward(&loss)`, which on the CPU runs the GRU's hand-written backward.
+    /// `bp.backward(&loss)`. On the CPU the GRU is [`gru::forward`], which resets the state
+    /// step by step (so `inner_reset` is not needed there) and whose backward is written
+    /// by hand; elsewhere it is `forward` and autograd.
     pub fn forward_taped(
         &self,
         obs: &Tensor,

@@ -228,11 +228,12 @@ fn take_grads(p: &ActorCritic) -> Vec<(String, Tensor)> {
 #[test]
 fn taped_gru_matches_autograd_in_outputs_and_every_gradient() {
     let cpu = (Kind::Float, tch::Device::Cpu);
-    for (shared, hidden) in [(true, 6), (false, 6), (false, 32)] {
+    // The last case has the cartpole config's sizes and sequence length.
+    for (shared, hidden, l) in [(true, 6, 9), (false, 6, 9), (false, 32, 9), (true, 64, 32)] {
         let mut s = spec(shared);
         s.hidden_size = hidden;
         let p = ActorCritic::new(s, 5);
-        let (l, m) = (9i64, 5i64);
+        let m = 5i64;
         tch::manual_seed(11);
         let obs = Tensor::randn([l, m, 3], cpu);
         let h0 = Tensor::randn([1, m, p.spec.state_size()], cpu);
