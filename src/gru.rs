@@ -78,6 +78,7 @@ pub fn forward(
     let (l, m, i) = (dims[0] as usize, dims[1] as usize, dims[2] as usize);
     let h = w.hidden();
     assert_eq!(keep.len(), l * m, "one keep flag per step and sequence");
+    assert_eq!(h0.numel(), m * h, "h0 is [1, M, H]");
     let opts = (Kind::Float, Device::Cpu);
     let x = input.detach().contiguous().view([(l * m) as i64, i as i64]);
     let h0 = h0.contiguous();
