@@ -35,6 +35,16 @@ impl GruWeights {
         self.w_ih.device() == Device::Cpu && self.w_ih.kind() == Kind::Float
     }
 
+    /// The same parameters (shallow clones: one storage, one gradient).
+    fn share(&self) -> Self {
+        Self {
+            w_ih: self.w_ih.shallow_clone(),
+            w_hh: self.w_hh.shallow_clone(),
+            b_ih: self.b_ih.shallow_clone(),
+            b_hh: self.b_hh.shallow_clone(),
+        }
+    }
+
     fn hidden(&self) -> usize {
         self.w_hh.size()[1] as usize
     }
@@ -182,12 +192,7 @@ pub fn forward(
         rz,
         n,
         ghn,
-        weights: GruWeights {
-            w_ih: w.w_ih.shallow_clone(),
-            w_hh: w.w_hh.shallow_clone(),
-            b_ih: w.b_ih.shallow_clone(),
-            b_hh: w.b_hh.shallow_clone(),
-        },
+        weights: w.share(),
         sizes: (l, m, i, h),
     });
     (out, state)
