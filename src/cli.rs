@@ -791,12 +791,15 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
     }
     if comm.size() > 1 {
         trainer.check_params_in_sync()?;
-        eprintln!(
-            "rank {}/{}: final parameter hash {:016x}",
+        // One write per line: `eprintln!` writes the pieces of its format one by one, and
+        // mpirun merges the ranks' stderr, so their lines could interleave mid-line.
+        let line = format!(
+            "rank {}/{}: final parameter hash {:016x}\n",
             comm.rank(),
             comm.size(),
             trainer.params_hash()
         );
+        let _ = std::io::stderr().write_all(line.as_bytes());
     }
     if let (Some(m), true) = (last, root) {
         eprintln!(
