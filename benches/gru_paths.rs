@@ -2,27 +2,15 @@
 //! × 16 steps, forward and backward, one torch thread) through `nn::gru` with autograd (the
 //! sequence cut at episode starts) and through the taped GRU of `gruppo::gru`.
 //! Run: `eval $(make -s env) && cargo bench --bench gru_paths`.
-use gruppo::config::{Activation, Arch};
-use gruppo::policy::{ActorCritic, Backprop, PolicySpec};
+mod common;
+
+use gruppo::policy::{ActorCritic, Backprop};
 use std::time::Instant;
 use tch::{Kind, Tensor};
 
 fn main() {
-    // The humanoid default's network.
     tch::set_num_threads(1);
-    let spec = PolicySpec {
-        obs_dim: 348,
-        act_dim: 17,
-        arch: Arch::Gru,
-        encoder_layers: vec![256, 128],
-        hidden_size: 128,
-        shared_trunk: false,
-        activation: Activation::Elu,
-        init_log_std: -1.0,
-        log_std_range: (-5.0, 1.0),
-        discrete: 0,
-    };
-    let p = ActorCritic::new(spec, 1);
+    let p = ActorCritic::new(common::humanoid_spec(), 1);
     let cpu = (Kind::Float, tch::Device::Cpu);
     let (l, m) = (16i64, 32i64);
     let obs = Tensor::randn([l, m, 348], cpu);

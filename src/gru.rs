@@ -45,8 +45,44 @@ impl GruWeights {
         }
     }
 
+    /// The same weights laid out for [`StepGru::step`], as they are now.
+    pub fn for_steps(&self) -> StepGru {
+        let _guard = tch::no_grad_guard();
+        StepGru {
+            w_ih_t: self.w_ih.tr().contiguous(),
+            w_hh_t: self.w_hh.tr().contiguous(),
+            b_ih: self.b_ih.detach().copy(),
+            b_hh: self.b_hh.detach().copy(),
+        }
+    }
+
     fn hidden(&self) -> usize {
         self.w_hh.size()[1] as usize
+    }
+}
+
+/// A copy of a GRU's weights for one step of inference, with each weight transposed into
+/// a contiguous `[in, 3H]`: on the narrow batch of a step MKL multiplies that layout without
+/// repacking the weight, which `nn::GRU`'s `[3H, in]` needs on every call.
+#[derive(Debug)]
+pub struct StepGru {
+    w_ih_t: Tensor,
+    w_hh_t: Tensor,
+    b_ih: Tensor,
+    b_hh: Tensor,
+}
+
+impl StepGru {
+    /// One step from `h` (`[M, H]`) on input `x` (`[M, I]`), without gradients: the ops of
+    /// libtorch's CPU GRU cell, in its order, so only the products' layout differs from it.
+    pub fn step(&self, x: &Tensor, h: &Tensor) -> Tensor {
+        let gi = self.b_ih.addmm(x, &self.w_ih_t);
+        let gh = self.b_hh.addmm(h, &self.w_hh_t);
+        let (gi, mut gh) = (gi.chunk(3, 1), gh.chunk(3, 1));
+        let r = gh[0].g_add_(&gi[0]).sigmoid_();
+        let z = gh[1].g_add_(&gi[1]).sigmoid_();
+        let n = gi[2].g_add(&gh[2].g_mul_(&r)).tanh_();
+        (h - &n).g_mul_(&z).g_add_(&n)
     }
 }
 

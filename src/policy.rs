@@ -11,7 +11,7 @@ use tch::{Kind, Tensor};
 
 use crate::config::{Activation, Arch, Config};
 pub use crate::gru::Backprop;
-use crate::gru::{self, GruWeights};
+use crate::gru::{self, GruWeights, StepGru};
 
 /// Sizes and choices that fix the network's shape.
 #[derive(Debug, Clone, PartialEq)]
@@ -147,11 +147,7 @@ impl Trunk {
     ) -> (Tensor, Tensor) {
         let mut y = x.shallow_clone();
         for l in &self.layers {
-            y = l.forward(&y);
-            y = match self.activation {
-                Activation::Tanh => y.tanh(),
-                Activation::Elu => y.elu(),
-            };
+            y = self.activate(l.forward(&y));
         }
         let Some(gru) = &self.gru else {
             return (y, h0.shallow_clone());
@@ -189,6 +185,88 @@ impl Trunk {
         }
         (Tensor::cat(&outs, 0), state)
     }
+}
+
+impl Trunk {
+    fn activate(&self, y: Tensor) -> Tensor {
+        match self.activation {
+            Activation::Tanh => y.tanh(),
+            Activation::Elu => y.elu(),
+        }
+    }
+
+    /// This trunk's weights for [`Trunk::step`] (`None` off the CPU or in another dtype).
+    fn for_steps(&self) -> Option<StepTrunk> {
+        let gru = match (&self.gru_weights, self.gru.is_some()) {
+            (Some(w), true) if w.on_cpu_f32() => Some(w.for_steps()),
+            (_, true) => return None,
+            _ => None,
+        };
+        Some(StepTrunk {
+            layers: self
+                .layers
+                .iter()
+                .map(StepLinear::of)
+                .collect::<Option<_>>()?,
+            gru,
+        })
+    }
+
+    /// [`Trunk::forward`] for one step (`x`: `[1, M, obs_dim]`) without gradients, on the
+    /// weights `w` made by [`Trunk::for_steps`]; the same ops but for the products' layout.
+    fn step(&self, w: &StepTrunk, x: &Tensor, h0: &Tensor, keep: &Tensor) -> (Tensor, Tensor) {
+        let m = x.size()[1];
+        let mut y = x.reshape([m, -1]);
+        for l in &w.layers {
+            y = self.activate(l.apply(&y));
+        }
+        let Some(gru) = &w.gru else {
+            return (y.unsqueeze(0), h0.shallow_clone());
+        };
+        let h = (h0 * keep.get(0).unsqueeze(0)).reshape([m, -1]);
+        let h = gru.step(&y, &h).unsqueeze(0);
+        (h.shallow_clone(), h)
+    }
+}
+
+/// A linear layer's weight transposed into a contiguous `[in, out]` copy, with its bias:
+/// for the narrow batch of one step MKL multiplies that layout without repacking the
+/// weight, which `nn::Linear`'s `[out, in]` needs on every call.
+#[derive(Debug)]
+struct StepLinear {
+    wt: Tensor,
+    b: Tensor,
+}
+
+impl StepLinear {
+    fn of(l: &nn::Linear) -> Option<Self> {
+        let on_cpu_f32 = l.ws.device() == tch::Device::Cpu && l.ws.kind() == Kind::Float;
+        let b = l.bs.as_ref().filter(|_| on_cpu_f32)?;
+        Some(Self {
+            wt: l.ws.detach().tr().contiguous(),
+            b: b.detach().copy(),
+        })
+    }
+
+    /// `x` (`[M, in]`) through the layer.
+    fn apply(&self, x: &Tensor) -> Tensor {
+        self.b.addmm(x, &self.wt)
+    }
+}
+
+/// A trunk's weights as [`Trunk::step`] reads them.
+#[derive(Debug)]
+struct StepTrunk {
+    layers: Vec<StepLinear>,
+    gru: Option<StepGru>,
+}
+
+/// A copy of an [`ActorCritic`]'s weights laid out for one-step inference on the CPU
+/// (see [`ActorCritic::step_weights`]); it does not follow later changes of the weights.
+#[derive(Debug)]
+pub struct StepWeights {
+    actor: StepTrunk,
+    critic: Option<StepTrunk>,
 }
 
 /// The steps `t > 0` at which some chunk of `starts` (`[L, M]`) starts an episode (none
@@ -432,31 +510,74 @@ impl ActorCritic {
         self.mean_head.forward(&a_out)
     }
 
-    /// [`ActorCritic::forward`] without gradients, as two jobs (the actor's trunk and head,
-    /// and the critic's) that `run_both` runs, on two threads if it can: the critic's is
-    /// separate, so the two share no parameter and the outputs are the same to the bit.
-    /// With a shared trunk there is one job, run here.
+    /// The weights as they are now, laid out for [`ActorCritic::infer_split`]: on the CPU
+    /// that layout makes a step's products 1.6–1.9× faster. `None` off the CPU. Make it
+    /// again after the weights change; collection makes one per rollout.
+    pub fn step_weights(&self) -> Option<StepWeights> {
+        let _guard = tch::no_grad_guard();
+        Some(StepWeights {
+            actor: self.actor.for_steps()?,
+            critic: match &self.critic {
+                Some(c) => Some(c.for_steps()?),
+                None => None,
+            },
+        })
+    }
+
+    /// [`ActorCritic::forward`] for one step (`obs`: `[1, M, obs_dim]`) without gradients,
+    /// as two jobs (the actor's trunk and head, and the critic's) that `run_both` runs, on
+    /// two threads if it can: the critic's is separate, so the two share no parameter and
+    /// the outputs are the same to the bit as when one thread runs both. With a shared
+    /// trunk there is one job, run here.
+    ///
+    /// With `steps` (made by [`ActorCritic::step_weights`] from these weights) the trunks'
+    /// products read its layout: the same function, within float rounding of `forward`.
+    /// MKL rounds some narrow products differently by layout (1 or 5 rows); on the tasks'
+    /// default configs, 8 or 16 envs, training is bitwise what it is without. Without
+    /// `steps`, this is `forward`.
     pub fn infer_split<E>(
         &self,
+        steps: Option<&StepWeights>,
         obs: &Tensor,
         state: &Tensor,
         starts: &Tensor,
         run_both: impl FnOnce(&(dyn Fn() + Sync), &(dyn Fn() + Sync)) -> Result<(), E>,
     ) -> Result<PolicyOut, E> {
         let _guard = tch::no_grad_guard();
-        let Some(critic) = &self.critic else {
-            return Ok(self.forward(obs, state, starts, false));
-        };
         let keep = keep_mask(starts);
+        let Some(critic) = &self.critic else {
+            let Some(w) = steps else {
+                return Ok(self.forward(obs, state, starts, false));
+            };
+            let (out, state) = self.actor.step(&w.actor, obs, state, &keep);
+            return Ok(PolicyOut {
+                mean: self.mean_head.forward(&out),
+                value: self.value_head.forward(&out).squeeze_dim(-1),
+                state,
+            });
+        };
         let critic_state = self.critic_state(state);
+        let actor_state = self.actor_state(state);
         let jobs = InferenceJobs {
-            actor: || {
-                let (out, st) = self.actor_trunk(obs, state, &keep, &[], None);
-                (self.mean_head.forward(&out), st)
+            actor: || match steps {
+                Some(w) => {
+                    let (out, st) = self.actor.step(&w.actor, obs, &actor_state, &keep);
+                    (self.mean_head.forward(&out), st)
+                }
+                None => {
+                    let (out, st) = self.actor_trunk(obs, state, &keep, &[], None);
+                    (self.mean_head.forward(&out), st)
+                }
             },
-            critic: || {
-                let (out, st) = critic.forward(obs, &critic_state, &keep, &[], None);
-                (self.value_head.forward(&out).squeeze_dim(-1), st)
+            critic: || match steps.and_then(|w| w.critic.as_ref()) {
+                Some(c) => {
+                    let (out, st) = critic.step(c, obs, &critic_state, &keep);
+                    (self.value_head.forward(&out).squeeze_dim(-1), st)
+                }
+                None => {
+                    let (out, st) = critic.forward(obs, &critic_state, &keep, &[], None);
+                    (self.value_head.forward(&out).squeeze_dim(-1), st)
+                }
             },
             results: [Mutex::new(None), Mutex::new(None)],
         };
@@ -499,11 +620,16 @@ impl ActorCritic {
         cuts: &[i64],
         bp: Option<&mut Backprop>,
     ) -> (Tensor, Tensor) {
-        let actor_state = match (&self.critic, self.spec.arch) {
+        self.actor
+            .forward(obs, &self.actor_state(state), keep, cuts, bp)
+    }
+
+    /// The actor's part of a recurrent state (the whole state without a separate GRU).
+    fn actor_state(&self, state: &Tensor) -> Tensor {
+        match (&self.critic, self.spec.arch) {
             (Some(_), Arch::Gru) => state.narrow(2, 0, self.spec.hidden_size),
             _ => state.shallow_clone(),
-        };
-        self.actor.forward(obs, &actor_state, keep, cuts, bp)
+        }
     }
 
     /// The critic's part of a recurrent state (the whole state without a separate GRU).

@@ -19,7 +19,7 @@ use crate::crew::Offer;
 use crate::dist::{Comm, Single};
 use crate::env::{self, Task};
 use crate::normalizer::ObsNormalizer;
-use crate::policy::{gaussian_log_prob, log_softmax, ActorCritic, PolicySpec};
+use crate::policy::{gaussian_log_prob, log_softmax, ActorCritic, PolicySpec, StepWeights};
 use crate::ppo::{Ppo, UpdateStats};
 use crate::rollout::Rollout;
 use crate::sim::Model;
@@ -158,6 +158,9 @@ impl Collector {
         let mut mean = vec![0f32; b * h];
         let mut value = vec![0f32; b];
         let mut final_value = vec![0f32; b];
+        // The weights are fixed while the rollout is collected.
+        let steps = policy.step_weights();
+        let steps = steps.as_ref();
         for t in 0..cfg.n_steps {
             let i0 = t * b;
             self.normalizer.update_across(&self.venv.obs, comm);
@@ -170,11 +173,7 @@ impl Collector {
                     .copy_data(&mut rollout.states[i0 * s..(i0 + b) * s], b * s);
             }
             let dev = policy.device();
-            let obs_t = Tensor::from_slice(obs_row)
-                .view([1, b as i64, d as i64])
-                .to_device(dev);
-            let starts_t = starts_tensor(&self.starts).to_device(dev);
-            let out = infer(&mut self.venv, policy, &obs_t, &self.state, &starts_t)?;
+            let out = self.infer_now(policy, steps, obs_row)?;
             copy_into(&out.mean, &mut mean);
             copy_into(&out.value, &mut value);
             for e in 0..b {
@@ -221,7 +220,7 @@ impl Collector {
                     .view([1, b as i64, d as i64])
                     .to_device(dev);
                 let no_start = Tensor::zeros([1, b as i64], (Kind::Float, dev));
-                let fin_out = infer(&mut self.venv, policy, &fin, &out.state, &no_start)?;
+                let fin_out = infer(&mut self.venv, policy, steps, &fin, &out.state, &no_start)?;
                 copy_into(&fin_out.value, &mut final_value);
                 for (e, &ve) in final_value.iter().enumerate() {
                     if rollout.truncated[i0 + e] {
@@ -234,14 +233,32 @@ impl Collector {
         let mut last_norm = vec![0f32; b * d];
         self.normalizer
             .normalize_into(&self.venv.obs, &mut last_norm);
-        let dev = policy.device();
-        let obs_t = Tensor::from_slice(&last_norm)
-            .view([1, b as i64, d as i64])
-            .to_device(dev);
-        let starts_t = starts_tensor(&self.starts).to_device(dev);
-        let out = infer(&mut self.venv, policy, &obs_t, &self.state, &starts_t)?;
+        let out = self.infer_now(policy, steps, &last_norm)?;
         rollout.last_values = to_vec(&out.value);
         Ok((episodes, sim_resets))
+    }
+
+    /// The policy's step on the normalized observations `obs` (`[B·obs_dim]`) of every
+    /// env, from the current recurrent state and episode-start flags.
+    fn infer_now(
+        &mut self,
+        policy: &ActorCritic,
+        steps: Option<&StepWeights>,
+        obs: &[f32],
+    ) -> Result<crate::policy::PolicyOut> {
+        let dev = policy.device();
+        let obs_t = Tensor::from_slice(obs)
+            .view([1, self.starts.len() as i64, -1])
+            .to_device(dev);
+        let starts_t = starts_tensor(&self.starts).to_device(dev);
+        infer(
+            &mut self.venv,
+            policy,
+            steps,
+            &obs_t,
+            &self.state,
+            &starts_t,
+        )
     }
 }
 
@@ -251,18 +268,19 @@ impl Collector {
 fn infer(
     venv: &mut VecEnv,
     policy: &ActorCritic,
+    steps: Option<&StepWeights>,
     obs: &Tensor,
     state: &Tensor,
     starts: &Tensor,
 ) -> Result<crate::policy::PolicyOut> {
     if policy.device() != tch::Device::Cpu {
-        return Ok(policy.infer_split(obs, state, starts, |a, b| {
+        return Ok(policy.infer_split(steps, obs, state, starts, |a, b| {
             a();
             b();
             Ok::<(), crate::crew::HelperPanicked>(())
         })?);
     }
-    Ok(policy.infer_split(obs, state, starts, |a, b| venv.run_beside(a, b))?)
+    Ok(policy.infer_split(steps, obs, state, starts, |a, b| venv.run_beside(a, b))?)
 }
 
 /// Copies a float tensor (on any device) into `out` (its length must match).

@@ -173,38 +173,123 @@ fn categorical_head_log_prob_and_entropy() {
     assert_eq!(gruppo::policy::argmax(&[0.1, 0.7, 0.2]), 1);
 }
 
+/// A `run_both` for `infer_split` that runs both halves on this thread.
+fn both_here(a: &(dyn Fn() + Sync), b: &(dyn Fn() + Sync)) -> Result<(), ()> {
+    a();
+    b();
+    Ok(())
+}
+
 #[test]
-fn split_inference_on_two_threads_equals_forward_to_the_bit() {
+fn split_inference_on_two_threads_equals_one_thread_to_the_bit() {
     let _guard = tch::no_grad_guard();
     for shared in [true, false] {
         let p = ActorCritic::new(spec(shared), 3);
         let obs = Tensor::randn([1, 5, 3], (Kind::Float, tch::Device::Cpu));
         let h0 = Tensor::randn([1, 5, p.spec.state_size()], (Kind::Float, tch::Device::Cpu));
         let starts = Tensor::from_slice(&[0f32, 1.0, 0.0, 0.0, 1.0]).view([1, 5]);
-        let whole = p.forward(&obs, &h0, &starts, false);
-        let mut ran_on = Vec::new();
-        let split = p
-            .infer_split(&obs, &h0, &starts, |a, b| {
-                std::thread::scope(|s| {
-                    let other = s.spawn(|| {
-                        b();
-                        std::thread::current().id()
+        let steps = p.step_weights();
+        assert!(steps.is_some(), "a CPU f32 policy has step weights");
+        for w in [None, steps.as_ref()] {
+            // Without step weights, this is `forward` itself.
+            let whole = match w {
+                None => p.forward(&obs, &h0, &starts, false),
+                Some(_) => p
+                    .infer_split(w, &obs, &h0, &starts, both_here)
+                    .expect("run_both"),
+            };
+            let mut ran_on = Vec::new();
+            let split = p
+                .infer_split(w, &obs, &h0, &starts, |a, b| {
+                    std::thread::scope(|s| {
+                        let other = s.spawn(|| {
+                            b();
+                            std::thread::current().id()
+                        });
+                        a();
+                        ran_on.push(other.join().expect("job b"));
                     });
-                    a();
-                    ran_on.push(other.join().expect("job b"));
-                });
-                Ok::<(), ()>(())
-            })
-            .expect("run_both");
-        // Only the separate critic is split off to another thread.
-        assert_eq!(ran_on.len(), usize::from(!shared));
-        for (x, y) in [
-            (&whole.mean, &split.mean),
-            (&whole.value, &split.value),
-            (&whole.state, &split.state),
-        ] {
-            assert_eq!(x.size(), y.size());
-            assert!(x.equal(y), "shared = {shared}: {x:?} vs {y:?}");
+                    Ok::<(), ()>(())
+                })
+                .expect("run_both");
+            // Only the separate critic is split off to another thread.
+            assert_eq!(ran_on.len(), usize::from(!shared));
+            for (x, y) in [
+                (&whole.mean, &split.mean),
+                (&whole.value, &split.value),
+                (&whole.state, &split.state),
+            ] {
+                assert_eq!(x.size(), y.size());
+                assert!(x.equal(y), "shared = {shared}: {x:?} vs {y:?}");
+            }
+        }
+    }
+}
+
+#[test]
+fn step_weights_compute_the_forward_step() {
+    let _guard = tch::no_grad_guard();
+    let cpu = (Kind::Float, tch::Device::Cpu);
+    let sizes = [(3, vec![8], 6, 2), (348, vec![256, 128], 128, 17)];
+    for (arch, act, shared) in [
+        (Arch::Gru, Activation::Elu, false),
+        (Arch::Gru, Activation::Tanh, true),
+        (Arch::Mlp, Activation::Elu, false),
+    ] {
+        for (obs_dim, layers, hidden, act_dim) in &sizes {
+            let p = ActorCritic::new(
+                PolicySpec {
+                    obs_dim: *obs_dim,
+                    act_dim: *act_dim,
+                    arch,
+                    encoder_layers: layers.clone(),
+                    hidden_size: *hidden,
+                    shared_trunk: shared,
+                    activation: act,
+                    ..spec(shared)
+                },
+                5,
+            );
+            let w = p.step_weights().expect("CPU f32 weights");
+            for m in [1i64, 5, 16] {
+                let obs = Tensor::randn([1, m, *obs_dim], cpu);
+                let h0 = Tensor::randn([1, m, p.spec.state_size()], cpu);
+                let starts = Tensor::zeros([1, m], cpu);
+                let _ = starts.get(0).get(m - 1).fill_(1.0);
+                let want = p.forward(&obs, &h0, &starts, false);
+                let got = p
+                    .infer_split(Some(&w), &obs, &h0, &starts, both_here)
+                    .expect("run_both");
+                for (x, y) in [
+                    (&want.mean, &got.mean),
+                    (&want.value, &got.value),
+                    (&want.state, &got.state),
+                ] {
+                    assert_eq!(x.size(), y.size(), "{arch:?} {obs_dim} m={m}");
+                    if x.numel() == 0 {
+                        continue;
+                    }
+                    let d = max_diff(x, y);
+                    assert!(d < 1e-5, "{arch:?} {act:?} obs {obs_dim} m={m}: {d}");
+                }
+            }
+            // A copy of the weights as they were: it does not follow a change.
+            let _ = p.named_params()[0].1.detach().g_add_scalar_(1.0);
+            let obs = Tensor::randn([1, 16, *obs_dim], cpu);
+            let h0 = Tensor::randn([1, 16, p.spec.state_size()], cpu);
+            let starts = Tensor::zeros([1, 16], cpu);
+            let now = p.forward(&obs, &h0, &starts, false);
+            let stale = p
+                .infer_split(Some(&w), &obs, &h0, &starts, both_here)
+                .expect("run_both");
+            let fresh = p.step_weights().expect("CPU f32 weights");
+            let again = p
+                .infer_split(Some(&fresh), &obs, &h0, &starts, both_here)
+                .expect("run_both");
+            let moved = max_diff(&now.mean, &stale.mean) + max_diff(&now.value, &stale.value);
+            assert!(moved > 1e-4, "{arch:?}: the stale copy moved by {moved}");
+            assert!(max_diff(&now.mean, &again.mean) < 1e-5);
+            assert!(max_diff(&now.value, &again.value) < 1e-5);
         }
     }
 }
