@@ -301,10 +301,16 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
     let mut state = policy.zero_state(b);
     let out_len = cfg.num_envs * policy.spec.head_dim() as usize;
     let mut out = vec![0f32; out_len];
+    // The inference collection runs, on the weights' layout for it, both halves here.
+    let steps = policy.step_weights();
     let policy_rate = {
         let _g = tch::no_grad_guard();
         rate(secs, b as f64, || {
-            let o = policy.forward(&obs_t, &state, &starts, false);
+            let o = policy.infer_split(steps.as_ref(), &obs_t, &state, &starts, |a, c| {
+                a();
+                c();
+                Ok::<(), std::convert::Infallible>(())
+            })?;
             o.mean.contiguous().view([-1]).copy_data(&mut out, out_len);
             state = o.state;
             Ok(())

@@ -139,7 +139,8 @@ pub fn forward(
     );
     let (n, ghn) = (Tensor::empty(shape(1), opts), Tensor::empty(shape(1), opts));
     let gh = Tensor::empty([m as i64, 3 * h as i64], opts);
-    let w_hh_t = w.w_hh.tr();
+    // A contiguous `[H, 3H]`: MKL multiplies it without repacking, unlike the `[3H, H]` view.
+    let w_hh_t = w.w_hh.tr().contiguous();
     let (mh, m2h, m3h) = (m * h, 2 * m * h, 3 * m * h);
     for t in 0..l {
         // SAFETY: every tensor here is a contiguous f32 CPU tensor made above (`h0` and
