@@ -11,10 +11,12 @@ use std::sync::{Arc, Mutex};
 use std::thread::{self, JoinHandle};
 use std::time::{Duration, Instant};
 
-/// How long an idle helper spins before it parks. Env steps arrive every few hundred
-/// microseconds during collection; a short spin catches back-to-back steps without taking
-/// the core from the update or the policy for long.
-const SPIN: Duration = Duration::from_micros(50);
+/// How long an idle helper spins before it parks. During collection a helper's next job
+/// (the critic's inference, or the next env step) comes 50–150 µs after its last one,
+/// while the collector normalizes observations and books rewards; waking a parked thread
+/// then took 100 µs or more per step here, so the spin outlasts that gap. It costs the
+/// update at most this long once per rollout.
+const SPIN: Duration = Duration::from_micros(500);
 
 /// A posted job: `f(i)` for every index below `n`. The lifetime of `f` is erased;
 /// `Crew::run` keeps it alive until every helper has finished with it.
