@@ -277,23 +277,18 @@ impl Tape {
                         let (gi_z, gi_n) = gi.split_at_mut(h);
                         let (gh_r, gh) = d_gh_t[3 * row * h..3 * (row + 1) * h].split_at_mut(h);
                         let (gh_z, gh_n) = gh.split_at_mut(h);
-                        let (d_next, d_o) = (&d_h_s[rows.clone()], &d_out_t[rows.clone()]);
-                        let (n, hp) = (&n_t[rows.clone()], &h_t[rows.clone()]);
-                        let (ghn, d_dir) = (&ghn_t[rows.clone()], &mut d_direct[rows]);
-                        for j in 0..h {
-                            let g = d_next[j] + d_o[j];
-                            let (r, z, n) = (r[j], z[j], n[j]);
-                            let d_an = g * (1.0 - z) * (1.0 - n * n);
-                            let d_ar = d_an * ghn[j] * (r * (1.0 - r));
-                            let d_az = g * (hp[j] - n) * (z * (1.0 - z));
-                            gi_r[j] = d_ar;
-                            gi_z[j] = d_az;
-                            gi_n[j] = d_an;
-                            gh_r[j] = d_ar;
-                            gh_z[j] = d_az;
-                            gh_n[j] = d_an * r;
-                            d_dir[j] = g * z;
-                        }
+                        gate_grads(
+                            GateInputs {
+                                d_next: &d_h_s[rows.clone()],
+                                d_out: &d_out_t[rows.clone()],
+                                r,
+                                z,
+                                n: &n_t[rows.clone()],
+                                h_prev: &h_t[rows.clone()],
+                                ghn: &ghn_t[rows.clone()],
+                            },
+                            [gi_r, gi_z, gi_n, gh_r, gh_z, gh_n, &mut d_direct[rows]],
+                        );
                     }
                 }
                 // The gradient of the state entering step t, then of the one before the
@@ -331,6 +326,46 @@ impl Tape {
                 + (&w.b_ih * d_b_ih).sum(Kind::Float)
                 + (&w.b_hh * d_b_hh).sum(Kind::Float),
         )
+    }
+}
+
+/// One row of a step's saved gates and incoming gradients, each `H` long.
+struct GateInputs<'a> {
+    /// Gradient reaching the step's output from the next step.
+    d_next: &'a [f32],
+    /// Gradient reaching the step's output from the loss.
+    d_out: &'a [f32],
+    r: &'a [f32],
+    z: &'a [f32],
+    n: &'a [f32],
+    /// The state entering the step, after the reset.
+    h_prev: &'a [f32],
+    /// `W_hn h + b_hn`.
+    ghn: &'a [f32],
+}
+
+/// The gate derivatives of one row of one step, written to `[d gi_r, d gi_z, d gi_n,
+/// d gh_r, d gh_z, d gh_n, d h_prev (direct part)]`. Its own function, with every slice cut
+/// to one length, so that the compiler knows they are disjoint and of equal length and
+/// vectorizes the loop; each element's operations are the same either way.
+fn gate_grads(x: GateInputs, out: [&mut [f32]; 7]) {
+    let h = x.d_out.len();
+    let [gi_r, gi_z, gi_n, gh_r, gh_z, gh_n, d_dir] = out.map(|o| &mut o[..h]);
+    let (d_next, d_o, r, z) = (&x.d_next[..h], &x.d_out[..h], &x.r[..h], &x.z[..h]);
+    let (n, hp, ghn) = (&x.n[..h], &x.h_prev[..h], &x.ghn[..h]);
+    for j in 0..h {
+        let g = d_next[j] + d_o[j];
+        let (r, z, n) = (r[j], z[j], n[j]);
+        let d_an = g * (1.0 - z) * (1.0 - n * n);
+        let d_ar = d_an * ghn[j] * (r * (1.0 - r));
+        let d_az = g * (hp[j] - n) * (z * (1.0 - z));
+        gi_r[j] = d_ar;
+        gi_z[j] = d_az;
+        gi_n[j] = d_an;
+        gh_r[j] = d_ar;
+        gh_z[j] = d_az;
+        gh_n[j] = d_an * r;
+        d_dir[j] = g * z;
     }
 }
 
