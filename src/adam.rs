@@ -47,6 +47,20 @@ impl Adam {
         zero_grads(&mut self.params);
     }
 
+    /// Leaves every parameter without a gradient, as libtorch's own optimizers do: the next
+    /// backward then hands each parameter its gradient instead of adding it into zeros, a
+    /// fill and an add pass fewer per parameter. [`Adam::step`] steps a parameter that got
+    /// no gradient as with a zero one, so the result is the same to the bit as after
+    /// [`Adam::zero_grad`].
+    pub fn clear_grads(&mut self) -> Result<(), tch::TchError> {
+        // tch has no call that undefines a gradient; an optimizer's zero_grad does it.
+        let mut optimizer = tch::COptimizer::sgd(0.0, 0.0, 0.0, 0.0, false)?;
+        for (_, p) in &self.params {
+            optimizer.add_parameters(p, 0)?;
+        }
+        optimizer.zero_grad()
+    }
+
     /// Scales gradients so that their global L2 norm is at most `max_norm`; returns the norm
     /// before clipping. The norm is summed in f64, where no square of an f32 overflows, so it
     /// is non-finite exactly when some gradient is: then nothing is scaled, and the caller
@@ -217,9 +231,11 @@ impl Adam {
             // Shallow clones share storage with the parameter and its moments, so the
             // updates below write into them.
             let mut p = self.params[i].1.shallow_clone();
-            let g = p.grad();
+            let mut g = p.grad();
             if !g.defined() {
-                continue;
+                // No gradient reached it: Adam's step with a zero one still moves it by its
+                // momentum (and does nothing while its moments are zero).
+                g = p.zeros_like();
             }
             let (mut m, mut v) = (self.m[i].shallow_clone(), self.v[i].shallow_clone());
             if !fused_step(&mut p, &g, &mut m, &mut v, &coefs) {

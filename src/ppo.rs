@@ -693,7 +693,7 @@ impl Ppo {
                         .collect();
                     let picked = chunks.pick(&mine);
                     let norm = Self::advantage_norm(&picked, comm, mb.len() * cfg.seq_len);
-                    self.adam.zero_grad();
+                    self.adam.clear_grads()?;
                     // This thread's share first, then one per worker (fewer for tiny shares).
                     let parts = (lanes.len() + 1).min(mine.len().max(1));
                     let share = mine.len().div_ceil(parts).max(1);
