@@ -61,31 +61,18 @@ impl Adam {
         optimizer.zero_grad()
     }
 
-    /// Scales gradients so that their global L2 norm is at most `max_norm`; returns the norm
-    /// before clipping. The norm is summed in f64, where no square of an f32 overflows, so it
-    /// is non-finite exactly when some gradient is: then nothing is scaled, and the caller
-    /// skips the update. This doubles as the NaN check, with no separate pass over the grads.
-    pub fn clip_grad_norm(&mut self, max_norm: f64) -> f64 {
-        self.clip_grad_norm_with(max_norm, None)
-            .expect("no helper, so no helper can fail")
-    }
-
-    /// [`Adam::clip_grad_norm`], with the parameters `part` handled on whichever thread
-    /// takes them from `helper`; the result is the same to the bit.
-    pub fn clip_grad_norm_with(
-        &mut self,
-        max_norm: f64,
+    /// The global L2 norm of the gradients, with the parameters `part` summed on whichever
+    /// thread takes them from `helper` (the same to the bit). It is summed in f64, where no
+    /// square of an f32 overflows, so it is non-finite exactly when some gradient is: the
+    /// caller then skips the update. This doubles as the NaN check, with no separate pass.
+    pub fn grad_norm_with(
+        &self,
         helper: Option<(&Offer, &[usize])>,
     ) -> Result<f64, HelperPanicked> {
         let _guard = tch::no_grad_guard();
         let sums = self.split(helper, |idx| self.grad_square_sums(idx))?;
         // Summed in parameter order, whichever thread computed each term.
-        let total = sums.into_iter().flatten().sum::<f64>().sqrt();
-        if total.is_finite() && total > max_norm {
-            let coef = max_norm / (total + 1e-6);
-            self.split(helper, |idx| self.scale_grads(idx, coef))?;
-        }
-        Ok(total)
+        Ok(sums.into_iter().flatten().sum::<f64>().sqrt())
     }
 
     /// Runs `f` on all parameter indices, or on all but `part` here and on `part` on the
@@ -128,18 +115,6 @@ impl Adam {
                 (i, s)
             })
             .collect()
-    }
-
-    /// Multiplies the gradients of the parameters in `idx` by `coef`, in place.
-    fn scale_grads(&self, idx: &[usize], coef: f64) -> Vec<(usize, ())> {
-        let _guard = tch::no_grad_guard();
-        for &i in idx {
-            let mut g = self.params[i].1.grad();
-            if g.defined() {
-                g *= coef;
-            }
-        }
-        Vec::new()
     }
 
     /// Copies of the parameters and moments, for [`Adam::restore`].
@@ -202,31 +177,36 @@ impl Adam {
         numel(&self.params)
     }
 
-    /// One Adam step with learning rate `lr`.
-    pub fn step(&mut self, lr: f64) {
-        self.step_with(lr, None)
-            .expect("no helper, so no helper can fail");
-    }
-
-    /// [`Adam::step`], with the parameters `part` stepped on whichever thread takes them
-    /// from `helper`; the result is the same to the bit.
+    /// One Adam step with learning rate `lr` on the gradients times `grad_scale` (1 for
+    /// none; see [`clip_scale`]), with the parameters `part` stepped on whichever thread
+    /// takes them from `helper`; the result is the same to the bit. The gradients are read,
+    /// not scaled in place: the scaling is the f32 product a scaling in place would store.
     pub fn step_with(
         &mut self,
         lr: f64,
+        grad_scale: f64,
         helper: Option<(&Offer, &[usize])>,
     ) -> Result<(), HelperPanicked> {
         let _guard = tch::no_grad_guard();
         self.t += 1;
         let bc1 = 1.0 - self.beta1.powi(self.t as i32);
         let bc2 = 1.0 - self.beta2.powi(self.t as i32);
-        self.split(helper, |idx| self.step_params(idx, lr, bc1, bc2))?;
+        let coefs = StepCoefs {
+            beta1: self.beta1,
+            beta2: self.beta2,
+            eps: self.eps,
+            lr,
+            bc1,
+            bc2,
+            grad_scale,
+        };
+        self.split(helper, |idx| self.step_params(idx, &coefs))?;
         Ok(())
     }
 
     /// The Adam update of the parameters in `idx`, with bias corrections `bc1` and `bc2`.
-    fn step_params(&self, idx: &[usize], lr: f64, bc1: f64, bc2: f64) -> Vec<(usize, ())> {
+    fn step_params(&self, idx: &[usize], coefs: &StepCoefs) -> Vec<(usize, ())> {
         let _guard = tch::no_grad_guard();
-        let coefs = StepCoefs::new(self, lr, bc1, bc2);
         for &i in idx {
             // Shallow clones share storage with the parameter and its moments, so the
             // updates below write into them.
@@ -238,8 +218,8 @@ impl Adam {
                 g = p.zeros_like();
             }
             let (mut m, mut v) = (self.m[i].shallow_clone(), self.v[i].shallow_clone());
-            if !fused_step(&mut p, &g, &mut m, &mut v, &coefs) {
-                tensor_step(&mut p, &g, &mut m, &mut v, &coefs);
+            if !fused_step(&mut p, &g, &mut m, &mut v, coefs) {
+                tensor_step(&mut p, &g, &mut m, &mut v, coefs);
             }
         }
         Vec::new()
@@ -253,6 +233,16 @@ impl Adam {
     }
 }
 
+/// The factor that brings gradients of global norm `norm` down to `max_norm`, or 1 when
+/// they are within it.
+pub fn clip_scale(norm: f64, max_norm: f64) -> f64 {
+    if norm > max_norm {
+        max_norm / (norm + 1e-6)
+    } else {
+        1.0
+    }
+}
+
 /// The scalars of one Adam step, as the f64 values that tensor ops take.
 struct StepCoefs {
     beta1: f64,
@@ -261,23 +251,19 @@ struct StepCoefs {
     lr: f64,
     bc1: f64,
     bc2: f64,
-}
-
-impl StepCoefs {
-    fn new(adam: &Adam, lr: f64, bc1: f64, bc2: f64) -> Self {
-        Self {
-            beta1: adam.beta1,
-            beta2: adam.beta2,
-            eps: adam.eps,
-            lr,
-            bc1,
-            bc2,
-        }
-    }
+    /// The factor the gradients are multiplied by first (1 for none).
+    grad_scale: f64,
 }
 
 /// The Adam step as libtorch tensor ops, one pass over memory per op.
 fn tensor_step(p: &mut Tensor, g: &Tensor, m: &mut Tensor, v: &mut Tensor, c: &StepCoefs) {
+    let scaled;
+    let g = if c.grad_scale == 1.0 {
+        g
+    } else {
+        scaled = g * c.grad_scale;
+        &scaled
+    };
     *m *= c.beta1;
     *m += g * (1.0 - c.beta1);
     *v *= c.beta2;
@@ -313,6 +299,8 @@ fn fused_step(p: &mut Tensor, g: &Tensor, m: &mut Tensor, v: &mut Tensor, c: &St
     let (b1, one_b1) = (f(c.beta1), f(1.0 - c.beta1));
     let (b2, one_b2) = (f(c.beta2), f(1.0 - c.beta2));
     let (bc1, bc2, eps, lr) = (f(c.bc1), f(c.bc2), f(c.eps), f(c.lr));
+    // Times 1 is exact, so an unscaled step needs no branch.
+    let scale = f(c.grad_scale);
     let scaled_v = Tensor::empty([n as i64], (tch::Kind::Float, tch::Device::Cpu));
     // SAFETY (both blocks): every tensor here is a contiguous f32 CPU tensor of `n`
     // elements with its own storage (a parameter, its gradient, its two moments and two
@@ -321,6 +309,7 @@ fn fused_step(p: &mut Tensor, g: &Tensor, m: &mut Tensor, v: &mut Tensor, c: &St
     unsafe {
         let (g, m, v, q) = (slice(g), slice_mut(m), slice_mut(v), slice_mut(&scaled_v));
         for (((&g, m), v), q) in g.iter().zip(m).zip(v).zip(q) {
+            let g = g * scale;
             *m = *m * b1 + g * one_b1;
             *v = *v * b2 + (g * g) * one_b2;
             *q = *v / bc2;
@@ -464,6 +453,12 @@ mod tests {
                 lr: 3e-4 * t as f64,
                 bc1: bc(0.9),
                 bc2: bc(0.999),
+                // Clipped on some steps, as by a norm of 2.7·t against a bound of 1.
+                grad_scale: if t % 3 == 0 {
+                    1.0
+                } else {
+                    clip_scale(2.7 * t as f64, 1.0)
+                },
             };
             // From zero, the new parameter is minus the update, every bit of it.
             let mut p = if t % 2 == 0 {
@@ -474,8 +469,15 @@ mod tests {
             let mut q = p.copy();
             let [m, v] = &mut fused;
             assert!(fused_step(&mut p, &g, m, v, &c));
+            // The tensor side scales the gradient in place first, as clipping used to.
+            let mut scaled = g.copy();
+            scaled *= c.grad_scale;
+            let unscaled = StepCoefs {
+                grad_scale: 1.0,
+                ..c
+            };
             let [m, v] = &mut tensor;
-            tensor_step(&mut q, &g, m, v, &c);
+            tensor_step(&mut q, &scaled, m, v, &unscaled);
             for (x, y) in [(&p, &q), (&fused[0], &tensor[0]), (&fused[1], &tensor[1])] {
                 assert!(
                     x.equal(y),
@@ -497,6 +499,7 @@ mod tests {
             lr: 1e-3,
             bc1: 0.1,
             bc2: 0.001,
+            grad_scale: 1.0,
         };
         let [p, g, m, v] = &mut t;
         assert!(!fused_step(p, g, m, v, &c));

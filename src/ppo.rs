@@ -755,12 +755,12 @@ impl Ppo {
                         self.adam.set_flat_grads(&flat[..ng]);
                     }
                     let split = self.helper.as_deref().map(|o| (o, &critic_params[..]));
-                    let finite = reduced[5] == 0.0
-                        && self
-                            .adam
-                            .clip_grad_norm_with(cfg.max_grad_norm, split)?
-                            .is_finite();
-                    if !finite {
+                    let norm = if reduced[5] == 0.0 {
+                        self.adam.grad_norm_with(split)?
+                    } else {
+                        f64::NAN
+                    };
+                    if !norm.is_finite() {
                         self.adam.zero_grad();
                         nan_skips += 1;
                         self.consecutive_skips += 1;
@@ -775,7 +775,8 @@ impl Ppo {
                         continue;
                     }
                     self.consecutive_skips = 0;
-                    self.adam.step_with(self.lr, split)?;
+                    let scale = adam::clip_scale(norm, cfg.max_grad_norm);
+                    self.adam.step_with(self.lr, scale, split)?;
                     let kl = reduced[3];
                     for (s, v) in sums.iter_mut().zip(reduced) {
                         *s += v;
