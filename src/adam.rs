@@ -49,7 +49,7 @@ impl Adam {
 
     /// Leaves every parameter without a gradient, as libtorch's own optimizers do: the next
     /// backward then hands each parameter its gradient instead of adding it into zeros, a
-    /// fill and an add pass fewer per parameter. [`Adam::step`] steps a parameter that got
+    /// fill and an add pass fewer per parameter. [`Adam::step_with`] steps a parameter that got
     /// no gradient as with a zero one, so the result is the same to the bit as after
     /// [`Adam::zero_grad`].
     pub fn clear_grads(&mut self) -> Result<(), tch::TchError> {
@@ -204,7 +204,7 @@ impl Adam {
         Ok(())
     }
 
-    /// The Adam update of the parameters in `idx`, with bias corrections `bc1` and `bc2`.
+    /// The Adam update of the parameters in `idx`.
     fn step_params(&self, idx: &[usize], coefs: &StepCoefs) -> Vec<(usize, ())> {
         let _guard = tch::no_grad_guard();
         for &i in idx {
