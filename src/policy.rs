@@ -185,9 +185,8 @@ impl Trunk {
         }
         (Tensor::cat(&outs, 0), state)
     }
-}
 
-impl Trunk {
+    /// `y` through the encoder's activation.
     fn activate(&self, y: Tensor) -> Tensor {
         match self.activation {
             Activation::Tanh => y.tanh(),
