@@ -75,6 +75,25 @@ impl Adam {
         Ok(sums.into_iter().flatten().sum::<f64>().sqrt())
     }
 
+    /// Σ g² of the parameters in `part` as their gradients are now, for
+    /// [`Adam::grad_norm_given`]: a thread whose gradients are final takes them while others
+    /// still work on theirs.
+    pub fn square_sums(&self, part: &[usize]) -> SquareSums {
+        SquareSums(self.grad_square_sums(part))
+    }
+
+    /// [`Adam::grad_norm_with`] with the sums of `done` already taken (their gradients must
+    /// not have changed since) and the others taken here: the same value to the bit.
+    pub fn grad_norm_given(&self, done: SquareSums) -> f64 {
+        let own: Vec<usize> = (0..self.params.len())
+            .filter(|i| done.0.iter().all(|(j, _)| j != i))
+            .collect();
+        let mut sums = self.grad_square_sums(&own);
+        sums.extend(done.0);
+        sums.sort_by_key(|(i, _)| *i);
+        sums.into_iter().filter_map(|(_, s)| s).sum::<f64>().sqrt()
+    }
+
     /// Runs `f` on all parameter indices, or on all but `part` here and on `part` on the
     /// helper's thread, and returns the results in index order.
     fn split<R: Send>(
@@ -232,6 +251,9 @@ impl Adam {
             .collect()
     }
 }
+
+/// Per-parameter Σ g², taken by [`Adam::square_sums`].
+pub struct SquareSums(Vec<(usize, Option<f64>)>);
 
 /// The factor that brings gradients of global norm `norm` down to `max_norm`, or 1 when
 /// they are within it.
@@ -484,6 +506,35 @@ mod tests {
                     "step {t}: the fused step differs from the tensor ops"
                 );
             }
+        }
+    }
+
+    #[test]
+    fn a_norm_from_sums_taken_early_equals_the_whole_norm_to_the_bit() {
+        let opts = (tch::Kind::Float, tch::Device::Cpu);
+        let params: Vec<(String, Tensor)> = [40_000i64, 17, 3000, 5]
+            .iter()
+            .enumerate()
+            .map(|(i, &n)| {
+                (
+                    format!("p{i}"),
+                    Tensor::randn([n], opts).set_requires_grad(true),
+                )
+            })
+            .collect();
+        // All but the last get a gradient: one without must count as none.
+        let loss = params[..3]
+            .iter()
+            .map(|(_, p)| (p * p * 1.7).sum(tch::Kind::Float))
+            .reduce(|a, b| a + b)
+            .unwrap();
+        loss.backward();
+        let adam = Adam::new(params);
+        let whole = adam.grad_norm_with(None).unwrap();
+        assert!(whole > 0.0);
+        for part in [vec![], vec![1], vec![0, 3], vec![0, 1, 2, 3]] {
+            let given = adam.grad_norm_given(adam.square_sums(&part));
+            assert_eq!(given.to_bits(), whole.to_bits(), "early sums of {part:?}");
         }
     }
 

@@ -116,10 +116,13 @@ impl ObsNormalizer {
             return;
         }
         let dim = self.mean.len();
-        for (row_in, row_out) in raw.chunks(dim).zip(out.chunks_mut(dim)) {
-            for j in 0..dim {
-                let z = (row_in[j] as f64 - self.mean[j]) / (self.var[j] + 1e-8).sqrt();
-                row_out[j] = z.clamp(-self.clip, self.clip) as f32;
+        let rows = raw.len() / dim.max(1);
+        // Column by column, so that each column's square root is taken once, not per row.
+        for j in 0..dim {
+            let (mean, std) = (self.mean[j], (self.var[j] + 1e-8).sqrt());
+            for r in 0..rows {
+                let z = (raw[r * dim + j] as f64 - mean) / std;
+                out[r * dim + j] = z.clamp(-self.clip, self.clip) as f32;
             }
         }
     }

@@ -9,7 +9,7 @@ use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
-use crate::adam::{self, Adam};
+use crate::adam::{self, Adam, SquareSums};
 use crate::config::{Config, LrSchedule};
 use crate::crew::Offer;
 use crate::dist::Comm;
@@ -405,6 +405,7 @@ fn picked_backward(
     advantage_norm: (f64, f64),
     weight: f64,
     helper: Option<&Offer>,
+    after_critic: Option<&AfterCritic>,
 ) -> anyhow::Result<([f64; 5], bool)> {
     if !policy.critic_is_separate() {
         let l = picked_loss(policy, x, coefs, advantage_norm);
@@ -420,7 +421,12 @@ fn picked_backward(
         weight,
         result: Mutex::new(None),
     };
-    let run_critic = || critic.run();
+    let run_critic = || {
+        critic.run();
+        if let Some(after) = after_critic {
+            after.run();
+        }
+    };
     let actor = || {
         let mut bp = Backprop::default();
         let mean = policy.actor_forward(&x.obs, &x.init_state, &x.starts, x.inner_reset, &mut bp);
@@ -500,6 +506,37 @@ impl CriticHalf<'_> {
     }
 }
 
+/// What the critic's thread does once its half of a minibatch is in, while the actor's half
+/// (the longer one) still runs: the Σ g² of the critic's gradients when nothing changes them
+/// any more (no update workers or ranks add theirs), and the pick of the next minibatch.
+struct AfterCritic<'a> {
+    adam: &'a Adam,
+    critic_params: &'a [usize],
+    take_sums: bool,
+    chunks: &'a Chunks,
+    next: Option<&'a [i64]>,
+    sums: Mutex<Option<SquareSums>>,
+    picked: Mutex<Option<Picked>>,
+}
+
+// SAFETY: an `AfterCritic` runs on one thread at a time, while the thread that made it runs
+// only the actor's half: that writes the actor's gradients and reads its own picked chunks,
+// whereas this reads the critic's gradients and `chunks`, and makes new tensors.
+unsafe impl Sync for AfterCritic<'_> {}
+
+impl AfterCritic<'_> {
+    fn run(&self) {
+        if self.take_sums {
+            let sums = self.adam.square_sums(self.critic_params);
+            *self.sums.lock().unwrap_or_else(|e| e.into_inner()) = Some(sums);
+        }
+        if let Some(ids) = self.next {
+            let picked = self.chunks.pick(ids);
+            *self.picked.lock().unwrap_or_else(|e| e.into_inner()) = Some(picked);
+        }
+    }
+}
+
 /// A share of a minibatch for an update worker: the current parameters, the chunks, and the
 /// share's weight in the minibatch.
 struct Job {
@@ -530,6 +567,7 @@ fn update_worker(replica: &mut ActorCritic, jobs: Receiver<Job>, results: Sender
             job.coefs,
             job.advantage_norm,
             job.weight,
+            None,
             None,
         ) else {
             return;
@@ -679,20 +717,28 @@ impl Ppo {
                 .collect();
             'epochs: for _ in 0..cfg.epochs {
                 order.shuffle(rng);
-                for mb in order.chunks(per_mb) {
-                    // Global chunk c·(K·B) + g is local chunk c·B + (g − first_env) on the
-                    // rank that owns env g.
-                    let mine: Vec<i64> = mb
-                        .iter()
-                        .filter_map(|&j| {
-                            let (c, g) = (j / all_envs, j % all_envs);
-                            (first_env..first_env + b)
-                                .contains(&g)
-                                .then_some((c * b + g - first_env) as i64)
-                        })
-                        .collect();
-                    let picked = chunks.pick(&mine);
-                    let norm = Self::advantage_norm(&picked, comm, mb.len() * cfg.seq_len);
+                // Global chunk c·(K·B) + g is local chunk c·B + (g − first_env) on the rank
+                // that owns env g.
+                let minibatches: Vec<(usize, Vec<i64>)> = order
+                    .chunks(per_mb)
+                    .map(|mb| {
+                        let mine = mb
+                            .iter()
+                            .filter_map(|&j| {
+                                let (c, g) = (j / all_envs, j % all_envs);
+                                (first_env..first_env + b)
+                                    .contains(&g)
+                                    .then_some((c * b + g - first_env) as i64)
+                            })
+                            .collect();
+                        (mb.len(), mine)
+                    })
+                    .collect();
+                let mut prefetched: Option<Picked> = None;
+                for (k, (mb_len, mine)) in minibatches.iter().enumerate() {
+                    let (mb_len, mine) = (*mb_len, &mine[..]);
+                    let picked = prefetched.take().unwrap_or_else(|| chunks.pick(mine));
+                    let norm = Self::advantage_norm(&picked, comm, mb_len * cfg.seq_len);
                     self.adam.clear_grads()?;
                     // This thread's share first, then one per worker (fewer for tiny shares).
                     let parts = (lanes.len() + 1).min(mine.len().max(1));
@@ -705,12 +751,12 @@ impl Ppo {
                         Vec::new()
                     });
                     let mut sent = 0;
-                    for (k, (part, (job_tx, _))) in shares.zip(&lanes).enumerate() {
+                    for (lane, (part, (job_tx, _))) in shares.zip(&lanes).enumerate() {
                         job_tx
                             .send(Job {
                                 params: params.clone(),
-                                x: picked.part((k + 1) * share, part, &chunks),
-                                weight: part.len() as f64 / mb.len() as f64,
+                                x: picked.part((lane + 1) * share, part, &chunks),
+                                weight: part.len() as f64 / mb_len as f64,
                                 coefs,
                                 advantage_norm: norm,
                             })
@@ -720,15 +766,30 @@ impl Ppo {
                     // Statistics weighted by each share of the minibatch, then summed over
                     // shares and ranks, with a count of shares whose loss was not finite.
                     let mut reduced = [0f64; 6];
+                    let mut critic_sums = None;
                     if !own.is_empty() {
                         let x = if parts > 1 {
                             picked.part(0, own, &chunks)
                         } else {
                             picked
                         };
-                        let w = own.len() as f64 / mb.len() as f64;
+                        let w = own.len() as f64 / mb_len as f64;
+                        let after = AfterCritic {
+                            adam: &self.adam,
+                            critic_params: &critic_params,
+                            take_sums: sent == 0 && comm.size() == 1,
+                            chunks: &chunks,
+                            next: minibatches.get(k + 1).map(|(_, ids)| &ids[..]),
+                            sums: Mutex::new(None),
+                            picked: Mutex::new(None),
+                        };
+                        let helper = self.helper.as_deref();
+                        let after_critic =
+                            (helper.is_some() && policy.critic_is_separate()).then_some(&after);
                         let (stats, finite) =
-                            picked_backward(policy, &x, coefs, norm, w, self.helper.as_deref())?;
+                            picked_backward(policy, &x, coefs, norm, w, helper, after_critic)?;
+                        prefetched = after.picked.into_inner().unwrap_or_else(|e| e.into_inner());
+                        critic_sums = after.sums.into_inner().unwrap_or_else(|e| e.into_inner());
                         for (r, v) in reduced.iter_mut().zip(stats) {
                             *r += v * w;
                         }
@@ -756,7 +817,10 @@ impl Ppo {
                     }
                     let split = self.helper.as_deref().map(|o| (o, &critic_params[..]));
                     let norm = if reduced[5] == 0.0 {
-                        self.adam.grad_norm_with(split)?
+                        match critic_sums.take() {
+                            Some(done) => self.adam.grad_norm_given(done),
+                            None => self.adam.grad_norm_with(split)?,
+                        }
                     } else {
                         f64::NAN
                     };
