@@ -62,9 +62,10 @@ impl Adam {
     }
 
     /// The global L2 norm of the gradients, with the parameters `part` summed on whichever
-    /// thread takes them from `helper` (the same to the bit). It is summed in f64, where no
-    /// square of an f32 overflows, so it is non-finite exactly when some gradient is: the
-    /// caller then skips the update. This doubles as the NaN check, with no separate pass.
+    /// thread takes them from `helper` (the same to the bit). The squares are f32 and their
+    /// sums f64, so it is non-finite when some gradient is (or is beyond 1.8e19, where its
+    /// square overflows): the caller then skips the update. This doubles as the NaN check,
+    /// with no separate pass.
     pub fn grad_norm_with(
         &self,
         helper: Option<(&Offer, &[usize])>,
@@ -128,9 +129,7 @@ impl Adam {
         idx.iter()
             .map(|&i| {
                 let g = self.params[i].1.grad();
-                let s = g
-                    .defined()
-                    .then(|| g.square().sum(tch::Kind::Double).double_value(&[]));
+                let s = g.defined().then(|| square_sum(&g));
                 (i, s)
             })
             .collect()
@@ -250,6 +249,93 @@ impl Adam {
             .filter(|&i| pred(&self.params[i].0))
             .collect()
     }
+}
+
+/// `g.square().sum(Kind::Double)`: one pass of [`torch_square_sum`] for a contiguous f32
+/// CPU tensor, libtorch's ops for any other.
+fn square_sum(g: &Tensor) -> f64 {
+    if g.device() == tch::Device::Cpu && g.kind() == tch::Kind::Float && g.is_contiguous() {
+        if g.numel() == 0 {
+            return 0.0;
+        }
+        // SAFETY: a contiguous f32 CPU tensor, only read here; its gradient is final.
+        return torch_square_sum(unsafe { slice(g) });
+    }
+    g.square().sum(tch::Kind::Double).double_value(&[])
+}
+
+/// Σ x² as libtorch's `x.square().sum(Kind::Double)` computes it on one CPU thread, to the
+/// bit, in one pass and with no temporaries (libtorch makes three passes and two tensors).
+/// Each square is rounded to f32 and widened; then comes ATen's `cascade_sum` over doubles
+/// as dispatched here (AVX2's 4-lane vectors): rows of 16 values added lane-wise into a first
+/// level of accumulators, carried into the next level every 2^p rows (`p = max(4,
+/// ⌈log₂ rows⌉ / 4)`), the levels added together, the leftover vectors added to the first
+/// vector and the other three to it, then the scalar tail and the four lanes added in order.
+/// Tested against libtorch over many lengths.
+fn torch_square_sum(x: &[f32]) -> f64 {
+    const LEVELS: usize = 4;
+    let sq = |v: f32| (v * v) as f64;
+    let n = x.len();
+    if n < 4 {
+        // Shorter than one vector: a running sum (the zero partial sums it adds change nothing).
+        return x.iter().fold(0.0, |acc, &v| acc + sq(v));
+    }
+    let vectors = n / 4;
+    let rows = vectors / 4;
+    let ceil_log2 = if rows <= 2 {
+        1
+    } else {
+        usize::BITS - (rows - 1).leading_zeros()
+    } as usize;
+    let power = (ceil_log2 / LEVELS).max(4);
+    let (step, mask) = (1usize << power, (1usize << power) - 1);
+    let mut acc = [[0f64; 16]; LEVELS];
+    let add_row = |level0: &mut [f64; 16], r: usize| {
+        for (a, &v) in level0.iter_mut().zip(&x[16 * r..16 * r + 16]) {
+            *a += sq(v);
+        }
+    };
+    let mut r = 0;
+    while r + step <= rows {
+        for _ in 0..step {
+            add_row(&mut acc[0], r);
+            r += 1;
+        }
+        for j in 1..LEVELS {
+            let (lower, upper) = acc.split_at_mut(j);
+            for (u, l) in upper[0].iter_mut().zip(lower[j - 1].iter_mut()) {
+                *u += *l;
+                *l = 0.0;
+            }
+            if r & (mask << (j * power)) != 0 {
+                break;
+            }
+        }
+    }
+    while r < rows {
+        add_row(&mut acc[0], r);
+        r += 1;
+    }
+    let mut first = acc[0];
+    for level in &acc[1..] {
+        for (f, &a) in first.iter_mut().zip(level) {
+            *f += a;
+        }
+    }
+    // `first` holds four 4-lane vectors; the leftover vectors go into the first of them.
+    let mut lanes = [first[0], first[1], first[2], first[3]];
+    for v in rows * 4..vectors {
+        for (l, &e) in lanes.iter_mut().zip(&x[4 * v..4 * v + 4]) {
+            *l += sq(e);
+        }
+    }
+    for k in 1..4 {
+        for (l, &e) in lanes.iter_mut().zip(&first[4 * k..4 * k + 4]) {
+            *l += e;
+        }
+    }
+    let tail = x[vectors * 4..].iter().fold(0.0, |acc, &v| acc + sq(v));
+    lanes.iter().fold(tail, |acc, &l| acc + l)
 }
 
 /// Per-parameter Σ g², taken by [`Adam::square_sums`].
@@ -506,6 +592,38 @@ mod tests {
                     "step {t}: the fused step differs from the tensor ops"
                 );
             }
+        }
+    }
+
+    #[test]
+    fn the_one_pass_square_sum_is_libtorchs_to_the_bit() {
+        let _guard = tch::no_grad_guard();
+        tch::set_num_threads(1);
+        let opts = (tch::Kind::Float, tch::Device::Cpu);
+        let mut lengths: Vec<i64> = (0..70).collect();
+        // Around every carry of the cascade (16-value rows, carries every 16 rows and at
+        // powers of 16 of them) and the policies' own parameter sizes.
+        for base in [256i64, 4096, 65_536, 1 << 20, 2176, 32_768, 49_152, 89_088] {
+            lengths.extend([
+                base - 17,
+                base - 1,
+                base,
+                base + 1,
+                base + 3,
+                base + 16,
+                base + 19,
+            ]);
+        }
+        for n in lengths {
+            // Values over many magnitudes, so that the order of additions shows in the bits.
+            let g = Tensor::randn([n], opts) * Tensor::randn([n], opts).exp() * 1e-2;
+            let want = g.square().sum(tch::Kind::Double).double_value(&[]);
+            let got = square_sum(&g);
+            assert_eq!(
+                got.to_bits(),
+                want.to_bits(),
+                "length {n}: {got} against {want}"
+            );
         }
     }
 
