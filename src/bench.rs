@@ -6,13 +6,12 @@ use anyhow::Result;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
-use tch::{Kind, Tensor};
 
 use crate::config::Config;
 use crate::env::{self, Env};
-use crate::policy::{ActorCritic, PolicySpec};
+use crate::policy::{ActorCritic, PolicySpec, StepRows};
 use crate::sim::Sim;
-use crate::train::{starts_tensor, Trainer};
+use crate::train::Trainer;
 use crate::vec_env::VecEnv;
 
 /// One line of `gruppo bench --json`.
@@ -295,27 +294,29 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
 
     eprintln!("bench {}: batched policy inference", cfg.task);
     let policy = ActorCritic::new(PolicySpec::for_task(cfg, &spec), 0);
-    let b = cfg.num_envs as i64;
-    let obs_t = Tensor::zeros([1, b, spec.obs_dim as i64], (Kind::Float, tch::Device::Cpu));
-    let starts = starts_tensor(&vec![false; cfg.num_envs]);
-    let mut state = policy.zero_state(b);
-    let out_len = cfg.num_envs * policy.spec.head_dim() as usize;
-    let mut out = vec![0f32; out_len];
+    let b = cfg.num_envs;
+    let obs = vec![0f32; b * spec.obs_dim];
+    let starts = vec![false; b];
+    let mut state = vec![0f32; b * policy.spec.state_size() as usize];
+    let mut next = state.clone();
+    let mut mean = vec![0f32; b * policy.spec.head_dim() as usize];
+    let mut value = vec![0f32; b];
     // The inference collection runs, on the weights' layout for it, both halves here.
     let steps = policy.step_weights();
-    let policy_rate = {
-        let _g = tch::no_grad_guard();
-        rate(secs, b as f64, || {
-            let o = policy.infer_split(steps.as_ref(), &obs_t, &state, &starts, |a, c| {
-                a();
-                c();
-                Ok::<(), std::convert::Infallible>(())
-            })?;
-            o.mean.contiguous().view([-1]).copy_data(&mut out, out_len);
-            state = o.state;
-            Ok(())
-        })?
-    };
+    let policy_rate = rate(secs, b as f64, || {
+        let out = StepRows {
+            mean: &mut mean,
+            value: &mut value,
+            state: &mut next,
+        };
+        policy.infer_rows(steps.as_ref(), &obs, &starts, &state, out, |a, c| {
+            a();
+            c();
+            Ok::<(), std::convert::Infallible>(())
+        })?;
+        std::mem::swap(&mut state, &mut next);
+        Ok(())
+    })?;
 
     eprintln!(
         "bench {}: training with the task's config, {} iteration(s) of {} env steps",

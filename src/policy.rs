@@ -226,6 +226,17 @@ impl Trunk {
         let h = gru.step(&y, &h).unsqueeze(0);
         (h.shallow_clone(), h)
     }
+
+    /// [`Trunk::step`] of a recurrent trunk on `x` (`[M, obs_dim]`) from `h` (`[M, H]`, the
+    /// state entering the step with the episode starts already zeroed); returns `[M, H]`,
+    /// which is both the output and the new state.
+    fn step_gru(&self, w: &StepTrunk, gru: &StepGru, x: &Tensor, h: &Tensor) -> Tensor {
+        let mut y = x.shallow_clone();
+        for l in &w.layers {
+            y = self.activate(l.apply(&y));
+        }
+        gru.step(&y, h)
+    }
 }
 
 /// A linear layer's weight transposed into a contiguous `[in, out]` copy, with its bias:
@@ -283,6 +294,38 @@ fn cuts(starts: &Tensor, inner_reset: bool) -> Vec<i64> {
                 .any(|&f| f != 0.0)
         })
         .collect()
+}
+
+/// Where [`ActorCritic::infer_rows`] writes, each row-major over the envs.
+pub struct StepRows<'a> {
+    /// Action means (or logits), `[M·head_dim]`.
+    pub mean: &'a mut [f32],
+    /// Values, `[M]`.
+    pub value: &'a mut [f32],
+    /// The recurrent state after the step, `[M·state_size]`.
+    pub state: &'a mut [f32],
+}
+
+/// The two halves of [`ActorCritic::infer_rows`], each writing its own outputs.
+struct RowJobs<A, C> {
+    actor: A,
+    critic: C,
+}
+
+// SAFETY: as for `InferenceJobs`: the two jobs read shared inputs (plain slices and the
+// weights of disjoint trunks) and write disjoint outputs, each behind its own lock.
+unsafe impl<A, C> Sync for RowJobs<A, C> {}
+
+impl<A: Fn(), C: Fn()> RowJobs<A, C> {
+    fn run(&self, job: usize) {
+        let _guard = tch::no_grad_guard();
+        one_intra_op_thread();
+        if job == 0 {
+            (self.actor)()
+        } else {
+            (self.critic)()
+        }
+    }
 }
 
 /// The two halves of [`ActorCritic::infer_split`], each an output and a recurrent state.
@@ -592,6 +635,116 @@ impl ActorCritic {
             a_state
         };
         Ok(PolicyOut { mean, value, state })
+    }
+
+    /// [`ActorCritic::infer_split`] for collection, on plain rows: `obs` (`[M·obs_dim]`,
+    /// normalized), `starts` (`[M]`) and `state` (`[M·state_size]`, entering the step) in,
+    /// `out` written. With a recurrent critic of its own on the CPU, each half makes its
+    /// inputs and copies its outputs out itself, so that around the two halves this thread
+    /// runs no tensor op (the keep mask, the state's views and their join took about 40 µs
+    /// per humanoid step). The results are `infer_split`'s to the bit; for other policies
+    /// it is `infer_split` with copies.
+    pub fn infer_rows<E>(
+        &self,
+        steps: Option<&StepWeights>,
+        obs: &[f32],
+        starts: &[bool],
+        state: &[f32],
+        out: StepRows,
+        run_both: impl FnOnce(&(dyn Fn() + Sync), &(dyn Fn() + Sync)) -> Result<(), E>,
+    ) -> Result<(), E> {
+        let m = starts.len();
+        let rows = |t: &Tensor, dst: &mut [f32]| {
+            let n = dst.len();
+            t.to_device(tch::Device::Cpu)
+                .to_kind(Kind::Float)
+                .contiguous()
+                .view([-1])
+                .copy_data(dst, n);
+        };
+        let fast = match (steps, &self.critic) {
+            (Some(w), Some(critic)) if self.spec.arch == Arch::Gru && m > 0 => {
+                match (&w.actor.gru, w.critic.as_ref()) {
+                    (Some(a_gru), Some(c)) => {
+                        c.gru.as_ref().map(|c_gru| (w, critic, a_gru, c, c_gru))
+                    }
+                    _ => None,
+                }
+            }
+            _ => None,
+        };
+        let Some((w, critic, a_gru, c, c_gru)) = fast else {
+            let _guard = tch::no_grad_guard();
+            let dev = self.device();
+            let obs_t = Tensor::from_slice(obs)
+                .view([1, m as i64, -1])
+                .to_device(dev);
+            let starts_t =
+                Tensor::from_slice(&starts.iter().map(|&b| b as u8 as f32).collect::<Vec<_>>())
+                    .view([1, m as i64])
+                    .to_device(dev);
+            let state_t = Tensor::from_slice(state)
+                .view([1, m as i64, (state.len() / m.max(1)) as i64])
+                .to_device(dev);
+            let o = self.infer_split(steps, &obs_t, &state_t, &starts_t, run_both)?;
+            rows(&o.mean, out.mean);
+            rows(&o.value, out.value);
+            rows(&o.state, out.state);
+            return Ok(());
+        };
+        let h = self.spec.hidden_size as usize;
+        let s = 2 * h;
+        let (mean, value, next) = (Mutex::new(out.mean), Mutex::new(out.value), out.state);
+        let (a_next, c_next) = (Mutex::new(vec![0f32; m * h]), Mutex::new(vec![0f32; m * h]));
+        // Half `part` (0: actor, 1: critic) of the state entering the step, zeroed where an
+        // episode starts: the product the tensor path takes, so the same to the bit.
+        let entering = |part: usize| {
+            let mut hs = vec![0f32; m * h];
+            for ((dst, src), &start) in hs
+                .chunks_exact_mut(h)
+                .zip(state.chunks_exact(s))
+                .zip(starts)
+            {
+                let keep = if start { 0.0 } else { 1.0 };
+                for (d, &x) in dst.iter_mut().zip(&src[part * h..(part + 1) * h]) {
+                    *d = x * keep;
+                }
+            }
+            Tensor::from_slice(&hs).view([m as i64, h as i64])
+        };
+        let x = || Tensor::from_slice(obs).view([m as i64, -1]);
+        let jobs = RowJobs {
+            actor: || {
+                let y = self.actor.step_gru(&w.actor, a_gru, &x(), &entering(0));
+                rows(
+                    &self.mean_head.forward(&y),
+                    &mut mean.lock().unwrap_or_else(|e| e.into_inner()),
+                );
+                rows(&y, &mut a_next.lock().unwrap_or_else(|e| e.into_inner()));
+            },
+            critic: || {
+                let y = critic.step_gru(c, c_gru, &x(), &entering(1));
+                rows(
+                    &self.value_head.forward(&y),
+                    &mut value.lock().unwrap_or_else(|e| e.into_inner()),
+                );
+                rows(&y, &mut c_next.lock().unwrap_or_else(|e| e.into_inner()));
+            },
+        };
+        run_both(&|| jobs.run(0), &|| jobs.run(1))?;
+        let (a_next, c_next) = (
+            a_next.into_inner().unwrap_or_else(|e| e.into_inner()),
+            c_next.into_inner().unwrap_or_else(|e| e.into_inner()),
+        );
+        for ((dst, a), c) in next
+            .chunks_exact_mut(s)
+            .zip(a_next.chunks_exact(h))
+            .zip(c_next.chunks_exact(h))
+        {
+            dst[..h].copy_from_slice(a);
+            dst[h..].copy_from_slice(c);
+        }
+        Ok(())
     }
 
     /// The critic's values alone (`value` of [`ActorCritic::forward_taped`]), for a policy

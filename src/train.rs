@@ -19,7 +19,9 @@ use crate::crew::Offer;
 use crate::dist::{Comm, Single};
 use crate::env::{self, Task};
 use crate::normalizer::ObsNormalizer;
-use crate::policy::{gaussian_log_prob, log_softmax, ActorCritic, PolicySpec, StepWeights};
+use crate::policy::{
+    gaussian_log_prob, log_softmax, ActorCritic, PolicySpec, StepRows, StepWeights,
+};
 use crate::ppo::{Ppo, UpdateStats};
 use crate::rollout::Rollout;
 use crate::sim::Model;
@@ -107,7 +109,8 @@ struct Collector {
     normalizer: ObsNormalizer,
     /// Action noise, one stream per env, keyed by the env's index over all ranks.
     env_rngs: Vec<ChaCha8Rng>,
-    state: Tensor,
+    /// The recurrent state entering the next step, `[B·state_size]`.
+    state: Vec<f32>,
     starts: Vec<bool>,
 }
 
@@ -150,7 +153,7 @@ impl Collector {
         let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
         let mut episodes = Vec::new();
         let mut sim_resets = 0u64;
-        // Scratch reused by every step: the loop itself allocates no Rust buffers.
+        // Scratch reused by every step (only inference makes a few small buffers per step).
         let mut actions = vec![0f32; b * a];
         let mut final_norm = vec![0f32; b * d];
         let h = policy.spec.head_dim() as usize;
@@ -158,6 +161,9 @@ impl Collector {
         let mut mean = vec![0f32; b * h];
         let mut value = vec![0f32; b];
         let mut final_value = vec![0f32; b];
+        let mut next_state = vec![0f32; self.state.len()];
+        let (mut scratch_mean, mut scratch_state) = (mean.clone(), next_state.clone());
+        let no_starts = vec![false; b];
         // The weights are fixed while the rollout is collected.
         let steps = policy.step_weights();
         let steps = steps.as_ref();
@@ -167,15 +173,21 @@ impl Collector {
             let obs_row = &mut rollout.obs[i0 * d..(i0 + b) * d];
             self.normalizer.normalize_into(&self.venv.obs, obs_row);
             rollout.starts[i0..i0 + b].copy_from_slice(&self.starts);
-            if s > 0 {
-                self.state
-                    .view([-1])
-                    .copy_data(&mut rollout.states[i0 * s..(i0 + b) * s], b * s);
-            }
-            let dev = policy.device();
-            let out = self.infer_now(policy, steps, obs_row)?;
-            copy_into(&out.mean, &mut mean);
-            copy_into(&out.value, &mut value);
+            rollout.states[i0 * s..(i0 + b) * s].copy_from_slice(&self.state);
+            let out = StepRows {
+                mean: &mut mean,
+                value: &mut value,
+                state: &mut next_state,
+            };
+            infer(
+                &mut self.venv,
+                policy,
+                steps,
+                obs_row,
+                &self.starts,
+                &self.state,
+                out,
+            )?;
             for e in 0..b {
                 if discrete {
                     let lsm = log_softmax(&mean[e * h..(e + 1) * h]);
@@ -216,49 +228,48 @@ impl Collector {
                 // seen with the memory the episode built up.
                 self.normalizer
                     .normalize_into(&self.venv.final_obs, &mut final_norm);
-                let fin = Tensor::from_slice(&final_norm)
-                    .view([1, b as i64, d as i64])
-                    .to_device(dev);
-                let no_start = Tensor::zeros([1, b as i64], (Kind::Float, dev));
-                let fin_out = infer(&mut self.venv, policy, steps, &fin, &out.state, &no_start)?;
-                copy_into(&fin_out.value, &mut final_value);
+                let out = StepRows {
+                    mean: &mut scratch_mean,
+                    value: &mut final_value,
+                    state: &mut scratch_state,
+                };
+                infer(
+                    &mut self.venv,
+                    policy,
+                    steps,
+                    &final_norm,
+                    &no_starts,
+                    &next_state,
+                    out,
+                )?;
                 for (e, &ve) in final_value.iter().enumerate() {
                     if rollout.truncated[i0 + e] {
                         rollout.final_values[i0 + e] = ve;
                     }
                 }
             }
-            self.state = out.state;
+            std::mem::swap(&mut self.state, &mut next_state);
         }
         let mut last_norm = vec![0f32; b * d];
         self.normalizer
             .normalize_into(&self.venv.obs, &mut last_norm);
-        let out = self.infer_now(policy, steps, &last_norm)?;
-        rollout.last_values = to_vec(&out.value);
-        Ok((episodes, sim_resets))
-    }
-
-    /// The policy's step on the normalized observations `obs` (`[B·obs_dim]`) of every
-    /// env, from the current recurrent state and episode-start flags.
-    fn infer_now(
-        &mut self,
-        policy: &ActorCritic,
-        steps: Option<&StepWeights>,
-        obs: &[f32],
-    ) -> Result<crate::policy::PolicyOut> {
-        let dev = policy.device();
-        let obs_t = Tensor::from_slice(obs)
-            .view([1, self.starts.len() as i64, -1])
-            .to_device(dev);
-        let starts_t = starts_tensor(&self.starts).to_device(dev);
+        let mut last_values = vec![0f32; b];
+        let out = StepRows {
+            mean: &mut scratch_mean,
+            value: &mut last_values,
+            state: &mut scratch_state,
+        };
         infer(
             &mut self.venv,
             policy,
             steps,
-            &obs_t,
+            &last_norm,
+            &self.starts,
             &self.state,
-            &starts_t,
-        )
+            out,
+        )?;
+        rollout.last_values = last_values;
+        Ok((episodes, sim_resets))
     }
 }
 
@@ -269,28 +280,19 @@ fn infer(
     venv: &mut VecEnv,
     policy: &ActorCritic,
     steps: Option<&StepWeights>,
-    obs: &Tensor,
-    state: &Tensor,
-    starts: &Tensor,
-) -> Result<crate::policy::PolicyOut> {
+    obs: &[f32],
+    starts: &[bool],
+    state: &[f32],
+    out: StepRows,
+) -> Result<()> {
     if policy.device() != tch::Device::Cpu {
-        return Ok(policy.infer_split(steps, obs, state, starts, |a, b| {
+        return Ok(policy.infer_rows(steps, obs, starts, state, out, |a, b| {
             a();
             b();
             Ok::<(), crate::crew::HelperPanicked>(())
         })?);
     }
-    Ok(policy.infer_split(steps, obs, state, starts, |a, b| venv.run_beside(a, b))?)
-}
-
-/// Copies a float tensor (on any device) into `out` (its length must match).
-fn copy_into(t: &Tensor, out: &mut [f32]) {
-    let n = out.len();
-    t.to_device(tch::Device::Cpu)
-        .to_kind(Kind::Float)
-        .contiguous()
-        .view([-1])
-        .copy_data(out, n);
+    Ok(policy.infer_rows(steps, obs, starts, state, out, |a, b| venv.run_beside(a, b))?)
 }
 
 fn to_vec(t: &Tensor) -> Vec<f32> {
@@ -343,7 +345,7 @@ impl Trainer {
         let env_rngs = (0..cfg.num_envs as u64)
             .map(|i| ChaCha8Rng::seed_from_u64(derive_seed(noise_seed, first_env + i)))
             .collect();
-        let state = policy.zero_state(cfg.num_envs as i64);
+        let state = vec![0f32; cfg.num_envs * policy.spec.state_size() as usize];
         let new_rollout = || {
             Rollout::new(
                 cfg.n_steps,
@@ -427,9 +429,7 @@ impl Trainer {
             "{}: recurrent state size does not match the policy",
             ckpt.display()
         );
-        t.collector.state = Tensor::from_slice(&st.recurrent_state[mine.start * s..mine.end * s])
-            .view([1, b as i64, s as i64])
-            .to_device(t.policy.device());
+        t.collector.state = st.recurrent_state[mine.start * s..mine.end * s].to_vec();
         if st.env_rngs.len() == b * ranks {
             t.collector.env_rngs = st.env_rngs[mine].to_vec();
         } else {
@@ -721,7 +721,7 @@ impl Trainer {
         let mut part = RankPart {
             envs: self.collector.venv.snapshot(),
             starts: self.collector.starts.clone(),
-            recurrent_state: to_vec(&self.collector.state),
+            recurrent_state: self.collector.state.clone(),
             env_rngs: self.collector.env_rngs.clone(),
         };
         if self.comm.size() > 1 {

@@ -1,7 +1,7 @@
 //! The GRU cut at episode starts against the fused call, resets against a fresh state, and
 //! the update's taped GRU against autograd.
 use gruppo::config::{Activation, Arch};
-use gruppo::policy::{gaussian_log_prob, ActorCritic, Backprop, PolicySpec};
+use gruppo::policy::{gaussian_log_prob, ActorCritic, Backprop, PolicySpec, StepRows};
 use tch::{Kind, Tensor};
 
 fn spec(shared: bool) -> PolicySpec {
@@ -222,6 +222,56 @@ fn split_inference_on_two_threads_equals_one_thread_to_the_bit() {
                 assert_eq!(x.size(), y.size());
                 assert!(x.equal(y), "shared = {shared}: {x:?} vs {y:?}");
             }
+        }
+    }
+}
+
+#[test]
+fn inference_on_rows_equals_the_tensor_path_to_the_bit() {
+    let _guard = tch::no_grad_guard();
+    let bits = |t: &Tensor| {
+        Vec::<f32>::try_from(t.reshape([-1]))
+            .expect("f32")
+            .iter()
+            .map(|x| x.to_bits())
+            .collect::<Vec<_>>()
+    };
+    let bits_of = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    for shared in [true, false] {
+        let p = ActorCritic::new(spec(shared), 5);
+        let m = 5;
+        let obs = Tensor::randn([1, m, 3], (Kind::Float, tch::Device::Cpu));
+        let h0 = Tensor::randn([1, m, p.spec.state_size()], (Kind::Float, tch::Device::Cpu)) * 3.0;
+        let starts = [false, true, false, false, true];
+        let starts_t = Tensor::from_slice(&starts.map(|s| s as u8 as f32)).view([1, m]);
+        let steps = p.step_weights();
+        for w in [None, steps.as_ref()] {
+            let want = p
+                .infer_split(w, &obs, &h0, &starts_t, both_here)
+                .expect("run_both");
+            let (obs_rows, state_rows) = (
+                Vec::<f32>::try_from(obs.reshape([-1])).unwrap(),
+                Vec::<f32>::try_from(h0.reshape([-1])).unwrap(),
+            );
+            let (mut mean, mut value) = (vec![0f32; m as usize * 2], vec![0f32; m as usize]);
+            let mut state = vec![0f32; state_rows.len()];
+            let out = StepRows {
+                mean: &mut mean,
+                value: &mut value,
+                state: &mut state,
+            };
+            p.infer_rows(w, &obs_rows, &starts, &state_rows, out, |a, b| {
+                std::thread::scope(|s| {
+                    s.spawn(b);
+                    a();
+                });
+                Ok::<(), ()>(())
+            })
+            .expect("run_both");
+            let case = format!("shared = {shared}, step weights = {}", w.is_some());
+            assert_eq!(bits(&want.mean), bits_of(&mean), "{case}: means");
+            assert_eq!(bits(&want.value), bits_of(&value), "{case}: values");
+            assert_eq!(bits(&want.state), bits_of(&state), "{case}: states");
         }
     }
 }
