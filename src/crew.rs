@@ -166,6 +166,11 @@ impl Crew {
         self.helpers.len() + 1
     }
 
+    /// The indices of a job of `n` that member `m` (0: the caller) starts on.
+    pub fn share(&self, m: usize, n: usize) -> std::ops::Range<usize> {
+        self.shared.share(m, n)
+    }
+
     /// Calls `f(i)` exactly once for every `i` in `0..n`, spread over the crew, and returns
     /// when all calls are done.
     pub fn run(&mut self, n: usize, f: &(dyn Fn(usize) + Sync)) -> Result<(), HelperPanicked> {

@@ -29,6 +29,8 @@ struct Slot {
     finished: Option<Episode>,
     /// Without auto-reset: the episode ended and the env is held at its final state.
     held: bool,
+    /// How long its last step took, for the order of the next one.
+    last_ns: u64,
 }
 
 /// Snapshot of one env slot, including the running episode statistics.
@@ -48,6 +50,9 @@ pub struct VecEnv {
     /// Helper threads when stepping on more than one: each starts every step on its own
     /// share of the envs and then takes what the others have left.
     crew: Option<Crew>,
+    /// The order in which the crew takes the envs: each thread's share, dearest last step
+    /// first, so that what is left to share out at the end of a step is the cheap envs.
+    order: Vec<usize>,
     obs_dim: usize,
     act_dim: usize,
     /// Current observations, `[N, obs_dim]`.
@@ -148,13 +153,16 @@ impl Rows {
                 std::slice::from_raw_parts_mut(self.final_obs.add(i * d), d),
             )
         };
-        step_slot(
+        let start = std::time::Instant::now();
+        let r = step_slot(
             slot,
             &actions[i * a..(i + 1) * a],
             obs,
             final_obs,
             auto_reset,
-        )
+        );
+        slot.last_ns = start.elapsed().as_nanos() as u64;
+        r
     }
 }
 
@@ -175,6 +183,7 @@ impl VecEnv {
                     },
                     finished: None,
                     held: false,
+                    last_ns: 0,
                 })
             })
             .collect::<Result<Vec<_>>>()?;
@@ -187,6 +196,7 @@ impl VecEnv {
             None
         };
         Ok(Self {
+            order: (0..slots.len()).collect(),
             slots,
             crew,
             obs_dim: spec.obs_dim,
@@ -273,17 +283,24 @@ impl VecEnv {
                 auto_reset,
             ),
             Some(crew) => {
+                let n = self.slots.len();
+                for m in 0..crew.members() {
+                    let slots = &self.slots;
+                    self.order[crew.share(m, n)]
+                        .sort_by_key(|&i| std::cmp::Reverse(slots[i].last_ns));
+                }
                 let rows = Rows {
                     slots: self.slots.as_mut_ptr(),
                     obs: self.obs.as_mut_ptr(),
                     final_obs: self.final_obs.as_mut_ptr(),
                     dims: (d, a),
                 };
+                let order = &self.order;
                 let error = Mutex::new(None);
-                crew.run(self.slots.len(), &|i| {
-                    // SAFETY: the crew calls each index below `slots.len()` once, and
-                    // `self` stays mutably borrowed for the whole run.
-                    if let Err(e) = unsafe { rows.step(i, actions, auto_reset) } {
+                crew.run(n, &|k| {
+                    // SAFETY: the crew calls each index below `slots.len()` once, `order` is a
+                    // permutation of them, and `self` stays mutably borrowed for the whole run.
+                    if let Err(e) = unsafe { rows.step(order[k], actions, auto_reset) } {
                         error
                             .lock()
                             .unwrap_or_else(|p| p.into_inner())
