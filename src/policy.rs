@@ -694,8 +694,19 @@ impl ActorCritic {
         };
         let h = self.spec.hidden_size as usize;
         let s = 2 * h;
-        let (mean, value, next) = (Mutex::new(out.mean), Mutex::new(out.value), out.state);
-        let (a_next, c_next) = (Mutex::new(vec![0f32; m * h]), Mutex::new(vec![0f32; m * h]));
+        let (mean, value) = (Mutex::new(out.mean), Mutex::new(out.value));
+        let next = Mutex::new(out.state);
+        // Half `part`'s new state `y` (`[M, H]`) into its columns of every row of `next`.
+        let put_state = |part: usize, y: &Tensor| {
+            let y = y.contiguous();
+            // SAFETY: a contiguous f32 CPU tensor (step weights exist only for those) that
+            // only this job holds.
+            let y = unsafe { crate::slices::slice(&y) };
+            let mut next = next.lock().unwrap_or_else(|e| e.into_inner());
+            for (dst, src) in next.chunks_exact_mut(s).zip(y.chunks_exact(h)) {
+                dst[part * h..(part + 1) * h].copy_from_slice(src);
+            }
+        };
         // Half `part` (0: actor, 1: critic) of the state entering the step, zeroed where an
         // episode starts: the product the tensor path takes, so the same to the bit.
         let entering = |part: usize| {
@@ -720,7 +731,7 @@ impl ActorCritic {
                     &self.mean_head.forward(&y),
                     &mut mean.lock().unwrap_or_else(|e| e.into_inner()),
                 );
-                rows(&y, &mut a_next.lock().unwrap_or_else(|e| e.into_inner()));
+                put_state(0, &y);
             },
             critic: || {
                 let y = critic.step_gru(c, c_gru, &x(), &entering(1));
@@ -728,22 +739,10 @@ impl ActorCritic {
                     &self.value_head.forward(&y),
                     &mut value.lock().unwrap_or_else(|e| e.into_inner()),
                 );
-                rows(&y, &mut c_next.lock().unwrap_or_else(|e| e.into_inner()));
+                put_state(1, &y);
             },
         };
         run_both(&|| jobs.run(0), &|| jobs.run(1))?;
-        let (a_next, c_next) = (
-            a_next.into_inner().unwrap_or_else(|e| e.into_inner()),
-            c_next.into_inner().unwrap_or_else(|e| e.into_inner()),
-        );
-        for ((dst, a), c) in next
-            .chunks_exact_mut(s)
-            .zip(a_next.chunks_exact(h))
-            .zip(c_next.chunks_exact(h))
-        {
-            dst[..h].copy_from_slice(a);
-            dst[h..].copy_from_slice(c);
-        }
         Ok(())
     }
 
