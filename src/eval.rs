@@ -11,9 +11,8 @@ use tch::{Kind, Tensor};
 
 use crate::env::{Env, Step, Task};
 use crate::normalizer::ObsNormalizer;
-use crate::policy::ActorCritic;
+use crate::policy::{starts_tensor, ActorCritic};
 use crate::sim::Model;
-use crate::train::starts_tensor;
 use crate::vec_env::VecEnv;
 
 /// A baseline actor that needs no training.

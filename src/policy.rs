@@ -296,6 +296,12 @@ fn cuts(starts: &Tensor, inner_reset: bool) -> Vec<i64> {
         .collect()
 }
 
+/// Episode-start flags as a `[1, B]` float tensor.
+pub fn starts_tensor(starts: &[bool]) -> Tensor {
+    let v: Vec<f32> = starts.iter().map(|&s| s as u8 as f32).collect();
+    Tensor::from_slice(&v).view([1, starts.len() as i64])
+}
+
 /// Where [`ActorCritic::infer_rows`] writes, each row-major over the envs.
 pub struct StepRows<'a> {
     /// Action means (or logits), `[M·head_dim]`.
@@ -679,10 +685,7 @@ impl ActorCritic {
             let obs_t = Tensor::from_slice(obs)
                 .view([1, m as i64, -1])
                 .to_device(dev);
-            let starts_t =
-                Tensor::from_slice(&starts.iter().map(|&b| b as u8 as f32).collect::<Vec<_>>())
-                    .view([1, m as i64])
-                    .to_device(dev);
+            let starts_t = starts_tensor(starts).to_device(dev);
             let state_t = Tensor::from_slice(state)
                 .view([1, m as i64, (state.len() / m.max(1)) as i64])
                 .to_device(dev);

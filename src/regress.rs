@@ -15,8 +15,8 @@ use crate::checkpoint::LoadedPolicy;
 use crate::env::{Env, Task};
 use crate::error::input_error;
 use crate::eval::{EpisodeEnd, EpisodeObserver, NoObserver};
+use crate::policy::starts_tensor;
 use crate::sim::Model;
-use crate::train::starts_tensor;
 use crate::vec_env::derive_seed;
 
 /// One env step as recorded.

@@ -796,9 +796,3 @@ pub fn sample_categorical(log_probs: &[f32], rng: &mut ChaCha8Rng) -> usize {
     }
     log_probs.len() - 1
 }
-
-/// Episode-start flags as a `[1, B]` float tensor.
-pub fn starts_tensor(starts: &[bool]) -> Tensor {
-    let v: Vec<f32> = starts.iter().map(|&s| s as u8 as f32).collect();
-    Tensor::from_slice(&v).view([1, starts.len() as i64])
-}
