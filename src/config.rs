@@ -230,6 +230,8 @@ pub fn builtin_config_text(task: &str) -> Option<&'static str> {
 /// A config being assembled from layers before it is typed and validated.
 pub struct ConfigBuilder {
     table: toml::Table,
+    /// Where each key's value came from (a file, `--set` or a flag), for type errors.
+    origins: std::collections::HashMap<String, String>,
 }
 
 impl ConfigBuilder {
@@ -241,17 +243,27 @@ impl ConfigBuilder {
                 crate::env::task_names().join(", ")
             ))
         })?;
-        let table: toml::Table = toml::from_str(text)
-            .map_err(|e| toml_error(&format!("assets/configs/{task}.toml"), Some(text), &e))?;
-        Ok(Self { table })
+        let source = format!("assets/configs/{task}.toml");
+        let table: toml::Table =
+            toml::from_str(text).map_err(|e| toml_error(&source, Some(text), &e))?;
+        Ok(Self::from_table(table, &source))
     }
 
     /// Starts from a complete config file (e.g. a run's saved `config.toml`).
     pub fn from_file(path: &Path) -> Result<Self> {
         let text = read_text(path)?;
-        let table: toml::Table = toml::from_str(&text)
-            .map_err(|e| toml_error(&path.display().to_string(), Some(&text), &e))?;
-        Ok(Self { table })
+        let source = path.display().to_string();
+        let table: toml::Table =
+            toml::from_str(&text).map_err(|e| toml_error(&source, Some(&text), &e))?;
+        Ok(Self::from_table(table, &source))
+    }
+
+    fn from_table(table: toml::Table, source: &str) -> Self {
+        let origins = table
+            .keys()
+            .map(|k| (k.clone(), source.to_string()))
+            .collect();
+        Self { table, origins }
     }
 
     /// Overlays every key of a TOML file.
@@ -268,6 +280,7 @@ impl ConfigBuilder {
                     known.join(", ")
                 )));
             }
+            self.origins.insert(k.clone(), path.display().to_string());
             self.table.insert(k, v);
         }
         Ok(self)
@@ -290,21 +303,35 @@ impl ConfigBuilder {
             Ok(mut t) => t.remove("v").expect("parsed table has key v"),
             Err(_) => toml::Value::String(raw.trim().to_string()),
         };
+        self.origins.insert(key.to_string(), "--set".to_string());
         self.table.insert(key.to_string(), value);
         Ok(self)
     }
 
     /// Sets one key to a typed value (for CLI flags).
     pub fn set_value(mut self, key: &str, value: impl Into<toml::Value>) -> Self {
+        self.origins
+            .insert(key.to_string(), "the command line".to_string());
         self.table.insert(key.to_string(), value.into());
         self
     }
 
-    /// Types and validates the config; `source` names where it came from in errors.
+    /// Types and validates the config; `source` names where it came from in errors that
+    /// no one key explains.
     pub fn build(self, source: &str) -> Result<Config> {
-        let cfg: Config = toml::Value::Table(self.table)
-            .try_into()
-            .map_err(|e: toml::de::Error| toml_error(source, None, &e))?;
+        let table = toml::Value::Table(self.table.clone());
+        let cfg: Config = serde_path_to_error::deserialize(table).map_err(|e| {
+            let msg = e.inner().message().trim().replace('\n', " ");
+            // The path's first segment is the top-level key whose value did not type.
+            let key = e.path().iter().next().map(|s| s.to_string());
+            match key.as_deref().and_then(|k| Some((k, self.table.get(k)?))) {
+                Some((k, v)) => {
+                    let from = self.origins.get(k).map_or(source, String::as_str);
+                    input_error(format!("{from}: config key '{k}' = {v}: {msg}"))
+                }
+                None => input_error(format!("{source}: {msg}")),
+            }
+        })?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -411,7 +438,10 @@ impl Config {
                 "config key '{key}' = {got}: expected {want}"
             )))
         };
-        crate::env::task(&self.task)?;
+        if crate::env::task(&self.task).is_err() {
+            let want = format!("one of {}", crate::env::task_names().join(", "));
+            return bad("task", &want, format!("'{}'", self.task));
+        }
         if self.num_envs == 0 {
             return bad("num_envs", "at least 1", self.num_envs.to_string());
         }

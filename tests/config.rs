@@ -35,6 +35,16 @@ fn set_overrides_and_rejects_bad_values() {
     assert!(err(b().set("num_envs=0").unwrap().build("t")).contains("'num_envs'"));
     assert!(err(b().set("gamma=1.5").unwrap().build("t")).contains("'gamma'"));
     assert!(err(b().set("seq_len=7").unwrap().build("t")).contains("'seq_len'"));
+    // A value of the wrong type names its key and where it came from.
+    let e = err(b().set("lr=abc").unwrap().build("t"));
+    assert!(e.starts_with("--set: config key 'lr' = \"abc\""), "{e}");
+    let e = err(b().set("encoder_layers=[64, \"x\"]").unwrap().build("t"));
+    assert!(e.contains("'encoder_layers'"), "{e}");
+    let e = err(b().set_value("epochs", "five").build("t"));
+    assert!(
+        e.starts_with("the command line: config key 'epochs'"),
+        "{e}"
+    );
     // overlap takes a thread for the update, and the update then runs on one.
     let e = err(b().set("overlap=true").unwrap().build("t"));
     assert!(e.contains("'threads'") && e.contains("overlap"), "{e}");

@@ -83,7 +83,11 @@ proptest! {
     fn config_overrides_never_panic(key in prop::sample::select(gruppo::config::known_keys()), value in "[ -~]{0,24}") {
         let b = ConfigBuilder::for_task("cartpole").unwrap();
         if let Ok(b) = b.set(&format!("{key}={value}")) {
-            let _ = b.build("fuzz");
+            if let Err(e) = b.build("fuzz") {
+                // One line, naming a key: every error here comes from one overridden value.
+                let msg = format!("{e:#}");
+                prop_assert!(!msg.contains('\n') && msg.contains("config key '"), "{}", msg);
+            }
         }
     }
 
