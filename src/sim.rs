@@ -89,10 +89,12 @@ impl Model {
     pub fn load_with(path: &Path, urdf: &crate::urdf::UrdfOptions) -> Result<Self> {
         install_log_hook();
         if !path.is_file() {
-            return Err(input_error(format!(
-                "{}: model file not found",
-                path.display()
-            )));
+            let why = match std::fs::metadata(path) {
+                Err(_) => "model file not found",
+                Ok(m) if m.is_dir() => "is a folder, expected a model file (.xml or .urdf)",
+                Ok(_) => "not a regular file, expected a model file (.xml or .urdf)",
+            };
+            return Err(input_error(format!("{}: {why}", path.display())));
         }
         if path
             .extension()

@@ -19,6 +19,9 @@
 //! - an IMU site on the base with `framequat`, `gyro` and `accelerometer` sensors
 //!   (`imu_quat`, `imu_gyro`, `imu_accel`).
 //!
+//! What it refuses, naming the joint or link: an inverted joint range, a negative or
+//! non-finite effort, damping, friction or mass, a zero axis, a spherical joint.
+//!
 //! What it ignores, with one summary line: `<gazebo>`, `<transmission>`, `<mimic>`,
 //! `<safety_controller>` and `<calibration>`; joint velocity limits (MuJoCo actuators have
 //! none); material textures. Visual meshes in formats MuJoCo cannot load (anything but STL,
@@ -31,6 +34,34 @@ use anyhow::Result;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 use crate::error::input_error;
+
+/// What is wrong with a joint's limit or dynamics numbers, if anything: URDF readers take
+/// them as given, and MuJoCo would otherwise quietly drop an inverted range.
+fn bad_joint_numbers(j: &urdf_rs::Joint) -> Option<String> {
+    let l = &j.limit;
+    let numbers = [("lower", l.lower), ("upper", l.upper), ("effort", l.effort)];
+    if let Some((key, v)) = numbers.iter().find(|(_, v)| !v.is_finite()) {
+        return Some(format!("limit {key} = {v}, expected a finite number"));
+    }
+    let ranged = matches!(
+        j.joint_type,
+        urdf_rs::JointType::Revolute | urdf_rs::JointType::Prismatic
+    );
+    if ranged && l.lower > l.upper {
+        return Some(format!(
+            "limit lower = {} is above upper = {}",
+            l.lower, l.upper
+        ));
+    }
+    if l.effort < 0.0 {
+        return Some(format!("limit effort = {}, expected >= 0", l.effort));
+    }
+    let d = j.dynamics.as_ref()?;
+    [("damping", d.damping), ("friction", d.friction)]
+        .into_iter()
+        .find(|&(_, v)| !(v.is_finite() && v >= 0.0))
+        .map(|(key, v)| format!("dynamics {key} = {v}, expected a finite value >= 0"))
+}
 
 /// Actuator family for the converted joints.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -211,6 +242,18 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         );
         if moving && axis.norm() < 1e-9 {
             return Err(err(format!("joint '{}': axis has zero length", joint.name)));
+        }
+        if let Some(why) = bad_joint_numbers(joint) {
+            return Err(err(format!("joint '{}': {why}", joint.name)));
+        }
+    }
+    for link in &robot.links {
+        let m = link.inertial.mass.value;
+        if !(m.is_finite() && m >= 0.0) {
+            return Err(err(format!(
+                "link '{}': mass {m}, expected a finite value >= 0",
+                link.name
+            )));
         }
     }
     let roots: Vec<usize> = (0..robot.links.len())

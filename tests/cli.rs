@@ -41,7 +41,18 @@ fn bad_inputs_get_one_line_errors_and_exit_2() {
             "device = cuda: no CUDA GPU is available",
         );
     }
-    assert_input_error(&["inspect", "/no/such/file.xml"], "/no/such/file.xml");
+    assert_input_error(
+        &["inspect", "/no/such/file.xml"],
+        "/no/such/file.xml: model file not found",
+    );
+    assert_input_error(
+        &["inspect", dir.to_str().unwrap()],
+        "is a folder, expected a model file",
+    );
+    assert_input_error(
+        &["train", "--task", "cartpole", "--set", "lr=abc", "-o", o],
+        "--set: config key 'lr' = \"abc\": invalid type",
+    );
     let bad = dir.join("bad.xml");
     std::fs::write(&bad, "<mujoco><worldbody><geom type='box'/></worldbody>").unwrap();
     assert_input_error(&["inspect", bad.to_str().unwrap()], "bad.xml");

@@ -101,6 +101,31 @@ fn bad_robots_name_the_joint_or_link() {
         e.contains("joint 'j_slide'") && e.contains("'ghost'"),
         "{e}"
     );
+    for (from, to, want) in [
+        (
+            r#"lower="-0.5" upper="1.0""#,
+            r#"lower="1.0" upper="-0.5""#,
+            "joint 'j_rev': limit lower = 1 is above upper = -0.5",
+        ),
+        (
+            r#"effort="7""#,
+            r#"effort="-7""#,
+            "joint 'j_rev': limit effort = -7, expected >= 0",
+        ),
+        (
+            r#"damping="0.3""#,
+            r#"damping="-0.3""#,
+            "joint 'j_rev': dynamics damping = -0.3",
+        ),
+        (
+            r#"<mass value="1"/>"#,
+            r#"<mass value="-1"/>"#,
+            "link 'a': mass -1, expected",
+        ),
+    ] {
+        let e = err(robot(&JOINTS.replace(from, to), "").replacen(from, to, 1));
+        assert!(e.contains(want), "{from} -> {to}: {e}");
+    }
     let cycle = format!(
         "{JOINTS}\n  <joint name=\"back\" type=\"fixed\"><parent link=\"b\"/><child link=\"base\"/></joint>"
     );
