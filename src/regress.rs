@@ -206,6 +206,15 @@ pub fn read_actions(path: &Path, act_dim: usize) -> Result<Vec<Vec<f32>>> {
                 row.len()
             )));
         }
+        if let Some(k) = row.iter().position(|a| !a.is_finite()) {
+            return Err(input_error(format!(
+                "{}:{}: action value {} is {}; actions must be finite",
+                path.display(),
+                i + 1,
+                k + 1,
+                row[k]
+            )));
+        }
         rows.push(row);
     }
     Ok(rows)

@@ -203,6 +203,19 @@ fn regress_check_passes_then_names_a_swapped_checkpoint() {
         ],
         "a.csv:2",
     );
+    std::fs::write(&actions, "0.1\nNaN\n").unwrap();
+    assert_input_error(
+        &[
+            "rollout",
+            "--task",
+            "cartpole",
+            "--actions",
+            actions.to_str().unwrap(),
+            "--steps",
+            "2",
+        ],
+        "a.csv:2: action value 1 is NaN",
+    );
 }
 
 #[test]
