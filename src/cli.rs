@@ -1183,10 +1183,9 @@ fn regress(action: RegressAction) -> Result<i32> {
             let g = record_golden(&inputs, run.map(|r| r.display().to_string()))?;
             write_golden(&out, &g)?;
             eprintln!(
-                "recorded {} ({} episodes x {} steps)",
+                "recorded {} ({episodes} episode{} x {steps} steps)",
                 out.display(),
-                episodes,
-                steps
+                if episodes == 1 { "" } else { "s" }
             );
             Ok(0)
         }

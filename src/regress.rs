@@ -256,6 +256,9 @@ pub enum GoldenPolicy {
     Run,
 }
 
+/// The golden file format this gruppo writes and reads.
+pub const GOLDEN_FORMAT: u32 = 1;
+
 /// A golden file: the inputs that matter and the trajectories they produced.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Golden {
@@ -491,8 +494,16 @@ pub fn resolve_near(golden: &Path, stored: &str) -> PathBuf {
 pub fn read_golden(path: &Path) -> Result<Golden> {
     let bytes = std::fs::read(path)
         .map_err(|e| input_error(format!("{}: cannot read golden: {e}", path.display())))?;
-    serde_json::from_slice(&bytes)
-        .map_err(|e| input_error(format!("{}: not a gruppo golden file: {e}", path.display())))
+    let g: Golden = serde_json::from_slice(&bytes)
+        .map_err(|e| input_error(format!("{}: not a gruppo golden file: {e}", path.display())))?;
+    if g.format != GOLDEN_FORMAT {
+        return Err(input_error(format!(
+            "{}: golden format {}, this gruppo reads format {GOLDEN_FORMAT}",
+            path.display(),
+            g.format
+        )));
+    }
+    Ok(g)
 }
 
 /// Writes a golden file atomically.
@@ -594,7 +605,7 @@ pub fn record_golden(x: &GoldenInputs, run_label: Option<String>) -> Result<Gold
         .map(|c| c.task)
         .unwrap_or_default();
     Ok(Golden {
-        format: 1,
+        format: GOLDEN_FORMAT,
         gruppo_version: env!("CARGO_PKG_VERSION").to_string(),
         mujoco_version: crate::sim::MUJOCO_VERSION.to_string(),
         task,
@@ -620,6 +631,14 @@ pub fn golden_inputs(path: &Path, g: &Golden) -> Result<GoldenInputs> {
             e.message()
         ))
     })?;
+    if config.task != g.task {
+        return Err(input_error(format!(
+            "{}: key 'task' is '{}' but the stored config's task is '{}'",
+            path.display(),
+            g.task,
+            config.task
+        )));
+    }
     let run = g.run.as_deref().map(|r| resolve_near(path, r));
     // The checkpoint is the run's latest at check time, so that swapping it is detected.
     Ok(GoldenInputs {

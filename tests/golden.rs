@@ -129,3 +129,28 @@ fn a_changed_model_is_named_as_the_cause() {
         report.causes
     );
 }
+
+#[test]
+fn a_golden_of_another_format_or_with_a_changed_task_is_refused() {
+    let golden = gruppo::regress::read_golden(&dir().join("cartpole-random.json")).unwrap();
+    let scratch = super::cli::tempdir("golden-refused");
+    let path = scratch.join("g.json");
+    let refused = |g: &gruppo::regress::Golden| {
+        write_golden(&path, g).unwrap();
+        format!("{:#}", check_golden(&path, None).err().expect("refused"))
+    };
+    let mut g = golden.clone();
+    g.format += 1;
+    let e = refused(&g);
+    assert!(
+        e.contains("g.json: golden format 2, this gruppo reads format 1"),
+        "{e}"
+    );
+    let mut g = golden;
+    g.task = "walker".into();
+    let e = refused(&g);
+    assert!(
+        e.contains("key 'task' is 'walker'") && e.contains("'cartpole'"),
+        "{e}"
+    );
+}
