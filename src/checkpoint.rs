@@ -157,6 +157,22 @@ pub fn latest(run: &Path) -> Result<PathBuf> {
 }
 
 /// Reads the JSON state of a checkpoint.
+/// The `--model` file a checkpoint's run trained on, loaded (`None`: the built-in model).
+pub fn recorded_model(ckpt: &Path, state: &TrainState) -> Result<Option<crate::sim::Model>> {
+    let Some(p) = &state.model_path else {
+        return Ok(None);
+    };
+    crate::sim::Model::load(Path::new(p))
+        .map(Some)
+        .map_err(|e| {
+            input_error(format!(
+                "{}: the run trained on model {p}, which does not load (pass --model PATH if \
+             it moved): {e:#}",
+                ckpt.join("state.json").display()
+            ))
+        })
+}
+
 pub fn load_state(ckpt: &Path) -> Result<TrainState> {
     let file = ckpt.join("state.json");
     let bytes = fs::read(&file)
@@ -275,10 +291,12 @@ pub fn load_run_policy(
     };
     let state = load_state(&ckpt)?;
     let task = crate::env::task_with(&config.task, config.task_params())?;
-    let model = match (model, &state.model_path) {
-        (Some(p), _) => crate::sim::Model::load(p)?,
-        (None, Some(p)) => crate::sim::Model::load(Path::new(p))?,
-        (None, None) => crate::env::default_model(task.as_ref())?,
+    let model = match model {
+        Some(p) => crate::sim::Model::load(p)?,
+        None => match recorded_model(&ckpt, &state)? {
+            Some(m) => m,
+            None => crate::env::default_model(task.as_ref())?,
+        },
     };
     crate::env::check_model(task.as_ref(), &model)?;
     let spec = task.spec();

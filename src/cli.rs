@@ -364,6 +364,9 @@ struct ReplayArgs {
     /// Also log each observation coordinate as obs/<i>.
     #[arg(long)]
     obs: bool,
+    /// Model file to use instead of the one the run trained on.
+    #[arg(long)]
+    model: Option<PathBuf>,
     /// Output file (default: RUN_DIR/replay-<checkpoint>-seed<S>.rrd).
     #[arg(short = 'o', long = "out")]
     out: Option<PathBuf>,
@@ -654,13 +657,17 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
     }
     let task = env::task_with(&cfg.task, cfg.task_params())?;
     let model = match &a.model {
-        Some(p) => {
-            let m = Model::load(p)?;
-            env::check_model(task.as_ref(), &m)?;
-            Some(m)
+        Some(p) => Some(Model::load(p)?),
+        // A resumed run keeps the model it trained on.
+        None if a.resume && is_run_dir(&run) => {
+            let ckpt = checkpoint::latest(&run)?;
+            checkpoint::recorded_model(&ckpt, &checkpoint::load_state(&ckpt)?)?
         }
         None => None,
     };
+    if let Some(m) = &model {
+        env::check_model(task.as_ref(), m)?;
+    }
     // Everything is validated; only now touch the run directory (rank 0 alone writes it).
     if root {
         prepare_run_dir(&run, a.resume, a.force)?;
@@ -871,7 +878,8 @@ fn replay(a: ReplayArgs) -> Result<i32> {
     if a.steps == Some(0) {
         return Err(input_error("--steps must be at least 1"));
     }
-    let loaded = checkpoint::load_run_policy(&a.run, a.checkpoint.as_deref(), &[], None)?;
+    let loaded =
+        checkpoint::load_run_policy(&a.run, a.checkpoint.as_deref(), &[], a.model.as_deref())?;
     let task = env::task_with(&loaded.config.task, loaded.config.task_params())?;
     let ckpt = match &a.checkpoint {
         Some(c) => c.clone(),

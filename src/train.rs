@@ -321,7 +321,11 @@ impl Trainer {
         tch::set_num_threads(1);
         let first_env = (comm.rank() * cfg.num_envs) as u64;
         let task = env::task_with(&cfg.task, cfg.task_params())?;
-        let model_path = model.as_ref().map(|m| m.source.clone());
+        // Absolute, so that eval and replay find it from any folder.
+        let model_path = model.as_ref().map(|m| {
+            std::fs::canonicalize(&m.source)
+                .map_or_else(|_| m.source.clone(), |p| p.display().to_string())
+        });
         let model = match model {
             Some(m) => m,
             None => env::default_model(task.as_ref())?,

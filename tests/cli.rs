@@ -617,3 +617,64 @@ fn bench_prints_every_figure_as_json_or_as_a_table() {
         "--seconds",
     );
 }
+
+#[test]
+fn a_run_keeps_its_model_from_any_folder_and_on_resume_and_names_it_once_moved() {
+    let dir = tempdir("model-path");
+    std::fs::copy(
+        concat!(env!("CARGO_MANIFEST_DIR"), "/models/cartpole.xml"),
+        dir.join("cp.xml"),
+    )
+    .unwrap();
+    // Trained with a relative --model path, from the model's folder.
+    let out = Command::new(env!("CARGO_BIN_EXE_gruppo"))
+        .current_dir(&dir)
+        .args([
+            "train", "--task", "cartpole", "--model", "cp.xml", "-o", "run",
+        ])
+        .args(["--steps", "512", "--no-rrd"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run = dir.join("run");
+    let r = run.to_str().unwrap();
+    let (code, _, err) = gruppo(&["eval", "--run", r, "--episodes", "1"]);
+    assert_eq!(code, 0, "{err}");
+    // A resumed run keeps training on that model, and records it again.
+    let (code, _, err) = gruppo(&["train", "--resume", "-o", r, "--steps", "1024", "--no-rrd"]);
+    assert_eq!(code, 0, "{err}");
+    let state = std::fs::read_to_string(run.join("checkpoints/step_1024/state.json")).unwrap();
+    let want = dir.join("cp.xml").canonicalize().unwrap();
+    assert!(
+        state.contains(&format!("\"model_path\":\"{}\"", want.display())),
+        "{state}"
+    );
+    let moved = dir.join("moved.xml");
+    std::fs::rename(dir.join("cp.xml"), &moved).unwrap();
+    assert_input_error(
+        &["eval", "--run", r, "--episodes", "1"],
+        "cp.xml, which does not load (pass --model PATH if it moved)",
+    );
+    assert_input_error(
+        &["train", "--resume", "-o", r, "--steps", "2048", "--no-rrd"],
+        "cp.xml, which does not load (pass --model PATH if it moved)",
+    );
+    let m = moved.to_str().unwrap();
+    let (code, _, err) = gruppo(&["eval", "--run", r, "--episodes", "1", "--model", m]);
+    assert_eq!(code, 0, "{err}");
+    let rrd = dir.join("r.rrd");
+    let (code, _, err) = gruppo(&[
+        "replay",
+        "--run",
+        r,
+        "--model",
+        m,
+        "-o",
+        rrd.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+}
