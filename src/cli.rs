@@ -620,6 +620,17 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
         builder = builder.set_value("device", name);
     }
     let cfg = builder.build("config")?;
+    if a.resume {
+        let saved = ConfigBuilder::from_file(&config_file)?.build("config")?;
+        let changed = cfg.check_resume_of(&saved, &config_file.display().to_string())?;
+        if root && !changed.is_empty() {
+            eprintln!(
+                "note: resuming with changed settings ({}); the curve no longer continues \
+                 the run's own",
+                changed.join(", ")
+            );
+        }
+    }
     if cfg.overlap && comm.size() > 1 {
         return Err(input_error(
             "overlap = true runs in one process; under MPI pass --threads 1 --set overlap=false",

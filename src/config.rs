@@ -604,4 +604,64 @@ impl Config {
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("config serializes")
     }
+
+    /// Checks a resumed run's config against the run's saved one. A resume restores the
+    /// RNGs, the normalizer, the learning rate (except under the linear schedule, which
+    /// recomputes it) and the network, so changing those keys would be written to
+    /// `config.toml` without taking effect: refused. Keys that do take effect and change
+    /// the run's course come back as notes ("key: old -> new"); the run's length and how
+    /// it is computed may change freely.
+    pub fn check_resume_of(&self, saved: &Config, run_config: &str) -> Result<Vec<String>> {
+        const FREE: [&str; 9] = [
+            "total_steps",
+            "threads",
+            "update_threads",
+            "overlap",
+            "device",
+            "update_precision",
+            "checkpoint_every",
+            "keep_checkpoints",
+            "param_check_every",
+        ];
+        const RESTORED: [&str; 4] = ["seed", "obs_norm", "obs_clip", "init_log_std"];
+        const NETWORK: [&str; 6] = [
+            "task",
+            "arch",
+            "encoder_layers",
+            "hidden_size",
+            "shared_trunk",
+            "activation",
+        ];
+        let table =
+            |c: &Config| -> toml::Table { toml::from_str(&c.to_toml()).expect("round-trips") };
+        let (old, new) = (table(saved), table(self));
+        let show =
+            |t: &toml::Table, key: &str| t.get(key).map_or("unset".into(), |v| v.to_string());
+        let mut notes = Vec::new();
+        for key in known_keys() {
+            if FREE.contains(&key) || old.get(key) == new.get(key) {
+                continue;
+            }
+            let why = if RESTORED.contains(&key) {
+                "a resume restores it from the checkpoint, so the change would not take effect"
+            } else if key == "lr" && self.lr_schedule != LrSchedule::Linear {
+                "a resume restores the learning rate from the checkpoint (only lr_schedule = \
+                 \"linear\" recomputes it from lr)"
+            } else if key == "task" {
+                "the checkpoint was trained on the run's task"
+            } else if NETWORK.contains(&key) {
+                "the checkpoint's network was built with the run's value"
+            } else {
+                notes.push(format!("{key}: {} -> {}", show(&old, key), show(&new, key)));
+                continue;
+            };
+            return Err(input_error(format!(
+                "--resume: config key '{key}' = {} differs from the run's {} ({run_config}): \
+                 {why}; start a new run to change it",
+                show(&new, key),
+                show(&old, key)
+            )));
+        }
+        Ok(notes)
+    }
 }

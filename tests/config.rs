@@ -76,3 +76,44 @@ fn set_overrides_and_rejects_bad_values() {
     assert!(e.contains("lr") || e.contains("invalid type"), "{e}");
     assert!(!e.contains('\n'));
 }
+
+#[test]
+fn a_resume_refuses_settings_it_would_not_honour_and_notes_the_others() {
+    let saved = ConfigBuilder::for_task("cartpole")
+        .unwrap()
+        .build("t")
+        .unwrap();
+    let resumed = |sets: &[&str]| {
+        let mut b = ConfigBuilder::for_task("cartpole").unwrap();
+        for s in sets {
+            b = b.set(s).unwrap();
+        }
+        b.build("t")
+            .unwrap()
+            .check_resume_of(&saved, "run/config.toml")
+    };
+    assert!(
+        resumed(&["total_steps=9999", "threads=2", "checkpoint_every=3"])
+            .unwrap()
+            .is_empty()
+    );
+    let notes = resumed(&["gamma=0.9", "epochs=2"]).unwrap();
+    assert_eq!(notes, ["epochs: 5 -> 2", "gamma: 0.99 -> 0.9"]);
+    for (set, why) in [
+        ("seed=9", "restores it from the checkpoint"),
+        ("obs_norm=false", "restores it from the checkpoint"),
+        ("lr=0.01", "only lr_schedule = \"linear\" recomputes it"),
+        ("activation=tanh", "network was built with the run's value"),
+    ] {
+        let e = format!("{:#}", resumed(&[set]).err().unwrap());
+        let key = set.split('=').next().unwrap();
+        assert!(
+            e.starts_with(&format!("--resume: config key '{key}'")) && e.contains(why),
+            "{e}"
+        );
+        assert!(e.contains("(run/config.toml)"), "{e}");
+    }
+    // The linear schedule recomputes the rate from lr, so there a new lr takes effect.
+    let notes = resumed(&["lr_schedule=\"linear\"", "lr=0.01"]).unwrap();
+    assert_eq!(notes.len(), 2, "{notes:?}");
+}
