@@ -33,18 +33,31 @@ fn read_curves(run: &Path, label: &str) -> Result<Curves> {
     let text = std::fs::read_to_string(&file)
         .map_err(|e| input_error(format!("{}: cannot read: {e}", file.display())))?;
     let mut panels = vec![Vec::new(); PANELS.len()];
+    let last = text.lines().count();
     for (i, line) in text
         .lines()
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
     {
-        let row: serde_json::Value = serde_json::from_str(line).map_err(|e| {
-            input_error(format!(
-                "{}:{}: not a JSON object: {e}",
-                file.display(),
-                i + 1
-            ))
-        })?;
+        let row: serde_json::Value = match serde_json::from_str(line) {
+            Ok(row) => row,
+            // A run that is still training may be halfway through writing its last line.
+            Err(e) if i + 1 == last && !text.ends_with('\n') && e.is_eof() => {
+                eprintln!(
+                    "warning: {}:{}: incomplete last line (a run still writing?); skipped",
+                    file.display(),
+                    i + 1
+                );
+                continue;
+            }
+            Err(e) => {
+                return Err(input_error(format!(
+                    "{}:{}: not a JSON object: {e}",
+                    file.display(),
+                    i + 1
+                )))
+            }
+        };
         let step = row["global_step"]
             .as_f64()
             .ok_or_else(|| input_error(format!("{}:{}: no global_step", file.display(), i + 1)))?;

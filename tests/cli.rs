@@ -479,7 +479,7 @@ fn plot_draws_a_png_from_a_small_metrics_file() {
         .to_string()
     };
     let text = [row(512, None), row(1024, Some(20.0)), row(1536, Some(35.0))].join("\n");
-    std::fs::write(run.join("metrics.jsonl"), text).unwrap();
+    std::fs::write(run.join("metrics.jsonl"), &text).unwrap();
     let out = dir.join("curves.png");
     let (code, _, err) = gruppo(&[
         "plot",
@@ -502,6 +502,24 @@ fn plot_draws_a_png_from_a_small_metrics_file() {
     // Not a blank canvas: the curves and labels leave many distinct bytes.
     assert!(png.len() > 20_000, "{} bytes", png.len());
 
+    // A last line cut short, as while a run is writing it, is skipped with a warning.
+    std::fs::write(
+        run.join("metrics.jsonl"),
+        format!("{text}\n{{\"global_step\": 20"),
+    )
+    .unwrap();
+    let (code, _, err) = gruppo(&[
+        "plot",
+        "--run",
+        run.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("metrics.jsonl:4: incomplete last line"),
+        "{err}"
+    );
     std::fs::write(
         run.join("metrics.jsonl"),
         "{\"global_step\": 1}\nnot json\n",
