@@ -505,8 +505,50 @@ fn is_run_dir(dir: &Path) -> bool {
     RUN_MARKERS.iter().any(|m| dir.join(m).exists())
 }
 
-fn prepare_run_dir(dir: &Path, resume: bool, force: bool) -> Result<()> {
-    let nonempty = dir.is_dir() && fs::read_dir(dir)?.next().is_some();
+/// The file in a run directory that a training process holds locked while it runs.
+const LOCK_FILE: &str = "train.lock";
+
+/// A training process's exclusive hold on its run directory. The kernel drops the `flock`
+/// when the process ends, however it ends, so a killed run leaves nothing to clean up.
+struct RunLock {
+    _file: fs::File,
+}
+
+/// Locks `dir` for this process, or names the process that holds it.
+fn lock_run_dir(dir: &Path) -> Result<RunLock> {
+    use std::os::fd::AsRawFd;
+    let path = dir.join(LOCK_FILE);
+    let mut file = OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .with_context(|| format!("opening {}", path.display()))?;
+    // SAFETY: `flock` on a file descriptor that `file` owns and keeps open.
+    if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+        let e = std::io::Error::last_os_error();
+        if e.raw_os_error() != Some(libc::EWOULDBLOCK) {
+            return Err(e).with_context(|| format!("locking {}", path.display()));
+        }
+        let pid = fs::read_to_string(&path).unwrap_or_default();
+        return Err(input_error(format!(
+            "{}: another gruppo (pid {}) is training in this run; wait for it or stop it \
+             first",
+            dir.display(),
+            pid.trim()
+        )));
+    }
+    file.set_len(0)?;
+    write!(file, "{}", std::process::id())?;
+    Ok(RunLock { _file: file })
+}
+
+/// Readies the run directory for training and locks it (held until the returned lock drops).
+fn prepare_run_dir(dir: &Path, resume: bool, force: bool) -> Result<RunLock> {
+    // A lock file alone is what a run killed before writing anything leaves behind.
+    let nonempty =
+        dir.is_dir() && fs::read_dir(dir)?.any(|e| e.is_ok_and(|e| e.file_name() != LOCK_FILE));
     if resume {
         if !is_run_dir(dir) {
             return Err(input_error(format!(
@@ -514,7 +556,7 @@ fn prepare_run_dir(dir: &Path, resume: bool, force: bool) -> Result<()> {
                 dir.display()
             )));
         }
-        return Ok(());
+        return lock_run_dir(dir);
     }
     if dir.exists() && !dir.is_dir() {
         return Err(input_error(format!(
@@ -535,10 +577,12 @@ fn prepare_run_dir(dir: &Path, resume: bool, force: bool) -> Result<()> {
                 dir.display()
             )));
         }
+        // Never replace a run that is still training.
+        drop(lock_run_dir(dir)?);
         fs::remove_dir_all(dir).with_context(|| format!("removing {}", dir.display()))?;
     }
     fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    Ok(())
+    lock_run_dir(dir)
 }
 
 /// Keeps the metrics lines up to `global_step`, so that a resumed run continues one curve.
@@ -667,6 +711,12 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
         }
     }
     let task = env::task_with(&cfg.task, cfg.task_params())?;
+    // A resumed run is locked before its checkpoint is read.
+    let resumed_lock = if root && a.resume && is_run_dir(&run) {
+        Some(lock_run_dir(&run)?)
+    } else {
+        None
+    };
     let model = match &a.model {
         Some(p) => Some(Model::load(p)?),
         // A resumed run keeps the model it trained on.
@@ -680,8 +730,10 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
         env::check_model(task.as_ref(), m)?;
     }
     // Everything is validated; only now touch the run directory (rank 0 alone writes it).
-    if root {
-        prepare_run_dir(&run, a.resume, a.force)?;
+    let _lock = if let Some(held) = resumed_lock {
+        Some(held)
+    } else if root {
+        Some(prepare_run_dir(&run, a.resume, a.force)?)
     } else if a.resume && !is_run_dir(&run) {
         return Err(input_error(format!(
             "{}: not visible on rank {}; resuming under MPI needs the run directory on a \
@@ -689,11 +741,34 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
             run.display(),
             comm.rank()
         )));
-    }
+    } else {
+        None
+    };
     let metrics_file = run.join("metrics.jsonl");
     let mut trainer = if a.resume {
         let ckpt = checkpoint::latest(&run)?;
         let t = Trainer::resume_with_comm(cfg.clone(), model, &ckpt, comm.clone())?;
+        if t.global_step >= cfg.total_steps {
+            // A finished run resumes to nothing (so scripts may resume until done); a target
+            // the run has already passed is a mistake.
+            if a.steps.is_some_and(|s| s < t.global_step) {
+                return Err(input_error(format!(
+                    "{}: the run is at step {} already; pass a --steps above it to train on",
+                    run.display(),
+                    t.global_step
+                )));
+            }
+            if root {
+                eprintln!(
+                    "{}: the run is at step {}, total_steps {}: nothing to train (pass a \
+                     larger --steps to go on)",
+                    run.display(),
+                    t.global_step,
+                    cfg.total_steps
+                );
+            }
+            return Ok(0);
+        }
         if root {
             truncate_metrics(&metrics_file, t.global_step)?;
             eprintln!(

@@ -696,3 +696,56 @@ fn a_run_keeps_its_model_from_any_folder_and_on_resume_and_names_it_once_moved()
     ]);
     assert_eq!(code, 0, "{err}");
 }
+
+#[test]
+fn a_run_in_training_is_locked_against_a_second_train_and_a_finished_run_resumes_to_nothing() {
+    let dir = tempdir("lock");
+    let run = dir.join("run");
+    let r = run.to_str().unwrap();
+    let base = ["train", "--task", "cartpole", "-o", r, "--no-rrd"];
+    /// Kills the training child however the test ends.
+    struct Killed(std::process::Child);
+    impl Drop for Killed {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+    let child = Killed(
+        Command::new(env!("CARGO_BIN_EXE_gruppo"))
+            .args(base)
+            .args(["--steps", "100000000"])
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let lock = run.join("train.lock");
+    let pid = child.0.id().to_string();
+    let t0 = std::time::Instant::now();
+    while std::fs::read_to_string(&lock).unwrap_or_default() != pid {
+        assert!(t0.elapsed().as_secs() < 60, "the lock never appeared");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let busy = format!("another gruppo (pid {pid}) is training in this run");
+    let mut resume = base.to_vec();
+    resume.push("--resume");
+    assert_input_error(&resume, &busy);
+    let mut force = base.to_vec();
+    force.push("--force");
+    assert_input_error(&force, &busy);
+    assert!(
+        run.join("config.toml").exists(),
+        "the running run was left alone"
+    );
+    drop(child);
+    // Killed, it holds nothing: the run can be replaced, and a finished run resumes to nothing.
+    let done = ["--force", "--steps", "1024"];
+    let (code, _, err) = gruppo(&[&base[..], &done[..]].concat());
+    assert_eq!(code, 0, "{err}");
+    let (code, _, err) = gruppo(&resume);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("nothing to train"), "{err}");
+    let mut behind = resume.clone();
+    behind.extend(["--steps", "512"]);
+    assert_input_error(&behind, "the run is at step 1024 already");
+}
