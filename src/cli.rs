@@ -104,7 +104,7 @@ struct RolloutArgs {
     /// Output: .json, .csv or .rrd (default: JSON on stdout).
     #[arg(short = 'o', long = "out")]
     out: Option<PathBuf>,
-    /// Replace an existing .rrd output.
+    /// Replace an existing output file.
     #[arg(long)]
     force: bool,
     /// In an .rrd output, also log each observation coordinate as obs/<i>.
@@ -273,12 +273,14 @@ fn convert(a: ConvertArgs) -> Result<i32> {
         },
         ..Default::default()
     };
-    if a.out.exists() && !a.force {
+    let same = |p: &Path| fs::canonicalize(p).ok();
+    if a.out.exists() && same(&a.out) == same(&a.urdf) {
         return Err(input_error(format!(
-            "{}: already exists; pass --force to replace it",
+            "{}: -o names the input URDF; give the MJCF another name",
             a.out.display()
         )));
     }
+    refuse_existing(&a.out, a.force)?;
     let conv = crate::urdf::convert_file(&a.urdf, &opts)?;
     for note in &conv.notes {
         eprintln!("{note}");
@@ -1121,6 +1123,9 @@ fn baseline_config(
 
 fn rollout(a: RolloutArgs) -> Result<i32> {
     use crate::regress::{record, Actor as R};
+    if let Some(out) = &a.out {
+        refuse_existing(out, a.force)?;
+    }
     let mut set = a.set.clone();
     if a.no_reset_noise {
         set.push("reset_noise_scale=0".into());
@@ -1179,7 +1184,6 @@ fn rollout(a: RolloutArgs) -> Result<i32> {
         == Some("rrd")
     {
         let out = a.out.clone().unwrap_or_default();
-        refuse_existing(&out, a.force)?;
         let what = crate::rrd::Provenance {
             task: cfg.task.clone(),
             model: model.source.clone(),
@@ -1236,12 +1240,7 @@ fn regress(action: RegressAction) -> Result<i32> {
             out,
             force,
         } => {
-            if out.exists() && !force {
-                return Err(input_error(format!(
-                    "{}: already exists; pass --force to replace it",
-                    out.display()
-                )));
-            }
+            refuse_existing(&out, force)?;
             if episodes == 0 || steps == 0 {
                 return Err(input_error("--episodes and --steps must be at least 1"));
             }

@@ -377,11 +377,29 @@ fn convert_writes_an_mjcf_that_inspect_lists_with_12_actuators_and_the_imu() {
         v["sensors"],
         serde_json::json!(["imu_quat", "imu_gyro", "imu_accel"])
     );
-    // A second convert to the same file is refused without --force.
+    // A second convert to the same file is refused without --force, and the input is
+    // never the output, even with it.
     assert_input_error(
         &["convert", urdf, "-o", out.to_str().unwrap()],
         "already exists",
     );
+    let copy = dir.join("q.urdf");
+    std::fs::copy(urdf, &copy).unwrap();
+    let c = copy.to_str().unwrap();
+    assert_input_error(
+        &["convert", c, "-o", c, "--force"],
+        "-o names the input URDF",
+    );
+    assert_eq!(std::fs::read(&copy).unwrap(), std::fs::read(urdf).unwrap());
+    // So is a rollout's JSON or CSV output.
+    let json = dir.join("r.json");
+    let j = json.to_str().unwrap();
+    let rollout = [
+        "rollout", "--task", "cartpole", "--policy", "zero", "--steps", "3", "-o", j,
+    ];
+    assert_eq!(gruppo(&rollout).0, 0);
+    assert_input_error(&rollout, "r.json: already exists; pass --force");
+    assert_eq!(gruppo(&[&rollout[..], &["--force"][..]].concat()).0, 0);
 }
 
 /// Runs `script` as `sh -c` inside new user and mount namespaces (`unshare -rm`), where it
