@@ -143,10 +143,10 @@ fn bench(a: BenchArgs) -> Result<i32> {
         b = b.set(s)?;
     }
     if let Some(n) = a.envs {
-        b = b.set_value("num_envs", n as i64);
+        b = b.set_int_flag("--envs", "num_envs", n as u64)?;
     }
     if let Some(n) = a.threads {
-        b = b.set_value("threads", n as i64);
+        b = b.set_int_flag("--threads", "threads", n as u64)?;
     }
     let cfg = b.build("bench")?;
     if a.seconds.is_nan() || a.seconds <= 0.0 {
@@ -646,16 +646,16 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
         builder = builder.set_value("arch", if arch == Arch::Gru { "gru" } else { "mlp" });
     }
     if let Some(v) = a.steps {
-        builder = builder.set_value("total_steps", v as i64);
+        builder = builder.set_int_flag("--steps", "total_steps", v)?;
     }
     if let Some(v) = a.seed {
-        builder = builder.set_value("seed", v as i64);
+        builder = builder.set_int_flag("--seed", "seed", v)?;
     }
     if let Some(v) = a.envs {
-        builder = builder.set_value("num_envs", v as i64);
+        builder = builder.set_int_flag("--envs", "num_envs", v as u64)?;
     }
     if let Some(v) = a.threads {
-        builder = builder.set_value("threads", v as i64);
+        builder = builder.set_int_flag("--threads", "threads", v as u64)?;
     }
     if let Some(d) = a.device {
         let name = if d == crate::config::Device::Cuda {

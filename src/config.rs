@@ -316,6 +316,16 @@ impl ConfigBuilder {
         self
     }
 
+    /// Sets an integer key from a command-line flag, which errors then name.
+    pub fn set_int_flag(mut self, flag: &str, key: &str, value: u64) -> Result<Self> {
+        // TOML integers are i64.
+        let v = i64::try_from(value)
+            .map_err(|_| input_error(format!("{flag} {value}: expected at most {}", i64::MAX)))?;
+        self.origins.insert(key.to_string(), flag.to_string());
+        self.table.insert(key.to_string(), v.into());
+        Ok(self)
+    }
+
     /// Types and validates the config; `source` names where it came from in errors that
     /// no one key explains.
     pub fn build(self, source: &str) -> Result<Config> {

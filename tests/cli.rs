@@ -50,6 +50,18 @@ fn bad_inputs_get_one_line_errors_and_exit_2() {
         "is a folder, expected a model file",
     );
     assert_input_error(
+        &[
+            "train",
+            "--task",
+            "cartpole",
+            "--steps",
+            "18446744073709551615",
+            "-o",
+            o,
+        ],
+        "--steps 18446744073709551615: expected at most 9223372036854775807",
+    );
+    assert_input_error(
         &["train", "--task", "cartpole", "--set", "lr=abc", "-o", o],
         "--set: config key 'lr' = \"abc\": invalid type",
     );
