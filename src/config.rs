@@ -230,6 +230,8 @@ pub fn builtin_config_text(task: &str) -> Option<&'static str> {
 /// A config being assembled from layers before it is typed and validated.
 pub struct ConfigBuilder {
     table: toml::Table,
+    /// The task whose built-in config this started from (`None`: from a complete file).
+    base_task: Option<String>,
     /// Where each key's value came from (a file, `--set` or a flag), for type errors.
     origins: std::collections::HashMap<String, String>,
 }
@@ -246,7 +248,10 @@ impl ConfigBuilder {
         let source = format!("assets/configs/{task}.toml");
         let table: toml::Table =
             toml::from_str(text).map_err(|e| toml_error(&source, Some(text), &e))?;
-        Ok(Self::from_table(table, &source))
+        Ok(Self {
+            base_task: Some(task.to_string()),
+            ..Self::from_table(table, &source)
+        })
     }
 
     /// Starts from a complete config file (e.g. a run's saved `config.toml`).
@@ -263,7 +268,11 @@ impl ConfigBuilder {
             .keys()
             .map(|k| (k.clone(), source.to_string()))
             .collect();
-        Self { table, origins }
+        Self {
+            table,
+            base_task: None,
+            origins,
+        }
     }
 
     /// Overlays every key of a TOML file.
@@ -342,6 +351,15 @@ impl ConfigBuilder {
                 None => input_error(format!("{source}: {msg}")),
             }
         })?;
+        // Another task's built-in config would carry the wrong hyperparameters.
+        if let Some(base) = self.base_task.as_deref().filter(|&b| b != cfg.task) {
+            let from = self.origins.get("task").map_or(source, String::as_str);
+            return Err(input_error(format!(
+                "{from}: config key 'task' = \"{}\" differs from --task {base}, whose \
+                 built-in config this starts from; pass --task {} instead",
+                cfg.task, cfg.task
+            )));
+        }
         cfg.validate()?;
         Ok(cfg)
     }

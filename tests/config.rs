@@ -35,6 +35,12 @@ fn set_overrides_and_rejects_bad_values() {
     assert!(err(b().set("num_envs=0").unwrap().build("t")).contains("'num_envs'"));
     assert!(err(b().set("gamma=1.5").unwrap().build("t")).contains("'gamma'"));
     assert!(err(b().set("seq_len=7").unwrap().build("t")).contains("'seq_len'"));
+    // Another task would train with this task's hyperparameters.
+    let e = err(b().set("task=walker").unwrap().build("t"));
+    assert!(
+        e.starts_with("--set: config key 'task' = \"walker\" differs from --task cartpole"),
+        "{e}"
+    );
     // A value of the wrong type names its key and where it came from.
     let e = err(b().set("lr=abc").unwrap().build("t"));
     assert!(e.starts_with("--set: config key 'lr' = \"abc\""), "{e}");
