@@ -153,10 +153,17 @@ pub fn latest(run: &Path) -> Result<PathBuf> {
             file.display()
         ))
     })?;
-    Ok(checkpoints_dir(run).join(name.trim()))
+    let ckpt = checkpoints_dir(run).join(name.trim());
+    if !ckpt.is_dir() {
+        return Err(input_error(format!(
+            "{}: names '{}', which is not a checkpoint folder",
+            file.display(),
+            name.trim()
+        )));
+    }
+    Ok(ckpt)
 }
 
-/// Reads the JSON state of a checkpoint.
 /// The `--model` file a checkpoint's run trained on, loaded (`None`: the built-in model).
 pub fn recorded_model(ckpt: &Path, state: &TrainState) -> Result<Option<crate::sim::Model>> {
     let Some(p) = &state.model_path else {
@@ -165,16 +172,30 @@ pub fn recorded_model(ckpt: &Path, state: &TrainState) -> Result<Option<crate::s
     crate::sim::Model::load(Path::new(p))
         .map(Some)
         .map_err(|e| {
+            let state = ckpt.join("state.json");
             input_error(format!(
-                "{}: the run trained on model {p}, which does not load (pass --model PATH if \
-             it moved): {e:#}",
-                ckpt.join("state.json").display()
+                "{}: the run trained on model {p}, which does not load (pass --model PATH if it \
+                 moved): {e:#}",
+                state.display()
             ))
         })
 }
 
+/// Reads the JSON state of a checkpoint.
 pub fn load_state(ckpt: &Path) -> Result<TrainState> {
     let file = ckpt.join("state.json");
+    if !ckpt.is_dir() {
+        return Err(input_error(format!(
+            "{}: no such checkpoint folder",
+            ckpt.display()
+        )));
+    }
+    if !file.exists() {
+        return Err(input_error(format!(
+            "{}: not a checkpoint folder (no state.json; checkpoints are RUN/checkpoints/step_N)",
+            ckpt.display()
+        )));
+    }
     let bytes = fs::read(&file)
         .map_err(|e| input_error(format!("{}: cannot read checkpoint: {e}", file.display())))?;
     serde_json::from_slice(&bytes)

@@ -692,6 +692,15 @@ fn a_run_keeps_its_model_from_any_folder_and_on_resume_and_names_it_once_moved()
     let r = run.to_str().unwrap();
     let (code, _, err) = gruppo(&["eval", "--run", r, "--episodes", "1"]);
     assert_eq!(code, 0, "{err}");
+    assert_input_error(
+        &["eval", "--run", r, "--checkpoint", r],
+        "run: not a checkpoint folder (no state.json",
+    );
+    let gone = run.join("checkpoints/step_9");
+    assert_input_error(
+        &["eval", "--run", r, "--checkpoint", gone.to_str().unwrap()],
+        "step_9: no such checkpoint folder",
+    );
     // A resumed run keeps training on that model, and records it again.
     let (code, _, err) = gruppo(&["train", "--resume", "-o", r, "--steps", "1024", "--no-rrd"]);
     assert_eq!(code, 0, "{err}");
