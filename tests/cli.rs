@@ -200,34 +200,25 @@ fn regress_check_passes_then_names_a_swapped_checkpoint() {
     assert_eq!(code, 0);
     assert!(err.contains("blessed"), "{err}");
     assert_eq!(gruppo(&["regress", "check", g]).0, 0);
-    // A wrong-width action file is a one-line input error.
+    // A wrong-width or non-finite action file is a one-line input error.
     let actions = dir.join("a.csv");
-    std::fs::write(&actions, "0.1\n0.2, 0.3\n").unwrap();
-    assert_input_error(
-        &[
+    let a = actions.to_str().unwrap();
+    for (text, want) in [
+        ("0.1\n0.2, 0.3\n", "a.csv:2"),
+        ("0.1\nNaN\n", "a.csv:2: action value 1 is NaN"),
+    ] {
+        std::fs::write(&actions, text).unwrap();
+        let args = [
             "rollout",
             "--task",
             "cartpole",
             "--actions",
-            actions.to_str().unwrap(),
+            a,
             "--steps",
             "2",
-        ],
-        "a.csv:2",
-    );
-    std::fs::write(&actions, "0.1\nNaN\n").unwrap();
-    assert_input_error(
-        &[
-            "rollout",
-            "--task",
-            "cartpole",
-            "--actions",
-            actions.to_str().unwrap(),
-            "--steps",
-            "2",
-        ],
-        "a.csv:2: action value 1 is NaN",
-    );
+        ];
+        assert_input_error(&args, want);
+    }
 }
 
 #[test]
