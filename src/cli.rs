@@ -531,7 +531,13 @@ fn lock_run_dir(dir: &Path) -> Result<RunLock> {
     if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
         let e = std::io::Error::last_os_error();
         if e.raw_os_error() != Some(libc::EWOULDBLOCK) {
-            return Err(e).with_context(|| format!("locking {}", path.display()));
+            // Some network file systems have no locks; training there is still wanted.
+            eprintln!(
+                "warning: cannot lock {} ({e}); a second train into this run would not be \
+                 refused",
+                path.display()
+            );
+            return Ok(RunLock { _file: file });
         }
         let pid = fs::read_to_string(&path).unwrap_or_default();
         return Err(input_error(format!(
