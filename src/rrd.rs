@@ -46,11 +46,23 @@ pub fn git_commit() -> &'static str {
 pub struct Recording {
     stream: RecordingStream,
     path: PathBuf,
+    /// For a file written whole: the temporary file that [`Recording::finish`] renames to
+    /// `path`, so that a run that fails midway leaves any file already there untouched.
+    partial: Option<PathBuf>,
 }
 
-/// Opens an `.rrd` file for writing and stores `what` as the recording's properties.
+/// Opens an `.rrd` file for writing and stores `what` as the recording's properties. The
+/// file appears at `path` only when [`Recording::finish`] succeeds.
 pub fn create(path: &Path, name: &str, what: &Provenance) -> Result<Recording> {
-    create_builder(path, RecordingStreamBuilder::new(APP_ID), name, what)
+    let file = path
+        .file_name()
+        .map_or("out.rrd".into(), |f| f.to_string_lossy());
+    let partial = path.with_file_name(format!(".{file}.partial"));
+    crate::error::check_output_folder(path)?;
+    let mut rec = create_builder(&partial, RecordingStreamBuilder::new(APP_ID), name, what)?;
+    rec.path = path.to_path_buf();
+    rec.partial = Some(partial);
+    Ok(rec)
 }
 
 /// [`create`] with a fixed recording id: files with the same id open as one recording.
@@ -83,7 +95,17 @@ fn create_builder(
     Ok(Recording {
         stream: rec,
         path: path.to_path_buf(),
+        partial: None,
     })
+}
+
+impl Drop for Recording {
+    fn drop(&mut self) {
+        // Unfinished: the partial file goes (after `finish` it has been renamed away).
+        if let Some(partial) = &self.partial {
+            let _ = std::fs::remove_file(partial);
+        }
+    }
 }
 
 impl Recording {
@@ -96,7 +118,12 @@ impl Recording {
     pub fn finish(&self) -> Result<()> {
         self.stream
             .flush_blocking()
-            .with_context(|| format!("{}: writing the recording", self.path.display()))
+            .with_context(|| format!("{}: writing the recording", self.path.display()))?;
+        if let Some(partial) = &self.partial {
+            std::fs::rename(partial, &self.path)
+                .with_context(|| format!("{}: writing the recording", self.path.display()))?;
+        }
+        Ok(())
     }
 
     /// Sends the viewer layout of a replay: one 3D view per episode (as tabs), beside the

@@ -275,3 +275,24 @@ fn train_writes_curves_and_replays_and_replay_refuses_to_overwrite() {
     assert!(err.contains("already exists"), "{err}");
     assert_eq!(std::fs::read(&out).unwrap(), before);
 }
+
+#[test]
+fn a_recording_replaces_its_file_only_when_finished() {
+    let dir = tempdir("rrd-partial");
+    let path = dir.join("out.rrd");
+    std::fs::write(&path, b"the previous file").unwrap();
+    let rec = rrd::create(&path, "test", &provenance("cartpole")).unwrap();
+    rec.log_metrics(1, &serde_json::json!({"x": 1.0})).unwrap();
+    drop(rec);
+    assert_eq!(std::fs::read(&path).unwrap(), b"the previous file");
+    let rec = rrd::create(&path, "test", &provenance("cartpole")).unwrap();
+    rec.finish().unwrap();
+    drop(rec);
+    assert_ne!(std::fs::read(&path).unwrap(), b"the previous file");
+    read(&path); // decodes
+    let names: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names, ["out.rrd"], "no partial file is left");
+}
