@@ -336,10 +336,11 @@ struct TrainArgs {
     #[arg(long)]
     force: bool,
     /// Every K iterations, log a deterministic replay of the policy into train.rrd.
-    #[arg(long, value_name = "K")]
+    #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(1..))]
     replay_every: Option<u64>,
     /// Step limit of each training replay (default: the task's episode limit).
-    #[arg(long, value_name = "N", requires = "replay_every")]
+    #[arg(long, value_name = "N", requires = "replay_every",
+          value_parser = clap::value_parser!(u32).range(1..))]
     replay_steps: Option<u32>,
     /// Do not write train.rrd.
     #[arg(long, conflicts_with = "replay_every")]
@@ -854,9 +855,7 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
         }
         if let Some(rec) = &rrd {
             rec.log_metrics(m.global_step, &m)?;
-            if a.replay_every
-                .is_some_and(|k| k > 0 && m.iteration % k == 0)
-            {
+            if a.replay_every.is_some_and(|k| m.iteration % k == 0) {
                 let prefix = format!("replays/iter_{}", m.iteration);
                 let mut observer = crate::rrd::ReplayRecorder::at(rec, &prefix);
                 trainer.replay(a.replay_steps, &mut observer)?;

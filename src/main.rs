@@ -7,7 +7,30 @@ fn main() {
     // head`); Rust ignores SIGPIPE by default, which turns that into a panic in println!.
     // SAFETY: restoring a default signal disposition before any thread starts.
     unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
-    let cli = gruppo::cli::Cli::parse();
+    let cli = gruppo::cli::Cli::try_parse().unwrap_or_else(|e| {
+        use clap::error::ErrorKind;
+        if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion)
+            || matches!(
+                e.kind(),
+                ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+            )
+        {
+            e.exit();
+        }
+        // One line, as for every other error: clap's own spreads its tips and a usage hint
+        // over several.
+        let text = e.render().to_string();
+        let mut line = text
+            .lines()
+            .next()
+            .unwrap_or("error: bad arguments")
+            .to_string();
+        for tip in text.lines().filter_map(|l| l.trim().strip_prefix("tip: ")) {
+            line += &format!("; {tip}");
+        }
+        eprintln!("{line} (see --help)");
+        std::process::exit(2);
+    });
     match gruppo::cli::run(cli) {
         Ok(code) => std::process::exit(code),
         Err(e) => {

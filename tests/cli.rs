@@ -61,6 +61,23 @@ fn bad_inputs_get_one_line_errors_and_exit_2() {
         ],
         "--steps 18446744073709551615: expected at most 9223372036854775807",
     );
+    // clap's usage errors are one line too, with its tip kept.
+    assert_input_error(
+        &["trian"],
+        "unrecognized subcommand 'trian'; a similar subcommand exists: 'train'",
+    );
+    assert_input_error(
+        &[
+            "train",
+            "--task",
+            "cartpole",
+            "--replay-every",
+            "0",
+            "-o",
+            o,
+        ],
+        "invalid value '0' for '--replay-every <K>'",
+    );
     assert_input_error(
         &["train", "--task", "cartpole", "--set", "lr=abc", "-o", o],
         "--set: config key 'lr' = \"abc\": invalid type",
