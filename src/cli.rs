@@ -149,8 +149,12 @@ fn bench(a: BenchArgs) -> Result<i32> {
         b = b.set_int_flag("--threads", "threads", n as u64)?;
     }
     let cfg = b.build("bench")?;
-    if a.seconds.is_nan() || a.seconds <= 0.0 {
-        return Err(input_error("--seconds must be > 0"));
+    // A week bounds it well inside what a `Duration` holds.
+    if !(a.seconds > 0.0 && a.seconds <= 604_800.0) {
+        return Err(input_error(format!(
+            "--seconds {}: expected a number of seconds in (0, 604800]",
+            a.seconds
+        )));
     }
     warn_about_precision(&cfg);
     let r = crate::bench::run(&cfg, a.seconds, a.iters)?;
@@ -264,6 +268,12 @@ fn package_paths(raw: &[String]) -> Result<Vec<(String, PathBuf)>> {
 }
 
 fn convert(a: ConvertArgs) -> Result<i32> {
+    if !(a.kp.is_finite() && a.kp > 0.0) {
+        return Err(input_error(format!(
+            "--kp {}: expected a finite stiffness > 0",
+            a.kp
+        )));
+    }
     let opts = crate::urdf::UrdfOptions {
         package_paths: package_paths(&a.package_path)?,
         actuator: if a.actuator == "position" {
@@ -1293,6 +1303,13 @@ fn regress(action: RegressAction) -> Result<i32> {
             atol,
             bless,
         } => {
+            for (flag, v) in [("--rtol", rtol), ("--atol", atol)] {
+                if let Some(v) = v.filter(|v| !(v.is_finite() && *v >= 0.0)) {
+                    return Err(input_error(format!(
+                        "{flag} {v}: expected a finite tolerance >= 0"
+                    )));
+                }
+            }
             let tol = (rtol.is_some() || atol.is_some()).then(|| Tolerance {
                 atol: atol.unwrap_or(0.0),
                 rtol: rtol.unwrap_or(0.0),

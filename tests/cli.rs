@@ -61,6 +61,24 @@ fn bad_inputs_get_one_line_errors_and_exit_2() {
         ],
         "--steps 18446744073709551615: expected at most 9223372036854775807",
     );
+    // Non-finite numbers in float flags (`--seconds inf` panicked in `Duration`).
+    assert_input_error(
+        &["bench", "--task", "cartpole", "--seconds", "inf"],
+        "--seconds inf: expected a number of seconds in (0, 604800]",
+    );
+    let urdf = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/models/quadruped/quadruped.urdf"
+    );
+    let xml = dir.join("q.xml");
+    assert_input_error(
+        &["convert", urdf, "-o", xml.to_str().unwrap(), "--kp", "nan"],
+        "--kp NaN: expected a finite stiffness > 0",
+    );
+    assert_input_error(
+        &["regress", "check", "any.json", "--atol", "nan"],
+        "--atol NaN: expected a finite tolerance >= 0",
+    );
     // clap's usage errors are one line too, with its tip kept.
     assert_input_error(
         &["trian"],
