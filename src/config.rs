@@ -521,6 +521,19 @@ impl Config {
         if !(self.lr > 0.0 && self.lr.is_finite()) {
             return bad("lr", "a finite value > 0", self.lr.to_string());
         }
+        // Keys that must be finite numbers, beyond the range checks around them; where a
+        // limit may be infinite (clip_eps, target_kl, max_grad_norm, obs_clip) it means none.
+        let finite = [
+            ("target_velocity", self.target_velocity),
+            ("lr_max", self.lr_max),
+            ("log_std_min", self.log_std_min),
+            ("log_std_max", self.log_std_max),
+            ("vf_coef", self.vf_coef),
+            ("ent_coef", self.ent_coef),
+        ];
+        if let Some((key, v)) = finite.iter().find(|(_, v)| !v.is_finite()) {
+            return bad(key, "a finite number", v.to_string());
+        }
         if !(self.lr_min > 0.0 && self.lr_min <= self.lr_max) {
             return bad("lr_min", "0 < lr_min <= lr_max", self.lr_min.to_string());
         }
@@ -537,12 +550,15 @@ impl Config {
         if !(self.clip_eps > 0.0) {
             return bad("clip_eps", "a value > 0", self.clip_eps.to_string());
         }
-        if self.clip_value < 0.0 {
+        if !(self.clip_value >= 0.0 && self.clip_value.is_finite()) {
             return bad(
                 "clip_value",
-                "a value >= 0 (0 disables)",
+                "a finite value >= 0 (0 disables)",
                 self.clip_value.to_string(),
             );
+        }
+        if self.vf_coef < 0.0 {
+            return bad("vf_coef", "a value >= 0", self.vf_coef.to_string());
         }
         if !(self.target_kl > 0.0) {
             return bad("target_kl", "a value > 0", self.target_kl.to_string());

@@ -123,3 +123,40 @@ fn a_resume_refuses_settings_it_would_not_honour_and_notes_the_others() {
     let notes = resumed(&["lr_schedule=\"linear\"", "lr=0.01"]).unwrap();
     assert_eq!(notes.len(), 2, "{notes:?}");
 }
+
+#[test]
+fn no_float_key_takes_nan_and_only_limits_take_infinity() {
+    // The float keys, by their type in a complete config.
+    let all = ConfigBuilder::for_task("cartpole")
+        .unwrap()
+        .build("t")
+        .unwrap();
+    let table: toml::Table = toml::from_str(&all.to_toml()).unwrap();
+    let floats: Vec<&String> = table
+        .iter()
+        .filter(|(_, v)| v.is_float())
+        .map(|(k, _)| k)
+        .collect();
+    assert!(floats.len() >= 19, "{floats:?}");
+    // An infinite limit means no limit there.
+    let no_limit = ["target_kl", "clip_eps", "max_grad_norm", "obs_clip"];
+    let build = |set: String| {
+        ConfigBuilder::for_task("cartpole")
+            .unwrap()
+            .set(&set)
+            .unwrap()
+            .build("t")
+    };
+    for key in floats {
+        let e = format!("{:#}", build(format!("{key}=nan")).expect_err(key));
+        assert!(e.contains(&format!("config key '{key}' = NaN")), "{e}");
+        for v in ["inf", "-inf"] {
+            let ok = build(format!("{key}={v}")).is_ok();
+            assert_eq!(
+                ok,
+                no_limit.contains(&key.as_str()) && v == "inf",
+                "{key} = {v}"
+            );
+        }
+    }
+}
