@@ -20,7 +20,8 @@
 //!   (`imu_quat`, `imu_gyro`, `imu_accel`).
 //!
 //! What it refuses, naming the joint or link: an inverted joint range, a negative or
-//! non-finite effort, damping, friction or mass, a zero axis, a spherical joint.
+//! non-finite effort, damping, friction or mass, a zero axis, a spherical joint; and a NaN
+//! or infinity in any pose, inertia, size or scale, naming the element.
 //!
 //! What it ignores, with one summary line: `<gazebo>`, `<transmission>`, `<mimic>`,
 //! `<safety_controller>` and `<calibration>`; joint velocity limits (MuJoCo actuators have
@@ -167,10 +168,46 @@ fn start_tags<'a>(text: &'a str, name: &str) -> Vec<&'a str> {
     out
 }
 
+/// The first NaN or infinity in a numeric URDF attribute, as a message naming the element
+/// and attribute: urdf-rs parses them as numbers, and MuJoCo only warns about a NaN.
+fn non_finite_number(text: &str) -> Option<String> {
+    const ELEMENTS: [(&str, &[&str]); 10] = [
+        ("origin", &["xyz", "rpy"]),
+        ("axis", &["xyz"]),
+        ("mass", &["value"]),
+        ("inertia", &["ixx", "ixy", "ixz", "iyy", "iyz", "izz"]),
+        ("box", &["size"]),
+        ("cylinder", &["radius", "length"]),
+        ("sphere", &["radius"]),
+        ("capsule", &["radius", "length"]),
+        ("mesh", &["scale"]),
+        ("color", &["rgba"]),
+    ];
+    for (element, attrs) in ELEMENTS {
+        for tag in start_tags(text, element) {
+            for &a in attrs {
+                let Some(v) = attr(tag, a) else { continue };
+                let bad = v
+                    .split_whitespace()
+                    .find(|t| t.parse::<f64>().is_ok_and(|x| !x.is_finite()));
+                if let Some(t) = bad {
+                    return Some(format!(
+                        "<{element} {a}=\"{v}\">: {t} is not a finite number"
+                    ));
+                }
+            }
+        }
+    }
+    None
+}
+
 /// Converts URDF text; `dir` resolves relative paths and `source` names it in errors.
 pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> Result<Conversion> {
     let err = |msg: String| input_error(format!("{source}: {msg}"));
     let text = &strip_comments(text);
+    if let Some(why) = non_finite_number(text) {
+        return Err(err(why));
+    }
     // urdf-rs reports an unknown joint type without the joint's name; check first.
     for tag in start_tags(text, "joint") {
         if let (Some(name), Some(ty)) = (attr(tag, "name"), attr(tag, "type")) {

@@ -122,6 +122,16 @@ fn bad_robots_name_the_joint_or_link() {
             r#"<mass value="-1"/>"#,
             "link 'a': mass -1, expected",
         ),
+        (
+            r#"<axis xyz="0 1 0"/>"#,
+            r#"<axis xyz="0 NaN 0"/>"#,
+            r#"<axis xyz="0 NaN 0">: NaN is not a finite number"#,
+        ),
+        (
+            r#"<box size="0.4 0.2 0.1"/>"#,
+            r#"<box size="0.4 inf 0.1"/>"#,
+            "inf is not a finite number",
+        ),
     ] {
         let e = err(robot(&JOINTS.replace(from, to), "").replacen(from, to, 1));
         assert!(e.contains(want), "{from} -> {to}: {e}");
