@@ -563,20 +563,11 @@ fn lock_run_dir(dir: &Path) -> Result<RunLock> {
     Ok(RunLock { _file: file })
 }
 
-/// Readies the run directory for training and locks it (held until the returned lock drops).
-fn prepare_run_dir(dir: &Path, resume: bool, force: bool) -> Result<RunLock> {
+/// Readies the directory of a new run and locks it (held until the returned lock drops).
+fn prepare_run_dir(dir: &Path, force: bool) -> Result<RunLock> {
     // A lock file alone is what a run killed before writing anything leaves behind.
     let nonempty =
         dir.is_dir() && fs::read_dir(dir)?.any(|e| e.is_ok_and(|e| e.file_name() != LOCK_FILE));
-    if resume {
-        if !is_run_dir(dir) {
-            return Err(input_error(format!(
-                "{}: --resume needs an existing run directory",
-                dir.display()
-            )));
-        }
-        return lock_run_dir(dir);
-    }
     if dir.exists() && !dir.is_dir() {
         return Err(input_error(format!(
             "{}: exists and is not a directory",
@@ -730,11 +721,16 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
         }
     }
     let task = env::task_with(&cfg.task, cfg.task_params())?;
-    // A resumed run is locked before its checkpoint is read.
-    let resumed_lock = if root && a.resume && is_run_dir(&run) {
-        Some(lock_run_dir(&run)?)
-    } else {
-        None
+    // A resumed run is locked before its checkpoint is read; a new one once all is validated.
+    let resumed_lock = match (root, a.resume) {
+        (true, true) if !is_run_dir(&run) => {
+            return Err(input_error(format!(
+                "{}: --resume needs an existing run directory",
+                run.display()
+            )))
+        }
+        (true, true) => Some(lock_run_dir(&run)?),
+        _ => None,
     };
     let model = match &a.model {
         Some(p) => Some(Model::load(p)?),
@@ -749,20 +745,21 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
         env::check_model(task.as_ref(), m)?;
     }
     // Everything is validated; only now touch the run directory (rank 0 alone writes it).
-    let _lock = if let Some(held) = resumed_lock {
-        Some(held)
+    let _lock = if a.resume {
+        resumed_lock
     } else if root {
-        Some(prepare_run_dir(&run, a.resume, a.force)?)
-    } else if a.resume && !is_run_dir(&run) {
+        Some(prepare_run_dir(&run, a.force)?)
+    } else {
+        None
+    };
+    if !root && a.resume && !is_run_dir(&run) {
         return Err(input_error(format!(
             "{}: not visible on rank {}; resuming under MPI needs the run directory on a \
              file system all ranks share",
             run.display(),
             comm.rank()
         )));
-    } else {
-        None
-    };
+    }
     let metrics_file = run.join("metrics.jsonl");
     let mut trainer = if a.resume {
         let ckpt = checkpoint::latest(&run)?;
