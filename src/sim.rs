@@ -35,6 +35,11 @@ pub fn install_log_hook() {
     });
 }
 
+/// One array of a compiled model for [`Model::check_finite`]: the kind of object a row
+/// belongs to (`None` for the model's own), its label, the field, the values as rows of
+/// `width`, and whether ±inf is allowed.
+type FieldCheck<'a> = (Option<MjtObjBase>, &'a str, &'a str, &'a [f64], usize, bool);
+
 /// A compiled model shared by many simulations.
 #[derive(Clone)]
 pub struct Model {
@@ -112,11 +117,13 @@ impl Model {
         let inner = MjModel::from_xml(path).map_err(|e| {
             input_error(format!("{}: {}", path.display(), one_line(&e.to_string())))
         })?;
-        Ok(Self {
+        let m = Self {
             inner: Arc::new(inner),
             source: path.display().to_string(),
             sha256: sha256_hex(&std::fs::read(path).unwrap_or_default()),
-        })
+        };
+        m.check_finite()?;
+        Ok(m)
     }
 
     /// Compiles an MJCF string; `name` labels it in error messages.
@@ -124,11 +131,264 @@ impl Model {
         install_log_hook();
         let inner = MjModel::from_xml_string(xml)
             .map_err(|e| input_error(format!("{name}: {}", one_line(&e.to_string()))))?;
-        Ok(Self {
+        let m = Self {
             inner: Arc::new(inner),
             source: name.to_string(),
             sha256: sha256_hex(xml.as_bytes()),
-        })
+        };
+        m.check_finite()?;
+        Ok(m)
+    }
+
+    /// Refuses a compiled model with a NaN anywhere in its poses, masses, inertias, sizes,
+    /// joint, dof and actuator parameters, options or default pose, or an infinity outside
+    /// the ranges: MuJoCo compiles them (warning only about a literal `NaN`), and the
+    /// simulation then diverges on its first step.
+    fn check_finite(&self) -> Result<()> {
+        let m = &*self.inner;
+        let opt = &m.ffi().opt;
+        let options = [opt.timestep, opt.gravity[0], opt.gravity[1], opt.gravity[2]];
+        let fields: [FieldCheck; 26] = [
+            (None, "option", "timestep/gravity", &options, 4, false),
+            (
+                None,
+                "model",
+                "qpos0",
+                m.qpos0(),
+                m.qpos0().len().max(1),
+                false,
+            ),
+            (
+                Some(MjtObjBase::mjOBJ_BODY),
+                "body",
+                "pos",
+                m.body_pos().as_flattened(),
+                3,
+                false,
+            ),
+            (
+                Some(MjtObjBase::mjOBJ_BODY),
+                "body",
+                "quat",
+                m.body_quat().as_flattened(),
+                4,
+                false,
+            ),
+            (
+                Some(MjtObjBase::mjOBJ_BODY),
+                "body",
+                "ipos",
+                m.body_ipos().as_flattened(),
+                3,
+                false,
+            ),
+            (
+                Some(MjtObjBase::mjOBJ_BODY),
+                "body",
+                "iquat",
+                m.body_iquat().as_flattened(),
+                4,
+                false,
+            ),
+            (
+                Some(MjtObjBase::mjOBJ_BODY),
+                "body",
+                "mass",
+                m.body_mass(),
+                1,
+                false,
+            ),
+            (
+                Some(MjtObjBase::mjOBJ_BODY),
+                "body",
+                "inertia",
+                m.body_inertia().as_flattened(),
+                3,
+                false,
+            ),
+            (
+                Some(MjtObjBase::mjOBJ_JOINT),
+                "joint",
+                "pos",
+                m.jnt_pos().as_flattened(),
+                3,
+                false,
+            ),
+            (
+                Some(MjtObjBase::mjOBJ_JOINT),
+                "joint",
+                "axis",
+                m.jnt_axis().as_flattened(),
+                3,
+                false,
+            ),
+            (
+                Some(MjtObjBase::mjOBJ_JOINT),
+                "joint",
+                "range",
+                m.jnt_range().as_flattened(),
+                2,
+                true,
+            ),
+            (
+                Some(MjtObjBase::mjOBJ_JOINT),
+                "joint",
+                "stiffness",
+                m.jnt_stiffness(),
+                1,
+                false,
+            ),
+            (
+                Some(MjtObjBase::mjOBJ_DOF),
+                "dof",
+                "damping",
+                m.dof_damping(),
+                1,
+                false,
+            ),
+            (
+                Some(MjtObjBase::mjOBJ_DOF),
+                "dof",
+                "armature",
+                m.dof_armature(),
+                1,
+                false,
+            ),
+            (
+                Some(MjtObjBase::mjOBJ_DOF),
+                "dof",
+                "frictionloss",
+                m.dof_frictionloss(),
+                1,
+                false,
+            ),
+            (
+                Some(MjtObjBase::mjOBJ_GEOM),
+                "geom",
+                "size",
+                m.geom_size().as_flattened(),
+                3,
+                false,
+            ),
+            (
+                Some(MjtObjBase::mjOBJ_GEOM),
+                "geom",
+                "pos",
+                m.geom_pos().as_flattened(),
+                3,
+                false,
+            ),
+            (
+                Some(MjtObjBase::mjOBJ_GEOM),
+                "geom",
+                "quat",
+                m.geom_quat().as_flattened(),
+                4,
+                false,
+            ),
+            (
+                Some(MjtObjBase::mjOBJ_GEOM),
+                "geom",
+                "friction",
+                m.geom_friction().as_flattened(),
+                3,
+                false,
+            ),
+            (
+                Some(MjtObjBase::mjOBJ_SITE),
+                "site",
+                "pos",
+                m.site_pos().as_flattened(),
+                3,
+                false,
+            ),
+            (
+                Some(MjtObjBase::mjOBJ_SITE),
+                "site",
+                "quat",
+                m.site_quat().as_flattened(),
+                4,
+                false,
+            ),
+            (
+                Some(MjtObjBase::mjOBJ_ACTUATOR),
+                "actuator",
+                "gainprm",
+                m.actuator_gainprm().as_flattened(),
+                m.actuator_gainprm().first().map_or(1, |r| r.len()),
+                false,
+            ),
+            (
+                Some(MjtObjBase::mjOBJ_ACTUATOR),
+                "actuator",
+                "biasprm",
+                m.actuator_biasprm().as_flattened(),
+                m.actuator_biasprm().first().map_or(1, |r| r.len()),
+                false,
+            ),
+            (
+                Some(MjtObjBase::mjOBJ_ACTUATOR),
+                "actuator",
+                "ctrlrange",
+                m.actuator_ctrlrange().as_flattened(),
+                2,
+                true,
+            ),
+            (
+                Some(MjtObjBase::mjOBJ_ACTUATOR),
+                "actuator",
+                "forcerange",
+                m.actuator_forcerange().as_flattened(),
+                2,
+                true,
+            ),
+            (
+                Some(MjtObjBase::mjOBJ_ACTUATOR),
+                "actuator",
+                "gear",
+                m.actuator_gear().as_flattened(),
+                6,
+                false,
+            ),
+        ];
+        for (kind, label, field, values, width, inf_ok) in fields {
+            let Some(k) = values
+                .iter()
+                .position(|v| v.is_nan() || (!inf_ok && v.is_infinite()))
+            else {
+                continue;
+            };
+            let row = k / width;
+            let what = match kind {
+                None => label.to_string(),
+                Some(MjtObjBase::mjOBJ_DOF) => {
+                    let joint = m.dof_jntid()[row] as usize;
+                    format!(
+                        "joint '{}'",
+                        self.object_name(MjtObjBase::mjOBJ_JOINT, "joint", joint)
+                    )
+                }
+                Some(kind) => format!("{label} '{}'", self.object_name(kind, label, row)),
+            };
+            let expected = if inf_ok {
+                "numbers (±inf allowed)"
+            } else {
+                "finite numbers"
+            };
+            return Err(input_error(format!(
+                "{}: {what} {field} compiles to {}; expected {expected}",
+                self.source, values[k]
+            )));
+        }
+        Ok(())
+    }
+
+    /// An object's name, or `<label>_<id>` if it has none.
+    fn object_name(&self, kind: MjtObjBase, label: &str, id: usize) -> String {
+        match self.inner.id_to_name(kind, id) {
+            Some(s) if !s.is_empty() => s.to_string(),
+            _ => format!("{label}_{id}"),
+        }
     }
 
     /// Number of generalized coordinates.
@@ -193,10 +453,7 @@ impl Model {
             ObjKind::Sensor => (self.nsensor(), "sensor"),
         };
         (0..n)
-            .map(|i| match self.inner.id_to_name(kind.mj(), i) {
-                Some(s) if !s.is_empty() => s.to_string(),
-                _ => format!("{prefix}_{i}"),
-            })
+            .map(|i| self.object_name(kind.mj(), prefix, i))
             .collect()
     }
 

@@ -321,3 +321,53 @@ fn sensor_noise_is_gaussian_and_a_restore_observes_the_same_noise() {
     assert_eq!(obs, obs2);
     assert_eq!(noisy.step(&action).unwrap().obs, next);
 }
+
+#[test]
+fn a_non_finite_number_in_a_model_is_refused_naming_the_element() {
+    let base = include_str!("../models/cartpole.xml");
+    let load = |from: &str, to: &str| {
+        assert!(base.contains(from), "{from}");
+        Model::from_xml_str("poisoned.xml", &base.replacen(from, to, 1)).map(|_| ())
+    };
+    for (from, to, named) in [
+        (
+            r#"<body name="pole" pos="0 0 0">"#,
+            r#"<body name="pole" pos="0 nan 0">"#,
+            "body 'pole' pos compiles to NaN",
+        ),
+        (
+            r#"axis="0 1 0""#,
+            // MuJoCo normalizes the axis: inf / inf.
+            r#"axis="0 inf 0""#,
+            "joint 'hinge' axis compiles to NaN",
+        ),
+        (
+            r#"<joint damping="1""#,
+            r#"<joint damping="nan""#,
+            "joint 'slider' damping compiles to NaN",
+        ),
+        (
+            r#"size="0.02 1""#,
+            r#"size="0.02 inf""#,
+            "geom 'rail' size compiles to inf",
+        ),
+        (
+            r#"gear="100""#,
+            r#"gear="nan""#,
+            "actuator 'slide' gear compiles to NaN",
+        ),
+        (
+            r#"timestep="0.02""#,
+            r#"timestep="nan""#,
+            "option timestep/gravity compiles to NaN",
+        ),
+    ] {
+        let msg = format!("{:#}", load(from, to).expect_err(to));
+        assert!(
+            msg.starts_with("poisoned.xml: ") && msg.contains(named) && !msg.contains('\n'),
+            "{to}: {msg}"
+        );
+    }
+    // An infinite range is no error: it is a limit that never binds.
+    load(r#"ctrlrange="-3 3""#, r#"ctrlrange="-inf inf""#).unwrap();
+}
