@@ -1,7 +1,8 @@
 //! gruppo: a recurrent PPO trainer for MuJoCo robots.
 //!
-//! Data flows model → [`sim`] → [`env`] → [`vec_env`] → [`rollout`] → [`ppo`] → [`checkpoint`];
-//! [`train`] runs the loop and [`eval`] scores policies. See docs/ARCHITECTURE.md.
+//! Data flows model → [`sim`] → [`env`](mod@env) → [`vec_env`] → [`rollout`] → [`ppo`] →
+//! [`checkpoint`]; [`train`] runs the loop and [`eval`] scores policies. See
+//! docs/ARCHITECTURE.md.
 pub mod adam;
 pub mod bench;
 pub mod checkpoint;
