@@ -35,10 +35,15 @@ pub fn install_log_hook() {
     });
 }
 
-/// One array of a compiled model for [`Model::check_finite`]: the kind of object a row
-/// belongs to (`None` for the model's own), its label, the field, the values as rows of
-/// `width`, and whether ±inf is allowed.
-type FieldCheck<'a> = (Option<MjtObjBase>, &'a str, &'a str, &'a [f64], usize, bool);
+/// One array of a compiled model for [`Model::check_finite`]: the kind of object its rows
+/// belong to (`None` for the model's own values), the field, and the values as rows of a
+/// width.
+type FieldCheck<'a> = (Option<MjtObjBase>, &'a str, (&'a [f64], usize));
+
+/// A model array of fixed-width rows as one slice and the width.
+fn rows<const N: usize>(a: &[[f64; N]]) -> (&[f64], usize) {
+    (a.as_flattened(), N)
+}
 
 /// A compiled model shared by many simulations.
 #[derive(Clone)]
@@ -148,210 +153,48 @@ impl Model {
         let m = &*self.inner;
         let opt = &m.ffi().opt;
         let options = [opt.timestep, opt.gravity[0], opt.gravity[1], opt.gravity[2]];
+        let qpos0 = m.qpos0();
+        let (body, joint, dof) = (
+            Some(MjtObjBase::mjOBJ_BODY),
+            Some(MjtObjBase::mjOBJ_JOINT),
+            Some(MjtObjBase::mjOBJ_DOF),
+        );
+        let (geom, site, act) = (
+            Some(MjtObjBase::mjOBJ_GEOM),
+            Some(MjtObjBase::mjOBJ_SITE),
+            Some(MjtObjBase::mjOBJ_ACTUATOR),
+        );
         let fields: [FieldCheck; 26] = [
-            (None, "option", "timestep/gravity", &options, 4, false),
-            (
-                None,
-                "model",
-                "qpos0",
-                m.qpos0(),
-                m.qpos0().len().max(1),
-                false,
-            ),
-            (
-                Some(MjtObjBase::mjOBJ_BODY),
-                "body",
-                "pos",
-                m.body_pos().as_flattened(),
-                3,
-                false,
-            ),
-            (
-                Some(MjtObjBase::mjOBJ_BODY),
-                "body",
-                "quat",
-                m.body_quat().as_flattened(),
-                4,
-                false,
-            ),
-            (
-                Some(MjtObjBase::mjOBJ_BODY),
-                "body",
-                "ipos",
-                m.body_ipos().as_flattened(),
-                3,
-                false,
-            ),
-            (
-                Some(MjtObjBase::mjOBJ_BODY),
-                "body",
-                "iquat",
-                m.body_iquat().as_flattened(),
-                4,
-                false,
-            ),
-            (
-                Some(MjtObjBase::mjOBJ_BODY),
-                "body",
-                "mass",
-                m.body_mass(),
-                1,
-                false,
-            ),
-            (
-                Some(MjtObjBase::mjOBJ_BODY),
-                "body",
-                "inertia",
-                m.body_inertia().as_flattened(),
-                3,
-                false,
-            ),
-            (
-                Some(MjtObjBase::mjOBJ_JOINT),
-                "joint",
-                "pos",
-                m.jnt_pos().as_flattened(),
-                3,
-                false,
-            ),
-            (
-                Some(MjtObjBase::mjOBJ_JOINT),
-                "joint",
-                "axis",
-                m.jnt_axis().as_flattened(),
-                3,
-                false,
-            ),
-            (
-                Some(MjtObjBase::mjOBJ_JOINT),
-                "joint",
-                "range",
-                m.jnt_range().as_flattened(),
-                2,
-                true,
-            ),
-            (
-                Some(MjtObjBase::mjOBJ_JOINT),
-                "joint",
-                "stiffness",
-                m.jnt_stiffness(),
-                1,
-                false,
-            ),
-            (
-                Some(MjtObjBase::mjOBJ_DOF),
-                "dof",
-                "damping",
-                m.dof_damping(),
-                1,
-                false,
-            ),
-            (
-                Some(MjtObjBase::mjOBJ_DOF),
-                "dof",
-                "armature",
-                m.dof_armature(),
-                1,
-                false,
-            ),
-            (
-                Some(MjtObjBase::mjOBJ_DOF),
-                "dof",
-                "frictionloss",
-                m.dof_frictionloss(),
-                1,
-                false,
-            ),
-            (
-                Some(MjtObjBase::mjOBJ_GEOM),
-                "geom",
-                "size",
-                m.geom_size().as_flattened(),
-                3,
-                false,
-            ),
-            (
-                Some(MjtObjBase::mjOBJ_GEOM),
-                "geom",
-                "pos",
-                m.geom_pos().as_flattened(),
-                3,
-                false,
-            ),
-            (
-                Some(MjtObjBase::mjOBJ_GEOM),
-                "geom",
-                "quat",
-                m.geom_quat().as_flattened(),
-                4,
-                false,
-            ),
-            (
-                Some(MjtObjBase::mjOBJ_GEOM),
-                "geom",
-                "friction",
-                m.geom_friction().as_flattened(),
-                3,
-                false,
-            ),
-            (
-                Some(MjtObjBase::mjOBJ_SITE),
-                "site",
-                "pos",
-                m.site_pos().as_flattened(),
-                3,
-                false,
-            ),
-            (
-                Some(MjtObjBase::mjOBJ_SITE),
-                "site",
-                "quat",
-                m.site_quat().as_flattened(),
-                4,
-                false,
-            ),
-            (
-                Some(MjtObjBase::mjOBJ_ACTUATOR),
-                "actuator",
-                "gainprm",
-                m.actuator_gainprm().as_flattened(),
-                m.actuator_gainprm().first().map_or(1, |r| r.len()),
-                false,
-            ),
-            (
-                Some(MjtObjBase::mjOBJ_ACTUATOR),
-                "actuator",
-                "biasprm",
-                m.actuator_biasprm().as_flattened(),
-                m.actuator_biasprm().first().map_or(1, |r| r.len()),
-                false,
-            ),
-            (
-                Some(MjtObjBase::mjOBJ_ACTUATOR),
-                "actuator",
-                "ctrlrange",
-                m.actuator_ctrlrange().as_flattened(),
-                2,
-                true,
-            ),
-            (
-                Some(MjtObjBase::mjOBJ_ACTUATOR),
-                "actuator",
-                "forcerange",
-                m.actuator_forcerange().as_flattened(),
-                2,
-                true,
-            ),
-            (
-                Some(MjtObjBase::mjOBJ_ACTUATOR),
-                "actuator",
-                "gear",
-                m.actuator_gear().as_flattened(),
-                6,
-                false,
-            ),
+            (None, "option timestep/gravity", (&options, 4)),
+            (None, "qpos0", (qpos0, qpos0.len().max(1))),
+            (body, "pos", rows(m.body_pos())),
+            (body, "quat", rows(m.body_quat())),
+            (body, "ipos", rows(m.body_ipos())),
+            (body, "iquat", rows(m.body_iquat())),
+            (body, "mass", (m.body_mass(), 1)),
+            (body, "inertia", rows(m.body_inertia())),
+            (joint, "pos", rows(m.jnt_pos())),
+            (joint, "axis", rows(m.jnt_axis())),
+            (joint, "range", rows(m.jnt_range())),
+            (joint, "stiffness", (m.jnt_stiffness(), 1)),
+            (dof, "damping", (m.dof_damping(), 1)),
+            (dof, "armature", (m.dof_armature(), 1)),
+            (dof, "frictionloss", (m.dof_frictionloss(), 1)),
+            (geom, "size", rows(m.geom_size())),
+            (geom, "pos", rows(m.geom_pos())),
+            (geom, "quat", rows(m.geom_quat())),
+            (geom, "friction", rows(m.geom_friction())),
+            (site, "pos", rows(m.site_pos())),
+            (site, "quat", rows(m.site_quat())),
+            (act, "gainprm", rows(m.actuator_gainprm())),
+            (act, "biasprm", rows(m.actuator_biasprm())),
+            (act, "ctrlrange", rows(m.actuator_ctrlrange())),
+            (act, "forcerange", rows(m.actuator_forcerange())),
+            (act, "gear", rows(m.actuator_gear())),
         ];
-        for (kind, label, field, values, width, inf_ok) in fields {
+        for (kind, field, (values, width)) in fields {
+            // An infinite range is a limit that never binds.
+            let inf_ok = field.ends_with("range");
             let Some(k) = values
                 .iter()
                 .position(|v| v.is_nan() || (!inf_ok && v.is_infinite()))
@@ -360,15 +203,22 @@ impl Model {
             };
             let row = k / width;
             let what = match kind {
-                None => label.to_string(),
+                None => String::new(),
                 Some(MjtObjBase::mjOBJ_DOF) => {
                     let joint = m.dof_jntid()[row] as usize;
-                    format!(
-                        "joint '{}'",
-                        self.object_name(MjtObjBase::mjOBJ_JOINT, "joint", joint)
-                    )
+                    let name = self.object_name(MjtObjBase::mjOBJ_JOINT, "joint", joint);
+                    format!("joint '{name}' ")
                 }
-                Some(kind) => format!("{label} '{}'", self.object_name(kind, label, row)),
+                Some(kind) => {
+                    let label = match kind {
+                        MjtObjBase::mjOBJ_BODY => "body",
+                        MjtObjBase::mjOBJ_JOINT => "joint",
+                        MjtObjBase::mjOBJ_GEOM => "geom",
+                        MjtObjBase::mjOBJ_SITE => "site",
+                        _ => "actuator",
+                    };
+                    format!("{label} '{}' ", self.object_name(kind, label, row))
+                }
             };
             let expected = if inf_ok {
                 "numbers (±inf allowed)"
@@ -376,7 +226,7 @@ impl Model {
                 "finite numbers"
             };
             return Err(input_error(format!(
-                "{}: {what} {field} compiles to {}; expected {expected}",
+                "{}: {what}{field} compiles to {}; expected {expected}",
                 self.source, values[k]
             )));
         }
