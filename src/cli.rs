@@ -127,8 +127,8 @@ struct BenchArgs {
     #[arg(long, default_value_t = 3.0)]
     seconds: f64,
     /// Training iterations for the end-to-end figure.
-    #[arg(long, default_value_t = 3)]
-    iters: usize,
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..))]
+    iters: u64,
     /// Override one config value (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     set: Vec<String>,
@@ -157,7 +157,7 @@ fn bench(a: BenchArgs) -> Result<i32> {
         )));
     }
     warn_about_precision(&cfg);
-    let r = crate::bench::run(&cfg, a.seconds, a.iters)?;
+    let r = crate::bench::run(&cfg, a.seconds, a.iters as usize)?;
     if a.json {
         println!("{}", serde_json::to_string(&r)?);
     } else {

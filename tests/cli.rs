@@ -66,6 +66,30 @@ fn bad_inputs_get_one_line_errors_and_exit_2() {
         &["bench", "--task", "cartpole", "--seconds", "inf"],
         "--seconds inf: expected a number of seconds in (0, 604800]",
     );
+    assert_input_error(
+        &["bench", "--task", "cartpole", "--iters", "0"],
+        "invalid value '0' for '--iters <ITERS>'",
+    );
+    // An MJCF value that MuJoCo compiles without an error (it warns only of a literal NaN).
+    let inf = dir.join("inf.xml");
+    let cartpole = include_str!("../models/cartpole.xml");
+    std::fs::write(
+        &inf,
+        cartpole.replace(r#"size="0.02 1""#, r#"size="0.02 inf""#),
+    )
+    .unwrap();
+    assert_input_error(
+        &[
+            "train",
+            "--task",
+            "cartpole",
+            "--model",
+            inf.to_str().unwrap(),
+            "-o",
+            o,
+        ],
+        "inf.xml: geom 'rail' size compiles to inf; expected finite numbers",
+    );
     let urdf = concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/models/quadruped/quadruped.urdf"
