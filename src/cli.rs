@@ -591,7 +591,15 @@ fn prepare_run_dir(dir: &Path, force: bool) -> Result<RunLock> {
         drop(lock_run_dir(dir)?);
         fs::remove_dir_all(dir).with_context(|| format!("removing {}", dir.display()))?;
     }
-    fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    fs::create_dir_all(dir).map_err(|e| {
+        use std::io::ErrorKind::*;
+        let msg = format!("{}: cannot create the run folder: {e}", dir.display());
+        // A path that cannot hold a folder is the user's to fix; a full disk is not.
+        match e.kind() {
+            NotFound | NotADirectory | PermissionDenied | ReadOnlyFilesystem => input_error(msg),
+            _ => anyhow::anyhow!(msg),
+        }
+    })?;
     lock_run_dir(dir)
 }
 

@@ -66,6 +66,14 @@ fn bad_inputs_get_one_line_errors_and_exit_2() {
         &["bench", "--task", "cartpole", "--seconds", "inf"],
         "--seconds inf: expected a number of seconds in (0, 604800]",
     );
+    // A run folder under a file.
+    let file = dir.join("a-file");
+    std::fs::write(&file, "").unwrap();
+    let under = file.join("run");
+    assert_input_error(
+        &["train", "--task", "cartpole", "-o", under.to_str().unwrap()],
+        "a-file/run: cannot create the run folder: Not a directory",
+    );
     assert_input_error(
         &["bench", "--task", "cartpole", "--iters", "0"],
         "invalid value '0' for '--iters <ITERS>'",
