@@ -817,6 +817,15 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
             );
         }
     }
+    let per_iter = trainer.steps_per_iter();
+    if root && cfg.total_steps % per_iter != 0 {
+        eprintln!(
+            "note: total_steps {} is not a multiple of the {per_iter} env steps of an \
+             iteration; training runs to step {}",
+            cfg.total_steps,
+            cfg.total_steps.div_ceil(per_iter) * per_iter
+        );
+    }
     let mut metrics_out = if root {
         fs::write(&config_file, cfg.to_toml())?;
         Some(

@@ -175,16 +175,24 @@ fn existing_run_is_not_overwritten_without_force() {
     let r = run.to_str().unwrap();
     let (code, _, err) = gruppo(&["train", "--task", "cartpole", "--steps", "512", "-o", r]);
     assert_eq!(code, 0, "{err}");
+    assert!(!err.contains("not a multiple"), "{err}");
     let before = std::fs::read(run.join("metrics.jsonl")).unwrap();
     assert_input_error(
         &["train", "--task", "cartpole", "--steps", "512", "-o", r],
         "already holds a run",
     );
     assert_eq!(std::fs::read(run.join("metrics.jsonl")).unwrap(), before);
+    // A length that is not a whole number of iterations (512 steps for cartpole) is
+    // rounded up, and said so.
     let (code, _, err) = gruppo(&[
-        "train", "--task", "cartpole", "--steps", "512", "-o", r, "--force",
+        "train", "--task", "cartpole", "--steps", "600", "-o", r, "--force",
     ]);
     assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("total_steps 600 is not a multiple of the 512 env steps of an iteration; training runs to step 1024"),
+        "{err}"
+    );
+    assert!(run.join("checkpoints/step_1024").is_dir(), "{err}");
     let (code, out, _) = gruppo(&["eval", "--run", r, "--episodes", "2", "--json"]);
     assert_eq!(code, 0);
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
