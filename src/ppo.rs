@@ -728,7 +728,8 @@ impl Ppo {
                                 let (c, g) = (j / all_envs, j % all_envs);
                                 (first_env..first_env + b)
                                     .contains(&g)
-                                    .then_some((c * b + g - first_env) as i64)
+                                    // Lazily: for another rank's env the subtraction can wrap.
+                                    .then(|| (c * b + g - first_env) as i64)
                             })
                             .collect();
                         (mb.len(), mine)
