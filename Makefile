@@ -22,7 +22,7 @@ MPI ?= $(if $(wildcard $(CACHE)/mpi),1,0)
 FEATURES := $(if $(filter 1,$(MPI)),--features mpi,)
 DEMO_RUN ?= runs/demo-cartpole
 
-.PHONY: deps build demo test lint env clean-deps
+.PHONY: deps build demo test test-debug lint env clean-deps
 
 deps:
 	@./.ci/fetch-deps
@@ -39,6 +39,11 @@ demo: build
 
 test: deps
 	$(CARGO) test --release --locked $(FEATURES)
+
+# The suite in a debug build, whose integer overflow checks release builds leave out. Not
+# part of CI: its cold build takes about 8 minutes more.
+test-debug: deps
+	$(CARGO) test --locked $(FEATURES)
 
 lint: deps
 	$(CARGO) fmt --check

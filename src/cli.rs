@@ -630,11 +630,19 @@ fn train(a: TrainArgs) -> Result<i32> {
         return train_on(a, comm);
     }
     // A rank that fails cannot leave the others waiting in a collective: end the whole job.
-    match train_on(a, comm.clone()) {
-        Ok(code) => Ok(code),
-        Err(e) => {
+    // That includes a panic, which would otherwise unwind into MPI_Finalize and wait there
+    // for ranks that wait for it (its message is already on stderr).
+    let outcome =
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| train_on(a, comm.clone())));
+    match outcome {
+        Ok(Ok(code)) => Ok(code),
+        Ok(Err(e)) => {
             eprintln!("error: rank {}: {e:#}", comm.rank());
             comm.abort(crate::error::exit_code(&e))
+        }
+        Err(_) => {
+            eprintln!("error: rank {} panicked; ending the MPI job", comm.rank());
+            comm.abort(101)
         }
     }
 }
