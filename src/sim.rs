@@ -217,7 +217,17 @@ impl Model {
                         MjtObjBase::mjOBJ_SITE => "site",
                         _ => "actuator",
                     };
-                    format!("{label} '{}' ", self.object_name(kind, label, row))
+                    // `gear` has a row per force output, not per actuator.
+                    let id = match field {
+                        "gear" => m
+                            .actuator_outadr()
+                            .iter()
+                            .zip(m.actuator_outnum())
+                            .position(|(&a, &n)| (a..a + n).contains(&(row as i32)))
+                            .unwrap_or(row),
+                        _ => row,
+                    };
+                    format!("{label} '{}' ", self.object_name(kind, label, id))
                 }
             };
             let expected = if inf_ok {
