@@ -825,11 +825,12 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
             );
         }
     }
+    // A length asked for on the command line is rounded up to whole iterations; say so.
     let per_iter = trainer.steps_per_iter();
-    if root && cfg.total_steps % per_iter != 0 {
+    if root && a.steps.is_some() && cfg.total_steps % per_iter != 0 {
         eprintln!(
-            "note: total_steps {} is not a multiple of the {per_iter} env steps of an \
-             iteration; training runs to step {}",
+            "note: --steps {} is not a multiple of the {per_iter} env steps of an iteration; \
+             training runs to step {}",
             cfg.total_steps,
             cfg.total_steps.div_ceil(per_iter) * per_iter
         );

@@ -189,7 +189,7 @@ fn existing_run_is_not_overwritten_without_force() {
     ]);
     assert_eq!(code, 0, "{err}");
     assert!(
-        err.contains("total_steps 600 is not a multiple of the 512 env steps of an iteration; training runs to step 1024"),
+        err.contains("--steps 600 is not a multiple of the 512 env steps of an iteration; training runs to step 1024"),
         "{err}"
     );
     assert!(run.join("checkpoints/step_1024").is_dir(), "{err}");
