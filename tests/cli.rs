@@ -224,12 +224,38 @@ fn tasks_and_inspect_json() {
     assert_eq!(v["joints"], serde_json::json!(["slider", "hinge"]));
 }
 
-/// A fresh scratch folder under the target dir (no extra crate needed).
-pub fn tempdir(name: &str) -> std::path::PathBuf {
+/// A test's scratch folder under the system temp dir: removed when the test passes, kept
+/// when it fails so that its run folder can be inspected.
+pub struct Scratch(std::path::PathBuf);
+
+impl std::ops::Deref for Scratch {
+    type Target = std::path::Path;
+    fn deref(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+impl AsRef<std::path::Path> for Scratch {
+    fn as_ref(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        // Every test run used to leave its folders behind: some 40 of them, ~35 MB a run.
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
+/// A fresh scratch folder for the test `name` (no extra crate needed).
+pub fn tempdir(name: &str) -> Scratch {
     let d = std::env::temp_dir().join(format!("gruppo-test-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
-    d
+    Scratch(d)
 }
 
 #[test]
@@ -364,10 +390,11 @@ fn sigint_writes_a_checkpoint_and_exits_130() {
     sigint_run("sigint", &[]);
     // With overlap a rollout is in flight when the signal comes: it is learned first, and
     // the checkpoint resumes.
-    let run = sigint_run(
+    let dir = sigint_run(
         "sigint-overlap",
         &["--threads", "2", "--set", "overlap=true"],
     );
+    let run = dir.join("run");
     let ckpt = gruppo::checkpoint::latest(&run).unwrap();
     let state: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(ckpt.join("state.json")).unwrap()).unwrap();
@@ -386,7 +413,8 @@ fn sigint_writes_a_checkpoint_and_exits_130() {
     assert!(err.contains(&format!("to step {more}")), "{err}");
 }
 
-fn sigint_run(name: &str, extra: &[&str]) -> std::path::PathBuf {
+/// Interrupts a long training run in `name/run` and returns the scratch folder `name`.
+fn sigint_run(name: &str, extra: &[&str]) -> Scratch {
     let dir = tempdir(name);
     let run = dir.join("run");
     let child = Command::new(env!("CARGO_BIN_EXE_gruppo"))
@@ -430,7 +458,7 @@ fn sigint_run(name: &str, extra: &[&str]) -> std::path::PathBuf {
         gruppo::checkpoint::latest(&run).is_ok(),
         "checkpoint written on SIGINT"
     );
-    run
+    dir
 }
 
 #[test]

@@ -93,9 +93,8 @@ proptest! {
 
     #[test]
     fn config_files_never_panic(text in "[a-z_]{1,12} = [ -~]{0,16}(\n[a-z_]{1,12} = [ -~]{0,16}){0,3}") {
-        let dir = std::env::temp_dir().join(format!("gruppo-fuzz-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let f = dir.join(format!("c{}.toml", text.len()));
+        let dir = crate::cli::tempdir("fuzz-config");
+        let f = dir.join("c.toml");
         std::fs::write(&f, &text).unwrap();
         if let Ok(b) = ConfigBuilder::for_task("cartpole").unwrap().merge_file(&f) {
             let _ = b.build("fuzz");

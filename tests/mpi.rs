@@ -82,7 +82,8 @@ fn train_ok(ranks: usize, args: &[String]) -> Vec<String> {
 
 #[test]
 fn two_ranks_keep_identical_parameters_and_only_rank_0_writes() {
-    let run = tempdir("mpi-hash").join("run");
+    let dir = tempdir("mpi-hash");
+    let run = dir.join("run");
     // 2 ranks × 4 envs × 64 steps = 512 env steps per iteration: 6 iterations, a hash check
     // after each.
     let hashes = train_ok(
@@ -149,7 +150,8 @@ fn a_two_rank_resume_continues_the_same_run() {
 
 #[test]
 fn overlap_under_mpi_is_refused_before_the_run_folder_exists() {
-    let run = tempdir("mpi-overlap").join("run");
+    let dir = tempdir("mpi-overlap");
+    let run = dir.join("run");
     let args: Vec<String> = [
         "train",
         "--task",

@@ -56,7 +56,8 @@ fn bf16_switch_in_its_own_process() {
 
 /// Trains a small humanoid run with `precision` in its own process and returns its policy file.
 fn small_humanoid_policy(precision: &str, name: &str) -> Vec<u8> {
-    let run = crate::cli::tempdir(name).join("run");
+    let dir = crate::cli::tempdir(name);
+    let run = dir.join("run");
     let mut args = vec!["train", "--task", "humanoid", "--steps", "256", "--no-rrd"];
     let set = format!("update_precision={precision}");
     for s in crate::train::SMALL_RUN.iter().chain([&set.as_str()]) {
