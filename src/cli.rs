@@ -59,9 +59,12 @@ enum Command {
         /// Run directory (repeat to compare runs in one figure).
         #[arg(long = "run", required = true)]
         runs: Vec<PathBuf>,
-        /// Output PNG (default: RUN_DIR/curves.png of the first run).
+        /// Output PNG (default: RUN_DIR/curves.png of the first run, redrawn each time).
         #[arg(short = 'o', long = "out")]
         out: Option<PathBuf>,
+        /// Replace an existing file given with -o.
+        #[arg(long)]
+        force: bool,
     },
     /// Measure throughput of each layer (physics, env, vec-env, policy, collect, train).
     Bench(BenchArgs),
@@ -439,8 +442,16 @@ pub fn run(cli: Cli) -> Result<i32> {
         Command::Eval(a) => eval(a),
         Command::Rollout(a) => rollout(a),
         Command::Replay(a) => replay(a),
-        Command::Plot { runs, out } => {
-            let out = out.unwrap_or_else(|| runs[0].join("curves.png"));
+        Command::Plot { runs, out, force } => {
+            // The default file is the run's own figure, drawn from its metrics.jsonl, so
+            // redrawing it loses nothing; a file named with -o may be anything.
+            let out = match out {
+                Some(out) => {
+                    refuse_existing(&out, force)?;
+                    out
+                }
+                None => runs[0].join("curves.png"),
+            };
             crate::plot::plot_runs(&runs, &out)?;
             eprintln!("wrote {}", out.display());
             Ok(0)

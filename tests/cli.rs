@@ -626,19 +626,35 @@ fn plot_draws_a_png_from_a_small_metrics_file() {
     // Not a blank canvas: the curves and labels leave many distinct bytes.
     assert!(png.len() > 20_000, "{} bytes", png.len());
 
+    // A file named with -o is not replaced without --force; the run's own figure is.
+    let plot_to = |extra: &[&str]| {
+        let mut args = vec!["plot", "--run", run.to_str().unwrap()];
+        args.extend(extra);
+        gruppo(&args)
+    };
+    let (r, o) = (run.to_str().unwrap(), out.to_str().unwrap());
+    assert_input_error(
+        &["plot", "--run", r, "-o", o],
+        "curves.png: already exists; pass --force",
+    );
+    assert_eq!(
+        std::fs::read(&out).unwrap(),
+        png,
+        "the refused file is untouched"
+    );
+    for _ in 0..2 {
+        let (code, _, err) = plot_to(&[]);
+        assert_eq!(code, 0, "{err}");
+    }
+    assert!(run.join("curves.png").exists());
+
     // A last line cut short, as while a run is writing it, is skipped with a warning.
     std::fs::write(
         run.join("metrics.jsonl"),
         format!("{text}\n{{\"global_step\": 20"),
     )
     .unwrap();
-    let (code, _, err) = gruppo(&[
-        "plot",
-        "--run",
-        run.to_str().unwrap(),
-        "-o",
-        out.to_str().unwrap(),
-    ]);
+    let (code, _, err) = plot_to(&["-o", out.to_str().unwrap(), "--force"]);
     assert_eq!(code, 0, "{err}");
     assert!(
         err.contains("metrics.jsonl:4: incomplete last line"),
@@ -656,6 +672,7 @@ fn plot_draws_a_png_from_a_small_metrics_file() {
             run.to_str().unwrap(),
             "-o",
             out.to_str().unwrap(),
+            "--force",
         ],
         "metrics.jsonl:2: not a JSON object",
     );
