@@ -476,10 +476,11 @@ fn tasks(json: bool) -> Result<i32> {
             .collect();
         println!("{}", serde_json::to_string(&v)?);
     } else {
+        let width = all.iter().map(|t| t.spec().name.len()).max().unwrap_or(0);
         for t in all {
             let s = t.spec();
             println!(
-                "{:<18} obs {:>3}  act {:>2}  {}",
+                "{:<width$}  obs {:>3}  act {:>2}  {}",
                 s.name, s.obs_dim, s.act_dim, s.description
             );
         }

@@ -215,6 +215,14 @@ fn tasks_and_inspect_json() {
     let (code, out, _) = gruppo(&["tasks", "--json"]);
     assert_eq!(code, 0);
     assert!(out.contains("\"cartpole-pomdp\""));
+    // The table's columns line up, however long a task's name.
+    let (code, table, _) = gruppo(&["tasks"]);
+    assert_eq!(code, 0);
+    let at: Vec<_> = table.lines().map(|l| l.find(" obs ")).collect();
+    assert!(
+        at.len() > 5 && at.iter().all(|&c| c.is_some() && c == at[0]),
+        "{table}"
+    );
     let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/cartpole.xml");
     let (code, out, _) = gruppo(&["inspect", model, "--json"]);
     assert_eq!(code, 0);
