@@ -59,15 +59,9 @@ pub fn checkpoints_dir(run: &Path) -> PathBuf {
     run.join("checkpoints")
 }
 
-/// Deletes all but the newest `keep` checkpoints (by step); 0 keeps all. The one `latest`
-/// names is never deleted.
-pub fn prune(run: &Path, keep: usize) -> Result<()> {
-    if keep == 0 {
-        return Ok(());
-    }
-    let dir = checkpoints_dir(run);
-    let latest = latest(run).ok();
-    let mut steps: Vec<(u64, PathBuf)> = fs::read_dir(&dir)?
+/// A run's `step_N` checkpoint folders, oldest first.
+fn by_step(run: &Path) -> std::io::Result<Vec<(u64, PathBuf)>> {
+    let mut steps: Vec<(u64, PathBuf)> = fs::read_dir(checkpoints_dir(run))?
         .filter_map(|e| {
             let p = e.ok()?.path();
             let step = p
@@ -80,6 +74,45 @@ pub fn prune(run: &Path, keep: usize) -> Result<()> {
         })
         .collect();
     steps.sort();
+    Ok(steps)
+}
+
+/// The checkpoint `--checkpoint C` names: the folder C, or else the run's checkpoint of
+/// that name (`step_N`), as users type it.
+pub fn resolve(run: &Path, c: &Path) -> Result<PathBuf> {
+    if c.is_dir() {
+        return Ok(c.to_path_buf());
+    }
+    let in_run = checkpoints_dir(run).join(c);
+    if c.components().count() == 1 && in_run.is_dir() {
+        return Ok(in_run);
+    }
+    let names: Vec<String> = by_step(run)
+        .unwrap_or_default()
+        .iter()
+        .map(|(s, _)| format!("step_{s}"))
+        .collect();
+    let have = match names.as_slice() {
+        [] => "none".to_string(),
+        [one] => one.clone(),
+        [first, .., last] => format!("{} of them, {first} to {last}", names.len()),
+    };
+    Err(input_error(format!(
+        "{}: no such checkpoint; expected a checkpoint folder or the name of one in {} \
+         (it has: {have})",
+        c.display(),
+        checkpoints_dir(run).display()
+    )))
+}
+
+/// Deletes all but the newest `keep` checkpoints (by step); 0 keeps all. The one `latest`
+/// names is never deleted.
+pub fn prune(run: &Path, keep: usize) -> Result<()> {
+    if keep == 0 {
+        return Ok(());
+    }
+    let latest = latest(run).ok();
+    let steps = by_step(run)?;
     let n = steps.len().saturating_sub(keep);
     for (_, p) in steps.into_iter().take(n) {
         if Some(&p) != latest.as_ref() {
@@ -307,7 +340,7 @@ pub fn load_run_policy(
     }
     let config = builder.build(&cfg_file.display().to_string())?;
     let ckpt = match checkpoint {
-        Some(c) => c.to_path_buf(),
+        Some(c) => resolve(run, c)?,
         None => latest(run)?,
     };
     let state = load_state(&ckpt)?;

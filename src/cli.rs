@@ -365,7 +365,7 @@ struct ReplayArgs {
     /// Trained run directory.
     #[arg(long)]
     run: PathBuf,
-    /// Checkpoint folder (default: the run's latest).
+    /// Checkpoint: its folder, or its name in the run, `step_N` (default: the run's latest).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
     /// Number of episodes; episode k uses seed S + k, as `eval` does.
@@ -399,7 +399,7 @@ struct EvalArgs {
     /// Trained run directory.
     #[arg(long, conflicts_with_all = ["task", "policy"])]
     run: Option<PathBuf>,
-    /// Checkpoint folder (default: the run's latest).
+    /// Checkpoint: its folder, or its name in the run, `step_N` (default: the run's latest).
     #[arg(long, requires = "run")]
     checkpoint: Option<PathBuf>,
     /// Task for a baseline policy.
@@ -1020,7 +1020,7 @@ fn replay(a: ReplayArgs) -> Result<i32> {
         checkpoint::load_run_policy(&a.run, a.checkpoint.as_deref(), &[], a.model.as_deref())?;
     let task = env::task_with(&loaded.config.task, loaded.config.task_params())?;
     let ckpt = match &a.checkpoint {
-        Some(c) => c.clone(),
+        Some(c) => checkpoint::resolve(&a.run, c)?,
         None => checkpoint::latest(&a.run)?,
     };
     let ckpt_name = ckpt
