@@ -1173,6 +1173,9 @@ fn baseline_config(
 
 fn rollout(a: RolloutArgs) -> Result<i32> {
     use crate::regress::{record, Actor as R};
+    if a.steps == 0 {
+        return Err(input_error("--steps must be at least 1"));
+    }
     if let Some(out) = &a.out {
         refuse_existing(out, a.force)?;
     }

@@ -41,6 +41,18 @@ fn bad_inputs_get_one_line_errors_and_exit_2() {
             "device = cuda: no CUDA GPU is available",
         );
     }
+    // An empty rollout was written with exit 0; a model with one actuator was "1 actuators".
+    assert_input_error(
+        &[
+            "rollout", "--task", "cartpole", "--policy", "zero", "--steps", "0",
+        ],
+        "--steps must be at least 1",
+    );
+    let cartpole = concat!(env!("CARGO_MANIFEST_DIR"), "/models/cartpole.xml");
+    assert_input_error(
+        &["train", "--task", "walker", "--model", cartpole, "-o", o],
+        "cartpole.xml: model has 1 actuator, task 'walker' expects 6",
+    );
     assert_input_error(
         &["inspect", "/no/such/file.xml"],
         "/no/such/file.xml: model file not found",

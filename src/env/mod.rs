@@ -245,9 +245,10 @@ pub fn check_model(task: &dyn Task, model: &Model) -> Result<()> {
     };
     if model.nu() != need_nu {
         return Err(input_error(format!(
-            "{}: model has {} actuators, task '{}' expects {}",
+            "{}: model has {} actuator{}, task '{}' expects {}",
             model.source,
             model.nu(),
+            if model.nu() == 1 { "" } else { "s" },
             spec.name,
             need_nu
         )));
