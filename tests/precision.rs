@@ -6,24 +6,24 @@ use tch::{Kind, Tensor};
 
 #[test]
 fn bf16_products_round_the_inputs_and_accumulate_in_f32() {
-    let out = Command::new(std::env::current_exe().unwrap())
-        .args([
-            "--ignored",
-            "--exact",
-            "precision::bf16_switch_in_its_own_process",
-            "--test-threads=1",
-        ])
-        .output()
-        .expect("run this test binary");
-    let text =
-        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{text}");
-    assert!(text.contains("1 passed"), "the child ran the check: {text}");
-}
-
-#[test]
-#[ignore = "turns on a process-wide switch; bf16_products_round_the_inputs_and_accumulate_in_f32 runs it alone"]
-fn bf16_switch_in_its_own_process() {
+    // The switch is process-wide, so the check runs alone in a child of this test binary.
+    const CHILD: &str = "GRUPPO_TEST_BF16_SWITCH";
+    if std::env::var_os(CHILD).is_none() {
+        let out = Command::new(std::env::current_exe().unwrap())
+            .args([
+                "--exact",
+                "precision::bf16_products_round_the_inputs_and_accumulate_in_f32",
+                "--test-threads=1",
+            ])
+            .env(CHILD, "1")
+            .output()
+            .expect("run this test binary");
+        let text = String::from_utf8_lossy(&out.stdout).into_owned()
+            + &String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{text}");
+        assert!(text.contains("1 passed"), "the child ran the check: {text}");
+        return;
+    }
     tch::set_num_threads(1);
     tch::manual_seed(3);
     let cpu = (Kind::Float, tch::Device::Cpu);
