@@ -916,13 +916,20 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
                     m.global_step as f64 / m.wall_s
                 ));
             }
-            None if root && m.iteration % log_every == 0 => eprintln!(
-                "step {:>9}  return {:>8}  sps {:>6.0}  wall {:>6.1}s",
-                m.global_step,
-                ret,
-                m.global_step as f64 / m.wall_s,
-                m.wall_s
-            ),
+            None if root && m.iteration % log_every == 0 => {
+                let sps = m.global_step as f64 / m.wall_s;
+                let left = cfg.total_steps.saturating_sub(m.global_step) as f64 / sps;
+                let eta = if left > 0.0 && left.is_finite() {
+                    let d = std::time::Duration::from_secs_f64(left);
+                    format!("  eta {}", indicatif::HumanDuration(d))
+                } else {
+                    String::new()
+                };
+                eprintln!(
+                    "step {:>9}  return {:>8}  sps {sps:>6.0}  wall {:>6.1}s{eta}",
+                    m.global_step, ret, m.wall_s
+                )
+            }
             None => {}
         }
         // Every rank must agree on stopping here, whichever of them got the signal.
@@ -1099,8 +1106,10 @@ fn progress_bar(total: u64, pos: u64) -> Option<indicatif::ProgressBar> {
     }
     let b = indicatif::ProgressBar::new(total);
     b.set_style(
-        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  [{elapsed}]")
-            .expect("valid template"),
+        indicatif::ProgressStyle::with_template(
+            "{bar:30} {pos}/{len} steps  {msg}  [{elapsed}, eta {eta}]",
+        )
+        .expect("valid template"),
     );
     b.set_position(pos);
     Some(b)

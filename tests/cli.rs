@@ -290,8 +290,20 @@ fn regress_check_passes_then_names_a_swapped_checkpoint() {
             "train", "--task", "cartpole", "--steps", "1024", "--seed", seed, "-o", r, "--force",
         ]);
         assert_eq!(code, 0, "{err}");
+        err
     };
-    train("1");
+    // Without a terminal, progress is a line per logged iteration, with the time still to go.
+    let err = train("1");
+    let progress: Vec<&str> = err.lines().filter(|l| l.starts_with("step ")).collect();
+    assert_eq!(progress.len(), 2, "{err}");
+    assert!(
+        progress[0].contains("sps") && progress[0].contains("  eta "),
+        "{err}"
+    );
+    assert!(
+        !progress[1].contains("eta"),
+        "nothing left at the end: {err}"
+    );
     let (code, _, err) = gruppo(&[
         "regress",
         "record",
