@@ -1026,10 +1026,7 @@ fn replay(a: ReplayArgs) -> Result<i32> {
     let loaded =
         checkpoint::load_run_policy(&a.run, a.checkpoint.as_deref(), &[], a.model.as_deref())?;
     let task = env::task_with(&loaded.config.task, loaded.config.task_params())?;
-    let ckpt = match &a.checkpoint {
-        Some(c) => checkpoint::resolve(&a.run, c)?,
-        None => checkpoint::latest(&a.run)?,
-    };
+    let ckpt = loaded.checkpoint.clone();
     let ckpt_name = ckpt
         .file_name()
         .map_or("checkpoint".into(), |n| n.to_string_lossy().to_string());
