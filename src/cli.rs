@@ -920,7 +920,8 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
                 let sps = m.global_step as f64 / m.wall_s;
                 let left = cfg.total_steps.saturating_sub(m.global_step) as f64 / sps;
                 let eta = if left > 0.0 && left.is_finite() {
-                    let d = std::time::Duration::from_secs_f64(left);
+                    // Rounded up: "0 seconds" to go read as done.
+                    let d = std::time::Duration::from_secs(left.ceil() as u64);
                     format!("  eta {}", indicatif::HumanDuration(d))
                 } else {
                     String::new()
