@@ -1,17 +1,45 @@
 //! The only module that talks to MuJoCo: model loading, one `MjData` per simulation, stepping,
 //! state snapshots, and the log hook that keeps MuJoCo's messages on our stderr.
+use std::cell::RefCell;
 use std::path::Path;
 use std::sync::{Arc, Once};
 
 use anyhow::Result;
 use mujoco_rs::prelude::*;
 
-use crate::error::input_error;
+use crate::error::{input_error, InputError};
 
 /// MuJoCo's version string as linked.
 pub const MUJOCO_VERSION: &str = "3.17.0";
 
 static LOG_HOOK: Once = Once::new();
+
+thread_local! {
+    /// MuJoCo's warnings while a model loads on this thread, held until the load's outcome.
+    static LOAD_WARNINGS: RefCell<Option<Vec<String>>> = const { RefCell::new(None) };
+}
+
+/// Runs a model load with MuJoCo's warnings held: printed as usual when it succeeds, and
+/// folded into the error's one line when it fails (a literal `NaN` made two lines).
+fn holding_warnings<T>(load: impl FnOnce() -> Result<T>) -> Result<T> {
+    if LOAD_WARNINGS.with_borrow(Option::is_some) {
+        // A load inside a load (a URDF's converted MJCF): the outer one reports.
+        return load();
+    }
+    LOAD_WARNINGS.set(Some(Vec::new()));
+    let result = load();
+    let warnings = LOAD_WARNINGS.take().unwrap_or_default();
+    if let Some(InputError(msg)) = result.as_ref().err().and_then(|e| e.downcast_ref()) {
+        if !warnings.is_empty() {
+            let msg = format!("{msg} (MuJoCo warned: {})", warnings.join("; "));
+            return Err(input_error(msg));
+        }
+    }
+    for w in &warnings {
+        eprintln!("warning: MuJoCo: {w}");
+    }
+    result
+}
 
 fn mujoco_log(msg: &MjLogMessage) {
     let level = msg.level();
@@ -22,7 +50,11 @@ fn mujoco_log(msg: &MjLogMessage) {
         eprintln!("error: MuJoCo: {}", one_line(msg.subject()));
         std::process::exit(2);
     } else if level == MjtLogLevel::mjLOG_WARNING {
-        eprintln!("warning: MuJoCo: {}", msg.subject().trim());
+        let text = msg.subject().trim().to_string();
+        let held = LOAD_WARNINGS.with_borrow_mut(|w| w.as_mut().map(|w| w.push(text.clone())));
+        if held.is_none() {
+            eprintln!("warning: MuJoCo: {text}");
+        }
     }
 }
 
@@ -98,6 +130,10 @@ impl Model {
     /// [`Model::load`] with URDF conversion options.
     pub fn load_with(path: &Path, urdf: &crate::urdf::UrdfOptions) -> Result<Self> {
         install_log_hook();
+        holding_warnings(|| Self::load_file(path, urdf))
+    }
+
+    fn load_file(path: &Path, urdf: &crate::urdf::UrdfOptions) -> Result<Self> {
         if !path.is_file() {
             let why = match std::fs::metadata(path) {
                 Err(_) => "model file not found",
@@ -134,15 +170,17 @@ impl Model {
     /// Compiles an MJCF string; `name` labels it in error messages.
     pub fn from_xml_str(name: &str, xml: &str) -> Result<Self> {
         install_log_hook();
-        let inner = MjModel::from_xml_string(xml)
-            .map_err(|e| input_error(format!("{name}: {}", one_line(&e.to_string()))))?;
-        let m = Self {
-            inner: Arc::new(inner),
-            source: name.to_string(),
-            sha256: sha256_hex(xml.as_bytes()),
-        };
-        m.check_finite()?;
-        Ok(m)
+        holding_warnings(|| {
+            let inner = MjModel::from_xml_string(xml)
+                .map_err(|e| input_error(format!("{name}: {}", one_line(&e.to_string()))))?;
+            let m = Self {
+                inner: Arc::new(inner),
+                source: name.to_string(),
+                sha256: sha256_hex(xml.as_bytes()),
+            };
+            m.check_finite()?;
+            Ok(m)
+        })
     }
 
     /// Refuses a compiled model with a NaN anywhere in its poses, masses, inertias, sizes,

@@ -110,6 +110,28 @@ fn bad_inputs_get_one_line_errors_and_exit_2() {
         ],
         "inf.xml: geom 'rail' size compiles to inf; expected finite numbers",
     );
+    // A literal NaN: MuJoCo's warning joins the error's one line (it was a line of its own).
+    let nan = dir.join("nan.xml");
+    let pole = r#"<body name="pole" pos="0 0 0""#;
+    std::fs::write(
+        &nan,
+        cartpole.replace(pole, r#"<body name="pole" pos="0 0 NaN""#),
+    )
+    .unwrap();
+    assert_input_error(
+        &["inspect", nan.to_str().unwrap()],
+        "nan.xml: body 'pole' pos compiles to NaN; expected finite numbers (MuJoCo warned: XML \
+         contains a 'NaN'",
+    );
+    // A model that loads keeps MuJoCo's warning, on a line of its own.
+    let rgba = r#"rgba="0 0.7 0.7 1""#;
+    std::fs::write(&nan, cartpole.replacen(rgba, r#"rgba="0 NaN 0.7 1""#, 1)).unwrap();
+    let (code, _, err) = gruppo(&["inspect", nan.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(
+        err.trim(),
+        "warning: MuJoCo: XML contains a 'NaN'. Please check it carefully."
+    );
     let urdf = concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/models/quadruped/quadruped.urdf"
