@@ -471,7 +471,7 @@ fn sigint_writes_a_checkpoint_and_exits_130() {
 fn sigint_run(name: &str, extra: &[&str]) -> Scratch {
     let dir = tempdir(name);
     let run = dir.join("run");
-    let child = Command::new(env!("CARGO_BIN_EXE_gruppo"))
+    let mut child = Command::new(env!("CARGO_BIN_EXE_gruppo"))
         .args([
             "train",
             "--task",
@@ -489,9 +489,14 @@ fn sigint_run(name: &str, extra: &[&str]) -> Scratch {
         .unwrap();
     // Wait for the first metrics line so the handler is installed and training runs.
     let metrics = run.join("metrics.jsonl");
-    for _ in 0..200 {
-        if std::fs::read_to_string(&metrics).is_ok_and(|t| !t.is_empty()) {
-            break;
+    let start = std::time::Instant::now();
+    while !std::fs::read_to_string(&metrics).is_ok_and(|t| !t.is_empty()) {
+        if let Some(status) = child.try_wait().unwrap() {
+            panic!("training ended before its first metrics line: {status}");
+        }
+        if start.elapsed().as_secs() >= 60 {
+            let _ = child.kill();
+            panic!("no metrics line in 60 s");
         }
         std::thread::sleep(std::time::Duration::from_millis(25));
     }

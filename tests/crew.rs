@@ -28,13 +28,21 @@ fn every_index_runs_exactly_once_per_job() {
 fn a_panicking_helper_is_an_error_and_the_crew_goes_on() {
     let mut crew = Crew::new(2, "test-crew").unwrap();
     let main = std::thread::current().id();
-    // Each call takes 2 ms, so the helper wakes and claims its own share (4..8) long before
-    // the caller could finish its share and take those indices itself.
+    // The caller's calls last until the helper has claimed an index of its own (at most
+    // 10 s), so the caller cannot finish its share and take the helper's too. A fixed 2 ms
+    // per call let it do that whenever a busy machine kept the helper asleep.
+    let helper_ran = std::sync::atomic::AtomicBool::new(false);
     let err = crew
         .run(8, &|_| {
-            std::thread::sleep(std::time::Duration::from_millis(2));
             if std::thread::current().id() != main {
+                helper_ran.store(true, Ordering::Release);
                 panic!("boom");
+            }
+            let start = std::time::Instant::now();
+            while !helper_ran.load(Ordering::Acquire)
+                && start.elapsed() < std::time::Duration::from_secs(10)
+            {
+                std::thread::yield_now();
             }
         })
         .expect_err("the helper's panic is reported");
@@ -61,30 +69,35 @@ fn an_offered_job_runs_once_here_or_on_a_volunteer() {
         .unwrap();
     assert_eq!((own, other.load(Ordering::Relaxed)), (7, 1));
     assert_eq!(offer.volunteered(), 0);
-    // A volunteer waits: while the owner sleeps, the volunteer takes the offered half.
+    // A volunteer waits: while the owner works, the volunteer takes the offered half.
     let done = AtomicBool::new(false);
     let main = std::thread::current().id();
     let ran_on = std::sync::Mutex::new(Vec::new());
+    // The owner's half lasts until the volunteer has run `n` jobs (at most 10 s). A fixed
+    // 5 ms sleep let the owner take its job back whenever a busy machine kept the volunteer
+    // off the CPU that long.
+    let until_volunteered = |n: u64| {
+        let start = std::time::Instant::now();
+        while offer.volunteered() < n && start.elapsed() < std::time::Duration::from_secs(10) {
+            std::thread::yield_now();
+        }
+    };
     std::thread::scope(|s| {
         s.spawn(|| offer.volunteer(|| done.load(Ordering::Acquire)));
-        for _ in 0..5 {
+        for n in 1..=5 {
             offer
-                .split(
-                    || std::thread::sleep(std::time::Duration::from_millis(5)),
-                    &|| ran_on.lock().unwrap().push(std::thread::current().id()),
-                )
+                .split(|| until_volunteered(n), &|| {
+                    ran_on.lock().unwrap().push(std::thread::current().id())
+                })
                 .unwrap();
         }
         // A panic on the volunteer comes back to the owner as an error.
         let err = offer
-            .split(
-                || std::thread::sleep(std::time::Duration::from_millis(5)),
-                &|| {
-                    if std::thread::current().id() != main {
-                        panic!("boom");
-                    }
-                },
-            )
+            .split(|| until_volunteered(6), &|| {
+                if std::thread::current().id() != main {
+                    panic!("boom");
+                }
+            })
             .expect_err("the volunteer's panic is reported");
         assert!(err.to_string().contains("volunteer"), "{err}");
         done.store(true, Ordering::Release);
