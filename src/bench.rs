@@ -199,6 +199,20 @@ fn peak_rss_mb() -> f64 {
         .map_or(0.0, |kb| kb / 1024.0)
 }
 
+/// The action rows of `n` envs stepped together, one per pool entry: env `i` takes the pool
+/// in order from offset `i·len/n`, so over a cycle every env sees each vector once, as the
+/// single env that takes them in order does.
+pub fn spread_actions(pool: &[Vec<f32>], n: usize) -> Vec<Vec<f32>> {
+    let len = pool.len();
+    (0..len)
+        .map(|k| {
+            (0..n)
+                .flat_map(|i| pool[(k + i * len / n) % len].iter().copied())
+                .collect()
+        })
+        .collect()
+}
+
 /// Measures every layer for `cfg.task`; `secs` is the length of each timed loop.
 pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
     tch::set_num_threads(1);
@@ -225,8 +239,13 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
             })
             .collect()
     };
-    // A pool of pre-drawn actions, so the timed loops measure stepping, not sampling.
-    let pool: Vec<Vec<f32>> = (0..64).map(|_| random_actions(cfg.num_envs)).collect();
+    // Pre-drawn action vectors, so the timed loops measure stepping, not sampling. Every loop
+    // takes the same ones: the single env in order, and env i of the vectorized loops from
+    // offset i·POOL/N, so both see the same actions. A cycle of 64 made a humanoid's physics
+    // cost depend, by up to ±8%, on which few vectors the single env drew.
+    const POOL: usize = 1024;
+    let pool: Vec<Vec<f32>> = (0..POOL).map(|_| random_actions(1)).collect();
+    let rows = spread_actions(&pool, cfg.num_envs);
 
     // The env's own action and reset sequence (untimed), replayed by the raw physics loop.
     let mut e = Env::new(task.clone(), &model)?;
@@ -236,7 +255,7 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
         resets: Vec::new(),
     };
     for k in 0..20_000 {
-        let a = &pool[k % pool.len()][..spec.act_dim];
+        let a = &pool[k % POOL];
         let s = e.step_into(a, &mut obs)?;
         let reset = s.terminated || s.truncated;
         if reset {
@@ -250,7 +269,7 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
     let mut obs = e.reset(Some(cfg.seed));
     let mut k = 0;
     let env_1t = rate(secs, 1.0, || {
-        let a = &pool[k % pool.len()][..spec.act_dim];
+        let a = &pool[k % POOL];
         k += 1;
         let s = e.step_into(a, &mut obs)?;
         if s.terminated || s.truncated {
@@ -279,7 +298,7 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
         let mut k = 0;
         rate(secs, cfg.num_envs as f64, || {
             k += 1;
-            venv.step(&pool[k % pool.len()])
+            venv.step(&rows[k % POOL])
         })
     };
     let on = if cfg.threads > 1 {

@@ -1,4 +1,5 @@
 //! All integration tests, linked into one binary so that libtorch is linked once.
+mod bench;
 mod cli;
 mod config;
 mod crew;
