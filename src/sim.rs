@@ -147,7 +147,7 @@ impl Model {
             .is_some_and(|e| e.eq_ignore_ascii_case("urdf"))
         {
             let conv = crate::urdf::convert_file(path, urdf)?;
-            for note in &conv.notes {
+            for note in conv.notes.iter().filter(|_| urdf.show_notes) {
                 eprintln!("{note}");
             }
             let mut m = Self::from_xml_str(&path.display().to_string(), &conv.mjcf)?;

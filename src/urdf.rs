@@ -86,6 +86,9 @@ pub struct UrdfOptions {
     pub actuator: ActuatorKind,
     /// Effort limit used when the URDF gives none (or 0).
     pub default_effort: f64,
+    /// Print what the conversion ignored when the model loads (off for built-in robots,
+    /// whose notes say nothing about the user's files).
+    pub show_notes: bool,
 }
 
 impl Default for UrdfOptions {
@@ -94,6 +97,7 @@ impl Default for UrdfOptions {
             package_paths: Vec::new(),
             actuator: ActuatorKind::Motor,
             default_effort: 1.0,
+            show_notes: true,
         }
     }
 }

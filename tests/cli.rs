@@ -534,6 +534,14 @@ fn convert_writes_an_mjcf_that_inspect_lists_with_12_actuators_and_the_imu() {
         err.contains("ignored 1 <gazebo>, 4 <transmission>"),
         "{err}"
     );
+    // Loading the URDF itself says so too, but the built-in quadruped, which the user did
+    // not write, loads without the note.
+    let (code, _, err) = gruppo(&["inspect", urdf]);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("ignored 1 <gazebo>"), "{err}");
+    let (code, _, err) = gruppo(&["eval", "--task", "quadruped", "--policy", "zero"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(!err.contains("ignored"), "{err}");
     let (code, json, _) = gruppo(&["inspect", out.to_str().unwrap(), "--json"]);
     assert_eq!(code, 0);
     let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();

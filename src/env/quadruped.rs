@@ -97,6 +97,7 @@ pub(super) fn default_model(task: &str) -> Option<Result<Model>> {
     task.starts_with("quadruped").then(|| {
         let opts = UrdfOptions {
             actuator: ActuatorKind::Position { kp: BUILTIN_KP },
+            show_notes: false,
             ..Default::default()
         };
         Model::load_with(std::path::Path::new(URDF_PATH), &opts)
