@@ -24,6 +24,7 @@ torch.set_num_threads(1)
 import gymnasium as gym  # noqa: E402
 from stable_baselines3 import PPO  # noqa: E402
 from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
+from stable_baselines3.common.logger import Logger  # noqa: E402
 from sb3_contrib import RecurrentPPO  # noqa: E402
 
 
@@ -38,6 +39,9 @@ def main():
         model = RecurrentPPO("MlpLstmPolicy", env, **kwargs)
     else:
         sys.exit(f"unknown algo {algo!r}: expected ppo or rppo")
+    # SB3's default logger writes nothing at verbose=0 but leaves an empty SB3-<date> folder
+    # in the temp dir on every run; this one has no outputs and no folder.
+    model.set_logger(Logger(folder=None, output_formats=[]))
     model.learn(total_timesteps=steps)
     wall = time.perf_counter() - t0
     print(json.dumps({"algo": algo, "steps": model.num_timesteps, "wall_s": round(wall, 2),
