@@ -607,7 +607,7 @@ pub fn record_golden(x: &GoldenInputs, run_label: Option<String>) -> Result<Gold
     Ok(Golden {
         format: GOLDEN_FORMAT,
         gruppo_version: env!("CARGO_PKG_VERSION").to_string(),
-        mujoco_version: crate::sim::MUJOCO_VERSION.to_string(),
+        mujoco_version: crate::sim::mujoco_version().to_string(),
         task,
         model_path: x.model_path.as_ref().map(|p| p.display().to_string()),
         model_sha256: r.model_sha256,
@@ -657,7 +657,8 @@ pub fn golden_inputs(path: &Path, g: &Golden) -> Result<GoldenInputs> {
 pub struct CheckReport {
     /// Step-by-step comparison.
     pub comparison: Comparison,
-    /// Likely causes found by hashing the inputs (changed model or checkpoint).
+    /// Likely causes found by comparing the inputs (a changed model or checkpoint, by hash) and
+    /// the versions of MuJoCo and gruppo.
     pub causes: Vec<String>,
     /// The re-run, as a golden (for `--bless`).
     pub fresh: Golden,
@@ -690,6 +691,15 @@ pub fn check_golden(path: &Path, tol: Option<Tolerance>) -> Result<CheckReport> 
             fresh.checkpoint_sha256.as_deref().map_or("-", |s| &s[..12]),
             fresh.checkpoint.as_deref().unwrap_or("-")
         ));
+    }
+    // A new physics engine or trainer can change trajectories with the same inputs.
+    for (what, then, now) in [
+        ("MuJoCo", &g.mujoco_version, &fresh.mujoco_version),
+        ("gruppo", &g.gruppo_version, &fresh.gruppo_version),
+    ] {
+        if then != now {
+            causes.push(format!("{what} changed: {then} in the golden, {now} now"));
+        }
     }
     Ok(CheckReport {
         comparison,

@@ -9,8 +9,10 @@ use mujoco_rs::prelude::*;
 
 use crate::error::{input_error, InputError};
 
-/// MuJoCo's version string as linked.
-pub const MUJOCO_VERSION: &str = "3.17.0";
+/// The version of the MuJoCo library this process runs on, as the library reports it.
+pub fn mujoco_version() -> &'static str {
+    mujoco_rs::mujoco_version()
+}
 
 static LOG_HOOK: Once = Once::new();
 

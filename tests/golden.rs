@@ -154,3 +154,36 @@ fn a_golden_of_another_format_or_with_a_changed_task_is_refused() {
         "{e}"
     );
 }
+
+#[test]
+fn a_golden_from_other_versions_names_them_as_causes() {
+    let path = dir().join("cartpole-random.json");
+    let untouched = check_golden(&path, None).unwrap();
+    assert!(
+        !untouched.causes.iter().any(|c| c.contains("changed:")),
+        "{:?}",
+        untouched.causes
+    );
+    assert_eq!(
+        untouched.fresh.mujoco_version,
+        gruppo::sim::mujoco_version(),
+        "the re-run records the MuJoCo it ran on"
+    );
+    let mut g = gruppo::regress::read_golden(&path).unwrap();
+    g.mujoco_version = "3.0.0".into();
+    g.gruppo_version = "0.0.1".into();
+    let scratch = super::cli::tempdir("golden-versions");
+    let moved = scratch.join("g.json");
+    write_golden(&moved, &g).unwrap();
+    let causes = check_golden(&moved, None).unwrap().causes;
+    let now = gruppo::sim::mujoco_version();
+    for want in [
+        format!("MuJoCo changed: 3.0.0 in the golden, {now} now"),
+        format!(
+            "gruppo changed: 0.0.1 in the golden, {} now",
+            env!("CARGO_PKG_VERSION")
+        ),
+    ] {
+        assert!(causes.contains(&want), "{want:?} not in {causes:?}");
+    }
+}
