@@ -772,6 +772,15 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
     if let Some(m) = &model {
         env::check_model(task.as_ref(), m)?;
     }
+    let built_in;
+    let trained_on = match &model {
+        Some(m) => m,
+        None => {
+            built_in = env::default_model(task.as_ref())?;
+            &built_in
+        }
+    };
+    crate::train::check_memory(&cfg, task.spec(), trained_on)?;
     // Everything is validated; only now touch the run directory (rank 0 alone writes it).
     let _lock = if a.resume {
         resumed_lock

@@ -14,6 +14,7 @@ pub mod env;
 pub mod error;
 pub mod eval;
 pub mod gru;
+pub mod memory;
 pub mod normalizer;
 pub mod plot;
 pub mod policy;

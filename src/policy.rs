@@ -73,6 +73,31 @@ impl PolicySpec {
         }
     }
 
+    /// How many parameters the network has, saturating at `u64::MAX` for absurd sizes.
+    pub fn param_count(&self) -> u64 {
+        let linear = |i: u64, o: u64| i.saturating_mul(o).saturating_add(o);
+        let mut dim = self.obs_dim as u64;
+        let mut trunk = 0u64;
+        for &n in &self.encoder_layers {
+            trunk = trunk.saturating_add(linear(dim, n as u64));
+            dim = n as u64;
+        }
+        if self.arch == Arch::Gru {
+            let h = self.hidden_size as u64;
+            let gates = h.saturating_mul(3);
+            trunk = trunk
+                .saturating_add(linear(dim, gates))
+                .saturating_add(linear(h, gates));
+            dim = h;
+        }
+        let trunks = if self.shared_trunk { 1 } else { 2 };
+        trunk
+            .saturating_mul(trunks)
+            .saturating_add(linear(dim, self.head_dim() as u64))
+            .saturating_add(linear(dim, 1))
+            .saturating_add(self.act_dim as u64)
+    }
+
     /// Width of the recurrent state per env (0 for `mlp`).
     pub fn state_size(&self) -> i64 {
         match (self.arch, self.shared_trunk) {

@@ -299,6 +299,12 @@ impl Model {
     pub fn nv(&self) -> usize {
         self.inner.ffi().nv as usize
     }
+    /// Bytes of one `MjData`'s buffer, which every `MjData` fills. Its arena is reserved at
+    /// `narena` bytes (about 14 MB by default) but touched only as far as a step needs (about
+    /// 0.4 MB for the humanoid), so it is left out of this floor.
+    pub fn data_bytes(&self) -> u64 {
+        self.inner.ffi().nbuffer as u64
+    }
     /// Number of actuators (controls).
     pub fn nu(&self) -> usize {
         self.inner.ffi().nu as usize

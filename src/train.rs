@@ -308,6 +308,34 @@ fn to_vec(t: &Tensor) -> Vec<f32> {
     v
 }
 
+/// Refuses a config whose training certainly needs more memory than the machine has left
+/// (see [`crate::memory`]). It counts only what is surely allocated: the rollout and the
+/// update's copy of it (one more with `overlap`), every parameter with its gradient and two
+/// Adam moments (and the update workers' and `overlap`'s copies), and each env's `MjData`.
+pub fn check_memory(cfg: &Config, spec: &env::TaskSpec, model: &Model) -> Result<()> {
+    let policy = PolicySpec::for_task(cfg, spec);
+    let steps = (cfg.num_envs as u64).saturating_mul(cfg.n_steps as u64);
+    // Observation, action, recurrent state, and six scalars (log-prob, value, reward,
+    // advantage, return, start) per step, in f32.
+    let per_step = (spec.obs_dim + spec.act_dim + 6) as u64 + policy.state_size() as u64;
+    let copies = if cfg.overlap { 3 } else { 2 };
+    let rollout = steps.saturating_mul(per_step).saturating_mul(4 * copies);
+    let copies_of_params = (cfg.update_threads as u64 - 1) * 2 + cfg.overlap as u64;
+    let params = policy.param_count();
+    let network = params.saturating_mul(4 * (4 + copies_of_params));
+    let envs = (cfg.num_envs as u64).saturating_mul(model.data_bytes());
+    crate::memory::ensure_fits(
+        &format!(
+            "this run (a rollout of num_envs x n_steps = {steps} steps, a network of {params} \
+             parameters, {} envs)",
+            cfg.num_envs
+        ),
+        rollout.saturating_add(network).saturating_add(envs),
+        crate::memory::available_bytes(),
+        "lower num_envs, n_steps, encoder_layers or hidden_size",
+    )
+}
+
 impl Trainer {
     /// A fresh run: envs reset with seeds derived from `cfg.seed`, weights from torch's RNG
     /// seeded with it.
@@ -336,6 +364,7 @@ impl Trainer {
             !(cfg.overlap && comm.size() > 1),
             "overlap = true runs in one process; under MPI pass --threads 1 --set overlap=false"
         );
+        check_memory(&cfg, &spec, &model)?;
         let mut venv = VecEnv::new(task.clone(), &model, cfg.num_envs, cfg.env_threads())?;
         venv.reset_with(|i| derive_seed(cfg.seed, first_env + i as u64));
         let policy = ActorCritic::new(PolicySpec::for_task(&cfg, &spec), cfg.seed as i64)

@@ -169,6 +169,12 @@ impl Rows {
 impl VecEnv {
     /// `n` envs of `task` on `model`, stepped on `threads` worker threads (1 = inline).
     pub fn new(task: Arc<dyn Task>, model: &Model, n: usize, threads: usize) -> Result<Self> {
+        crate::memory::ensure_fits(
+            &format!("{n} envs of {}", model.source),
+            (n as u64).saturating_mul(model.data_bytes()),
+            crate::memory::available_bytes(),
+            "use fewer envs",
+        )?;
         let slots = (0..n)
             .map(|_| {
                 Ok(Slot {

@@ -7,6 +7,7 @@ mod env;
 mod fuzz;
 mod gae;
 mod golden;
+mod memory;
 #[cfg(feature = "mpi")]
 mod mpi;
 mod policy;

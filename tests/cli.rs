@@ -1,7 +1,7 @@
 //! The binary's contract: one-line errors with exit code 2 for bad input, and no panics.
 use std::process::Command;
 
-fn gruppo(args: &[&str]) -> (i32, String, String) {
+pub fn gruppo(args: &[&str]) -> (i32, String, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_gruppo"))
         .args(args)
         .output()

@@ -1,6 +1,6 @@
 //! The GRU cut at episode starts against the fused call, resets against a fresh state, and
 //! the update's taped GRU against autograd.
-use gruppo::config::{Activation, Arch};
+use gruppo::config::{Activation, Arch, ConfigBuilder};
 use gruppo::policy::{gaussian_log_prob, ActorCritic, Backprop, PolicySpec, StepRows};
 use tch::{Kind, Tensor};
 
@@ -409,4 +409,38 @@ fn taped_gru_matches_autograd_in_outputs_and_every_gradient() {
         // The GRU's own weights got gradients (with separate trunks, both GRUs).
         assert_eq!(gru_grads, if shared { 4 } else { 8 }, "hidden {hidden}");
     }
+}
+
+#[test]
+fn param_count_is_the_networks_own() {
+    let count = |s: &PolicySpec| -> u64 {
+        let net = ActorCritic::new(s.clone(), 0);
+        net.named_params()
+            .iter()
+            .map(|(_, t)| t.numel() as u64)
+            .sum()
+    };
+    let humanoid = ConfigBuilder::for_task("humanoid")
+        .unwrap()
+        .build("t")
+        .unwrap();
+    let mut specs = vec![
+        spec(false),
+        spec(true),
+        PolicySpec::from_config(&humanoid, 348, 17),
+    ];
+    let mut mlp = spec(false);
+    mlp.arch = Arch::Mlp;
+    mlp.encoder_layers = vec![16, 4];
+    specs.push(mlp);
+    let mut discrete = spec(true);
+    discrete.discrete = 9;
+    discrete.encoder_layers = vec![];
+    specs.push(discrete);
+    for s in &specs {
+        assert_eq!(s.param_count(), count(s), "{s:?}");
+    }
+    let mut huge = spec(false);
+    huge.hidden_size = i64::MAX;
+    assert_eq!(huge.param_count(), u64::MAX, "saturates");
 }

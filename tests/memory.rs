@@ -1,0 +1,75 @@
+//! The memory floor: `/proc/meminfo` parsing, the refusal's wording, and the CLI refusing
+//! a run that cannot fit before it touches its run directory.
+use gruppo::memory::{ensure_fits, parse_meminfo};
+
+#[test]
+fn meminfo_gives_available_memory_plus_free_swap() {
+    let text = "MemTotal:       24683520 kB\nMemFree:        20000000 kB\n\
+                MemAvailable:   23000000 kB\nSwapTotal:        1000 kB\nSwapFree:          512 kB\n";
+    assert_eq!(parse_meminfo(text), Some((23_000_000 + 512) * 1024));
+    assert_eq!(
+        parse_meminfo("MemAvailable: 4 kB\n"),
+        Some(4096),
+        "no swap line"
+    );
+    assert_eq!(parse_meminfo("MemTotal: 4 kB\n"), None, "no MemAvailable");
+    assert_eq!(parse_meminfo("MemAvailable: lots\n"), None);
+}
+
+#[test]
+fn a_need_beyond_what_is_available_is_bad_input_naming_it() {
+    let gib = 1u64 << 30;
+    let e = ensure_fits("12 widgets", 3 * gib, Some(2 * gib), "use fewer widgets").unwrap_err();
+    assert_eq!(gruppo::error::exit_code(&e), 2);
+    assert_eq!(
+        e.to_string(),
+        "12 widgets needs at least 3.0 GiB of memory, more than the 2.0 GiB available; use \
+         fewer widgets"
+    );
+    assert!(ensure_fits("12 widgets", 2 * gib, Some(2 * gib), "").is_ok());
+    assert!(
+        ensure_fits("12 widgets", u64::MAX, None, "").is_ok(),
+        "unknown: not refused"
+    );
+    let e = ensure_fits("w", u64::MAX, Some(gib), "f").unwrap_err();
+    assert!(e.to_string().contains("more than 1 EiB"), "{e}");
+}
+
+#[test]
+fn runs_that_cannot_fit_are_refused_in_one_line_before_their_run_folder_exists() {
+    let dir = super::cli::tempdir("memory-refusal");
+    let run = dir.join("run");
+    let o = run.to_str().unwrap();
+    // 10^8 cartpoles at 64 steps need terabytes; a GRU of 10^8 needs exabytes. Neither may
+    // reach the allocator: Rust aborts there, libtorch panics, and the kernel OOM-kills.
+    for (set, needle) in [
+        ("num_envs=100000000", "6400000000 steps"),
+        (
+            "hidden_size=100000000",
+            "a network of 30000020000000323 parameters",
+        ),
+    ] {
+        let args = ["train", "--task", "cartpole", "--set", set, "-o", o];
+        let (code, _, err) = super::cli::gruppo(&args);
+        assert_eq!(code, 2, "{set}: {err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "one line: {err}");
+        assert!(err.contains(needle) && err.contains("of memory"), "{err}");
+        assert!(err.contains("lower num_envs, n_steps"), "{err}");
+        assert!(!run.exists(), "{set}: the run folder was created");
+    }
+    let (code, _, err) = super::cli::gruppo(&[
+        "eval",
+        "--task",
+        "humanoid",
+        "--policy",
+        "zero",
+        "--episodes",
+        "100000000",
+        "--json",
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("100000000 envs of models/humanoid.xml needs"),
+        "{err}"
+    );
+}
