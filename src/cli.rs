@@ -1045,6 +1045,8 @@ fn replay(a: ReplayArgs) -> Result<i32> {
         .clone()
         .unwrap_or_else(|| a.run.join(format!("replay-{ckpt_name}-seed{}.rrd", a.seed)));
     refuse_existing(&out, a.force)?;
+    // Every episode runs at once, and the recording lays out each one first.
+    crate::vec_env::ensure_envs_fit(a.episodes, &loaded.model)?;
     let what = crate::rrd::Provenance {
         task: loaded.config.task.clone(),
         model: loaded.model.source.clone(),

@@ -38,6 +38,18 @@ pub struct StepRecord {
     pub truncated: bool,
 }
 
+/// Refuses, in one line, a recording of `steps` steps whose records alone need more memory
+/// than the machine has left: each holds its observation and action besides its fields.
+fn ensure_records_fit(steps: u64, spec: &crate::env::TaskSpec) -> Result<()> {
+    let per_step = std::mem::size_of::<StepRecord>() + 4 * (spec.obs_dim + spec.act_dim);
+    crate::memory::ensure_fits(
+        &format!("a recording of {steps} steps"),
+        steps.saturating_mul(per_step as u64),
+        crate::memory::available_bytes(),
+        "lower --steps or --episodes",
+    )
+}
+
 /// Who acts in a scripted rollout.
 pub enum Actor<'a> {
     /// All-zero actions.
@@ -73,6 +85,7 @@ pub fn record_observed(
 ) -> Result<Vec<StepRecord>> {
     tch::set_num_threads(1);
     let _guard = tch::no_grad_guard();
+    ensure_records_fit(steps as u64, task.spec())?;
     let ctrl = crate::env::action_ranges(task.as_ref(), model);
     let mut env = Env::new(task, model)?;
     let spec = env.spec().clone();
@@ -574,6 +587,10 @@ pub fn run_inputs(x: &GoldenInputs) -> Result<Recorded> {
         None if x.policy == GoldenPolicy::Zero => Actor::Zero,
         None => Actor::Random,
     };
+    ensure_records_fit(
+        (x.episodes as u64).saturating_mul(x.steps as u64),
+        task.spec(),
+    )?;
     let episodes = (0..x.episodes)
         .map(|k| record(task.clone(), &model, &actor, x.seed + k as u64, x.steps))
         .collect::<Result<Vec<_>>>()?;

@@ -166,15 +166,21 @@ impl Rows {
     }
 }
 
+/// Refuses, in one line, `n` envs of `model` whose `MjData` buffers alone need more memory
+/// than the machine has left (see [`crate::memory`]).
+pub fn ensure_envs_fit(n: usize, model: &Model) -> Result<()> {
+    crate::memory::ensure_fits(
+        &format!("{n} envs of {}", model.source),
+        (n as u64).saturating_mul(model.data_bytes()),
+        crate::memory::available_bytes(),
+        "lower num_envs, or --episodes for eval and replay (they run every episode at once)",
+    )
+}
+
 impl VecEnv {
     /// `n` envs of `task` on `model`, stepped on `threads` worker threads (1 = inline).
     pub fn new(task: Arc<dyn Task>, model: &Model, n: usize, threads: usize) -> Result<Self> {
-        crate::memory::ensure_fits(
-            &format!("{n} envs of {}", model.source),
-            (n as u64).saturating_mul(model.data_bytes()),
-            crate::memory::available_bytes(),
-            "use fewer envs",
-        )?;
+        ensure_envs_fit(n, model)?;
         let slots = (0..n)
             .map(|_| {
                 Ok(Slot {

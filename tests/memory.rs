@@ -2,6 +2,9 @@
 //! a run that cannot fit before it touches its run directory.
 use gruppo::memory::{ensure_fits, parse_meminfo};
 
+/// The tiny trained cartpole run the goldens pin.
+const RUN: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/golden/cartpole-policy");
+
 #[test]
 fn meminfo_gives_available_memory_plus_free_swap() {
     let text = "MemTotal:       24683520 kB\nMemFree:        20000000 kB\n\
@@ -57,19 +60,47 @@ fn runs_that_cannot_fit_are_refused_in_one_line_before_their_run_folder_exists()
         assert!(err.contains("lower num_envs, n_steps"), "{err}");
         assert!(!run.exists(), "{set}: the run folder was created");
     }
-    let (code, _, err) = super::cli::gruppo(&[
-        "eval",
-        "--task",
-        "humanoid",
-        "--policy",
-        "zero",
-        "--episodes",
-        "100000000",
-        "--json",
-    ]);
-    assert_eq!(code, 2, "{err}");
-    assert!(
-        err.contains("100000000 envs of models/humanoid.xml needs"),
-        "{err}"
-    );
+    // Recordings hold every step, and eval runs every episode at once: 10^11 steps or 10^9
+    // episodes aborted in the allocator.
+    let big = dir.join("big.json");
+    let b = big.to_str().unwrap();
+    let zero = ["--task", "humanoid", "--policy", "zero"];
+    for (args, needle) in [
+        (
+            [
+                &["rollout"][..],
+                &zero,
+                &["--steps", "100000000000", "-o", b],
+            ]
+            .concat(),
+            "a recording of 100000000000 steps needs",
+        ),
+        (
+            [
+                &["regress", "record"][..],
+                &zero,
+                &["--episodes", "1000000000", "--steps", "1000", "-o", b],
+            ]
+            .concat(),
+            "a recording of 1000000000000 steps needs",
+        ),
+        (
+            [&["eval"][..], &zero, &["--episodes", "100000000", "--json"]].concat(),
+            "100000000 envs of models/humanoid.xml needs",
+        ),
+        (
+            [
+                &["replay", "--run", RUN, "--episodes", "1000000000"][..],
+                &["-o", b],
+            ]
+            .concat(),
+            "1000000000 envs of models/cartpole.xml needs",
+        ),
+    ] {
+        let (code, _, err) = super::cli::gruppo(&args);
+        assert_eq!(code, 2, "{args:?}: {err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "one line: {err}");
+        assert!(err.contains(needle) && err.contains("of memory"), "{err}");
+        assert!(!big.exists(), "{args:?} wrote its output");
+    }
 }
