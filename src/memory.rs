@@ -34,10 +34,10 @@ pub fn ensure_fits(what: &str, bytes: u64, available: Option<u64>, fix: &str) ->
     }
 }
 
-/// Bytes as GiB with one decimal (saturated sizes read as "more than 1 EiB").
+/// Bytes as GiB with one decimal (from 1 EiB on, which only saturated sums reach: "1 EiB").
 fn gib(bytes: u64) -> String {
     if bytes >= 1 << 60 {
-        "more than 1 EiB".to_string()
+        "1 EiB".to_string()
     } else {
         format!("{:.1} GiB", bytes as f64 / (1u64 << 30) as f64)
     }

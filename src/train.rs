@@ -326,8 +326,9 @@ pub fn check_memory(cfg: &Config, spec: &env::TaskSpec, model: &Model) -> Result
     let envs = (cfg.num_envs as u64).saturating_mul(model.data_bytes());
     crate::memory::ensure_fits(
         &format!(
-            "this run (a rollout of num_envs x n_steps = {steps} steps, a network of {params} \
+            "this run (a rollout of num_envs x n_steps = {} steps, a network of {params} \
              parameters, {} envs)",
+            cfg.num_envs as u128 * cfg.n_steps as u128,
             cfg.num_envs
         ),
         rollout.saturating_add(network).saturating_add(envs),

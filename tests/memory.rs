@@ -35,7 +35,10 @@ fn a_need_beyond_what_is_available_is_bad_input_naming_it() {
         "unknown: not refused"
     );
     let e = ensure_fits("w", u64::MAX, Some(gib), "f").unwrap_err();
-    assert!(e.to_string().contains("more than 1 EiB"), "{e}");
+    assert!(
+        e.to_string().contains("needs at least 1 EiB of memory"),
+        "{e}"
+    );
 }
 
 #[test]
