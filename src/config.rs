@@ -188,6 +188,18 @@ fn default_keep_checkpoints() -> usize {
     5
 }
 
+/// A float as a user would write it: `1e300`, not three hundred digits.
+fn shown(x: f64) -> String {
+    if x != 0.0 && x.is_finite() && !(1e-4..1e16).contains(&x.abs()) {
+        format!("{x:e}")
+    } else {
+        x.to_string()
+    }
+}
+
+/// The largest `reset_noise_scale` accepted.
+pub const MAX_RESET_NOISE: f64 = 10.0;
+
 fn default_update_threads() -> usize {
     1
 }
@@ -473,18 +485,20 @@ impl Config {
         if self.num_envs == 0 {
             return bad("num_envs", "at least 1", self.num_envs.to_string());
         }
-        if !(self.reset_noise_scale >= 0.0 && self.reset_noise_scale.is_finite()) {
+        // U(±scale) on every qpos and qvel: past a few units no robot stays finite, and
+        // the run failed later on a NaN action, naming no key.
+        if !(0.0..=MAX_RESET_NOISE).contains(&self.reset_noise_scale) {
             return bad(
                 "reset_noise_scale",
-                "a finite value >= 0",
-                self.reset_noise_scale.to_string(),
+                &format!("a value in [0, {MAX_RESET_NOISE}] (noise on every qpos and qvel)"),
+                shown(self.reset_noise_scale),
             );
         }
         if !(self.sensor_noise >= 0.0 && self.sensor_noise.is_finite()) {
             return bad(
                 "sensor_noise",
                 "a finite value >= 0",
-                self.sensor_noise.to_string(),
+                shown(self.sensor_noise),
             );
         }
         if self.update_threads == 0 || self.update_threads > 64 {
@@ -519,7 +533,7 @@ impl Config {
             return bad("total_steps", "at least 1", "0".into());
         }
         if !(self.lr > 0.0 && self.lr.is_finite()) {
-            return bad("lr", "a finite value > 0", self.lr.to_string());
+            return bad("lr", "a finite value > 0", shown(self.lr));
         }
         // Keys that must be finite numbers, beyond the range checks around them; where a
         // limit may be infinite (clip_eps, target_kl, max_grad_norm, obs_clip) it means none.
@@ -535,63 +549,55 @@ impl Config {
             return bad(key, "a finite number", v.to_string());
         }
         if !(self.lr_min > 0.0 && self.lr_min <= self.lr_max) {
-            return bad("lr_min", "0 < lr_min <= lr_max", self.lr_min.to_string());
+            return bad("lr_min", "0 < lr_min <= lr_max", shown(self.lr_min));
         }
         if !(self.gamma > 0.0 && self.gamma <= 1.0) {
-            return bad("gamma", "a value in (0, 1]", self.gamma.to_string());
+            return bad("gamma", "a value in (0, 1]", shown(self.gamma));
         }
         if !(0.0..=1.0).contains(&self.gae_lambda) {
-            return bad(
-                "gae_lambda",
-                "a value in [0, 1]",
-                self.gae_lambda.to_string(),
-            );
+            return bad("gae_lambda", "a value in [0, 1]", shown(self.gae_lambda));
         }
         if !(self.clip_eps > 0.0) {
-            return bad("clip_eps", "a value > 0", self.clip_eps.to_string());
+            return bad("clip_eps", "a value > 0", shown(self.clip_eps));
         }
         if !(self.clip_value >= 0.0 && self.clip_value.is_finite()) {
             return bad(
                 "clip_value",
                 "a finite value >= 0 (0 disables)",
-                self.clip_value.to_string(),
+                shown(self.clip_value),
             );
         }
         if self.vf_coef < 0.0 {
-            return bad("vf_coef", "a value >= 0", self.vf_coef.to_string());
+            return bad("vf_coef", "a value >= 0", shown(self.vf_coef));
         }
         if !(self.target_kl > 0.0) {
-            return bad("target_kl", "a value > 0", self.target_kl.to_string());
+            return bad("target_kl", "a value > 0", shown(self.target_kl));
         }
         if !(self.max_grad_norm > 0.0) {
-            return bad(
-                "max_grad_norm",
-                "a value > 0",
-                self.max_grad_norm.to_string(),
-            );
+            return bad("max_grad_norm", "a value > 0", shown(self.max_grad_norm));
         }
         if !(self.obs_clip > 0.0) {
-            return bad("obs_clip", "a value > 0", self.obs_clip.to_string());
+            return bad("obs_clip", "a value > 0", shown(self.obs_clip));
         }
         if !(self.reward_scale > 0.0 && self.reward_scale.is_finite()) {
             return bad(
                 "reward_scale",
                 "a finite value > 0",
-                self.reward_scale.to_string(),
+                shown(self.reward_scale),
             );
         }
         if !(self.log_std_min < self.log_std_max) {
             return bad(
                 "log_std_min",
                 "less than log_std_max",
-                self.log_std_min.to_string(),
+                shown(self.log_std_min),
             );
         }
         if !(self.log_std_min..=self.log_std_max).contains(&self.init_log_std) {
             return bad(
                 "init_log_std",
                 "a value within [log_std_min, log_std_max]",
-                self.init_log_std.to_string(),
+                shown(self.init_log_std),
             );
         }
         if self.hidden_size <= 0 && self.arch == Arch::Gru {

@@ -119,7 +119,11 @@ fn actor_terms(x: &LossInputs, c: LossCoefs) -> ActorTerms {
     let log_ratio = new_log_prob - old_log_prob;
     let ratio = log_ratio.exp();
     let pg1 = -&adv * &ratio;
-    let pg2 = -&adv * ratio.clamp(1.0 - c.clip_eps, 1.0 + c.clip_eps);
+    // libtorch refuses a finite bound past f32's range; rounded to f32 first, such a bound
+    // becomes infinite and means no clipping, as `clip_eps = inf` does. Within the range,
+    // libtorch rounds it so anyway.
+    let in_f32 = |x: f64| x as f32 as f64;
+    let pg2 = -&adv * ratio.clamp(in_f32(1.0 - c.clip_eps), in_f32(1.0 + c.clip_eps));
     let surrogate = pg1.maximum(&pg2);
     // Decoupled PPO (Hilton et al. 2021): clip against `old` (the proximal policy) and
     // reweight to the policy that acted; the weights are >= 0, so they commute with max.
@@ -133,7 +137,7 @@ fn actor_terms(x: &LossInputs, c: LossCoefs) -> ActorTerms {
             ((&ratio - 1.0) - &log_ratio).mean(Kind::Float),
             (&ratio - 1.0)
                 .abs()
-                .gt(c.clip_eps)
+                .gt(in_f32(c.clip_eps))
                 .to_kind(Kind::Float)
                 .mean(Kind::Float),
         )

@@ -35,6 +35,12 @@ fn set_overrides_and_rejects_bad_values() {
     assert!(err(b().set("num_envs=0").unwrap().build("t")).contains("'num_envs'"));
     assert!(err(b().set("gamma=1.5").unwrap().build("t")).contains("'gamma'"));
     assert!(err(b().set("seq_len=7").unwrap().build("t")).contains("'seq_len'"));
+    // Such noise made every observation non-finite and failed later on a NaN action.
+    let e = err(b().set("reset_noise_scale=1e300").unwrap().build("t"));
+    assert!(
+        e.contains("'reset_noise_scale' = 1e300: expected a value in [0, 10]"),
+        "{e}"
+    );
     // Another task would train with this task's hyperparameters.
     let e = err(b().set("task=walker").unwrap().build("t"));
     assert!(

@@ -181,3 +181,41 @@ fn a_volunteer_running_critic_halves_leaves_the_update_unchanged() {
     }
     assert_eq!(helped_runs, 1, "the volunteer never took a critic half");
 }
+
+#[test]
+fn a_clip_range_past_f32_means_no_clipping_as_infinity_does() {
+    // libtorch refused a finite clamp bound it cannot hold in f32, and tch panicked.
+    let loss = |clip_eps: f64| {
+        let new = Tensor::from_slice(&NEW);
+        let old = Tensor::from_slice(&OLD);
+        let a = Tensor::from_slice(&ADV);
+        let z = Tensor::zeros([NEW.len() as i64], (Kind::Float, tch::Device::Cpu));
+        let ent = Tensor::from(0f32);
+        let t = ppo_loss(
+            &LossInputs {
+                new_log_prob: &new,
+                old_log_prob: &old,
+                advantages: &a,
+                new_values: &z,
+                old_values: &z,
+                returns: &z,
+                entropy: &ent,
+                advantage_norm: None,
+                behaviour_weights: None,
+            },
+            LossCoefs { clip_eps, ..COEFS },
+        );
+        (
+            t.policy_loss.double_value(&[]),
+            t.clip_frac.double_value(&[]),
+        )
+    };
+    let unclipped = loss(f64::INFINITY);
+    assert_eq!(loss(1e308), unclipped);
+    assert_eq!(unclipped.1, 0.0);
+    assert_ne!(
+        loss(COEFS.clip_eps).0,
+        unclipped.0,
+        "the default clips these ratios"
+    );
+}
