@@ -7,7 +7,7 @@ use gruppo::config::ConfigBuilder;
 use gruppo::crew::Offer;
 use gruppo::dist::Single;
 use gruppo::policy::{ActorCritic, PolicySpec};
-use gruppo::ppo::{explained_variance, ppo_loss, LossCoefs, LossInputs, Ppo};
+use gruppo::ppo::{explained_variance, ppo_loss, LossCoefs, LossInputs, LossTerms, Ppo};
 use gruppo::rollout::Rollout;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -27,15 +27,31 @@ fn grad(new_lp: &[f32], old_lp: &[f32], adv: &[f32]) -> Vec<f64> {
 
 /// [`grad`] with importance weights for the decoupled objective.
 fn weighted_grad(new_lp: &[f32], old_lp: &[f32], adv: &[f32], w: Option<&[f32]>) -> Vec<f64> {
-    let w = w.map(Tensor::from_slice);
     let new = Tensor::from_slice(new_lp).set_requires_grad(true);
+    let t = policy_terms(&new, old_lp, adv, w, COEFS);
+    t.policy_loss.backward();
+    let g = new.grad();
+    (0..new_lp.len() as i64)
+        .map(|i| g.double_value(&[i]))
+        .collect()
+}
+
+/// The loss terms for new log-probs `new` against `old_lp`, with no value or entropy part.
+fn policy_terms(
+    new: &Tensor,
+    old_lp: &[f32],
+    adv: &[f32],
+    w: Option<&[f32]>,
+    coefs: LossCoefs,
+) -> LossTerms {
+    let w = w.map(Tensor::from_slice);
     let old = Tensor::from_slice(old_lp);
     let a = Tensor::from_slice(adv);
-    let z = Tensor::zeros([new_lp.len() as i64], (Kind::Float, tch::Device::Cpu));
+    let z = Tensor::zeros([old_lp.len() as i64], (Kind::Float, tch::Device::Cpu));
     let ent = Tensor::from(0f32);
-    let t = ppo_loss(
+    ppo_loss(
         &LossInputs {
-            new_log_prob: &new,
+            new_log_prob: new,
             old_log_prob: &old,
             advantages: &a,
             new_values: &z,
@@ -45,13 +61,8 @@ fn weighted_grad(new_lp: &[f32], old_lp: &[f32], adv: &[f32], w: Option<&[f32]>)
             advantage_norm: None,
             behaviour_weights: w.as_ref(),
         },
-        COEFS,
-    );
-    t.policy_loss.backward();
-    let g = new.grad();
-    (0..new_lp.len() as i64)
-        .map(|i| g.double_value(&[i]))
-        .collect()
+        coefs,
+    )
 }
 
 // Six samples: ratios e^{0.5} ≈ 1.65 (above 1 + ε) and e^{-0.5} ≈ 0.61 (below 1 − ε), for
@@ -186,23 +197,11 @@ fn a_volunteer_running_critic_halves_leaves_the_update_unchanged() {
 fn a_clip_range_past_f32_means_no_clipping_as_infinity_does() {
     // libtorch refused a finite clamp bound it cannot hold in f32, and tch panicked.
     let loss = |clip_eps: f64| {
-        let new = Tensor::from_slice(&NEW);
-        let old = Tensor::from_slice(&OLD);
-        let a = Tensor::from_slice(&ADV);
-        let z = Tensor::zeros([NEW.len() as i64], (Kind::Float, tch::Device::Cpu));
-        let ent = Tensor::from(0f32);
-        let t = ppo_loss(
-            &LossInputs {
-                new_log_prob: &new,
-                old_log_prob: &old,
-                advantages: &a,
-                new_values: &z,
-                old_values: &z,
-                returns: &z,
-                entropy: &ent,
-                advantage_norm: None,
-                behaviour_weights: None,
-            },
+        let t = policy_terms(
+            &Tensor::from_slice(&NEW),
+            &OLD,
+            &ADV,
+            None,
             LossCoefs { clip_eps, ..COEFS },
         );
         (
