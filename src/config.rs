@@ -200,6 +200,9 @@ fn shown(x: f64) -> String {
 /// The largest `reset_noise_scale` accepted.
 pub const MAX_RESET_NOISE: f64 = 10.0;
 
+/// The largest `sensor_noise` accepted.
+pub const MAX_SENSOR_NOISE: f64 = 10.0;
+
 fn default_update_threads() -> usize {
     1
 }
@@ -494,10 +497,12 @@ impl Config {
                 shown(self.reset_noise_scale),
             );
         }
-        if !(self.sensor_noise >= 0.0 && self.sensor_noise.is_finite()) {
+        // The standard deviation of the noise on every observed value: past that, the
+        // observations carry no signal, and huge ones failed later on a NaN action.
+        if !(0.0..=MAX_SENSOR_NOISE).contains(&self.sensor_noise) {
             return bad(
                 "sensor_noise",
-                "a finite value >= 0",
+                &format!("a value in [0, {MAX_SENSOR_NOISE}] (the noise's standard deviation)"),
                 shown(self.sensor_noise),
             );
         }

@@ -119,10 +119,6 @@ fn actor_terms(x: &LossInputs, c: LossCoefs) -> ActorTerms {
     let log_ratio = new_log_prob - old_log_prob;
     let ratio = log_ratio.exp();
     let pg1 = -&adv * &ratio;
-    // libtorch refuses a finite bound past f32's range; rounded to f32 first, such a bound
-    // becomes infinite and means no clipping, as `clip_eps = inf` does. Within the range,
-    // libtorch rounds it so anyway.
-    let in_f32 = |x: f64| x as f32 as f64;
     let pg2 = -&adv * ratio.clamp(in_f32(1.0 - c.clip_eps), in_f32(1.0 + c.clip_eps));
     let surrogate = pg1.maximum(&pg2);
     // Decoupled PPO (Hilton et al. 2021): clip against `old` (the proximal policy) and
@@ -151,6 +147,13 @@ fn actor_terms(x: &LossInputs, c: LossCoefs) -> ActorTerms {
     }
 }
 
+/// A clip bound as libtorch applies it to f32 tensors: rounded to f32. libtorch refuses a
+/// finite bound past f32's range; rounded first, such a bound is infinite and means no
+/// clipping, as an infinite clip setting does.
+fn in_f32(x: f64) -> f64 {
+    x as f32 as f64
+}
+
 /// The (clipped) value loss, before its weight `vf_coef`.
 fn value_loss(x: &LossInputs, c: LossCoefs) -> Tensor {
     let LossInputs {
@@ -161,7 +164,8 @@ fn value_loss(x: &LossInputs, c: LossCoefs) -> Tensor {
     } = *x;
     let v_err = (new_values - returns).square();
     if c.clip_value > 0.0 {
-        let clipped = old_values + (new_values - old_values).clamp(-c.clip_value, c.clip_value);
+        let clipped = old_values
+            + (new_values - old_values).clamp(in_f32(-c.clip_value), in_f32(c.clip_value));
         0.5 * v_err
             .maximum(&(clipped - returns).square())
             .mean(Kind::Float)

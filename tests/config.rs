@@ -36,11 +36,13 @@ fn set_overrides_and_rejects_bad_values() {
     assert!(err(b().set("gamma=1.5").unwrap().build("t")).contains("'gamma'"));
     assert!(err(b().set("seq_len=7").unwrap().build("t")).contains("'seq_len'"));
     // Such noise made every observation non-finite and failed later on a NaN action.
-    let e = err(b().set("reset_noise_scale=1e300").unwrap().build("t"));
-    assert!(
-        e.contains("'reset_noise_scale' = 1e300: expected a value in [0, 10]"),
-        "{e}"
-    );
+    for key in ["reset_noise_scale", "sensor_noise"] {
+        let e = err(b().set(&format!("{key}=1e300")).unwrap().build("t"));
+        assert!(
+            e.contains(&format!("'{key}' = 1e300: expected a value in [0, 10]")),
+            "{e}"
+        );
+    }
     // Another task would train with this task's hyperparameters.
     let e = err(b().set("task=walker").unwrap().build("t"));
     assert!(

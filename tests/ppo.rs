@@ -11,7 +11,7 @@ use gruppo::ppo::{explained_variance, ppo_loss, LossCoefs, LossInputs, LossTerms
 use gruppo::rollout::Rollout;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use tch::{Kind, Tensor};
+use tch::Tensor;
 
 const COEFS: LossCoefs = LossCoefs {
     clip_eps: 0.2,
@@ -36,7 +36,41 @@ fn weighted_grad(new_lp: &[f32], old_lp: &[f32], adv: &[f32], w: Option<&[f32]>)
         .collect()
 }
 
-/// The loss terms for new log-probs `new` against `old_lp`, with no value or entropy part.
+/// The loss terms for new log-probs `new` against `old_lp`, with no entropy part; `values`
+/// are the new and old values and the returns (all zero when `None`).
+fn policy_terms_with(
+    new: &Tensor,
+    old_lp: &[f32],
+    adv: &[f32],
+    values: Option<[&[f32]; 3]>,
+    w: Option<&[f32]>,
+    coefs: LossCoefs,
+) -> LossTerms {
+    let w = w.map(Tensor::from_slice);
+    let old = Tensor::from_slice(old_lp);
+    let a = Tensor::from_slice(adv);
+    let zeros = vec![0f32; old_lp.len()];
+    let [new_v, old_v, ret] = values
+        .unwrap_or([&zeros, &zeros, &zeros])
+        .map(Tensor::from_slice);
+    let ent = Tensor::from(0f32);
+    ppo_loss(
+        &LossInputs {
+            new_log_prob: new,
+            old_log_prob: &old,
+            advantages: &a,
+            new_values: &new_v,
+            old_values: &old_v,
+            returns: &ret,
+            entropy: &ent,
+            advantage_norm: None,
+            behaviour_weights: w.as_ref(),
+        },
+        coefs,
+    )
+}
+
+/// [`policy_terms_with`] with zero values.
 fn policy_terms(
     new: &Tensor,
     old_lp: &[f32],
@@ -44,25 +78,7 @@ fn policy_terms(
     w: Option<&[f32]>,
     coefs: LossCoefs,
 ) -> LossTerms {
-    let w = w.map(Tensor::from_slice);
-    let old = Tensor::from_slice(old_lp);
-    let a = Tensor::from_slice(adv);
-    let z = Tensor::zeros([old_lp.len() as i64], (Kind::Float, tch::Device::Cpu));
-    let ent = Tensor::from(0f32);
-    ppo_loss(
-        &LossInputs {
-            new_log_prob: new,
-            old_log_prob: &old,
-            advantages: &a,
-            new_values: &z,
-            old_values: &z,
-            returns: &z,
-            entropy: &ent,
-            advantage_norm: None,
-            behaviour_weights: w.as_ref(),
-        },
-        coefs,
-    )
+    policy_terms_with(new, old_lp, adv, None, w, coefs)
 }
 
 // Six samples: ratios e^{0.5} ≈ 1.65 (above 1 + ε) and e^{-0.5} ≈ 0.61 (below 1 − ε), for
@@ -216,5 +232,23 @@ fn a_clip_range_past_f32_means_no_clipping_as_infinity_does() {
         loss(COEFS.clip_eps).0,
         unclipped.0,
         "the default clips these ratios"
+    );
+    // The value clip the same way: new values ±0.5 from old ones of 0, returns at 1.
+    let value_loss = |clip_value: f64| {
+        let values = [&[0.5f32, -0.5][..], &[0.0, 0.0], &[1.0, 1.0]];
+        let lp = Tensor::from_slice(&[0f32, 0.0]);
+        let coefs = LossCoefs {
+            clip_value,
+            ..COEFS
+        };
+        let t = policy_terms_with(&lp, &[0.0, 0.0], &[1.0, -1.0], Some(values), None, coefs);
+        t.value_loss.double_value(&[])
+    };
+    // Unclipped: 0.5 · mean(0.25, 2.25) = 0.625.
+    assert_eq!(value_loss(1e308), 0.625);
+    assert_eq!(value_loss(f64::INFINITY), 0.625);
+    assert!(
+        value_loss(0.1) > 0.625,
+        "a tight clip keeps the larger error"
     );
 }
