@@ -200,6 +200,9 @@ fn shown(x: f64) -> String {
 /// The largest `reset_noise_scale` accepted.
 pub const MAX_RESET_NOISE: f64 = 10.0;
 
+/// The bound on `log_std_min` and `log_std_max`, either way.
+pub const MAX_LOG_STD: f64 = 20.0;
+
 /// The largest `sensor_noise` accepted.
 pub const MAX_SENSOR_NOISE: f64 = 10.0;
 
@@ -590,6 +593,23 @@ impl Config {
                 "a finite value > 0",
                 shown(self.reward_scale),
             );
+        }
+        // e^±20 spans noise from 2e-9 to 5e8 in action units; past it the log-probs go
+        // non-finite (and past f32's range libtorch's clamp panicked).
+        for (key, v) in [
+            ("log_std_min", self.log_std_min),
+            ("log_std_max", self.log_std_max),
+        ] {
+            if !(-MAX_LOG_STD..=MAX_LOG_STD).contains(&v) {
+                return bad(
+                    key,
+                    &format!(
+                        "a value in [-{MAX_LOG_STD}, {MAX_LOG_STD}] (the log of the action \
+                         noise's standard deviation)"
+                    ),
+                    shown(v),
+                );
+            }
         }
         if !(self.log_std_min < self.log_std_max) {
             return bad(

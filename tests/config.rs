@@ -36,6 +36,11 @@ fn set_overrides_and_rejects_bad_values() {
     assert!(err(b().set("gamma=1.5").unwrap().build("t")).contains("'gamma'"));
     assert!(err(b().set("seq_len=7").unwrap().build("t")).contains("'seq_len'"));
     // Such noise made every observation non-finite and failed later on a NaN action.
+    let e = err(b().set("log_std_min=-1e308").unwrap().build("t"));
+    assert!(
+        e.contains("'log_std_min' = -1e308: expected a value in [-20, 20]"),
+        "{e}"
+    );
     for key in ["reset_noise_scale", "sensor_noise"] {
         let e = err(b().set(&format!("{key}=1e300")).unwrap().build("t"));
         assert!(

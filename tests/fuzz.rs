@@ -101,3 +101,38 @@ proptest! {
         }
     }
 }
+
+/// Every key at float extremes that validation lets through trains a small iteration
+/// without a panic: an error is fine. `clip_eps = 1e308` and `clip_value = 1e308` panicked in
+/// libtorch's clamp, and `reset_noise_scale = 1e308` in the noise draw.
+#[test]
+fn extreme_float_settings_that_validate_never_panic_in_training() {
+    // Every key: the values do not parse as integers, booleans or names but for "0".
+    let keys = gruppo::config::known_keys();
+    let values = [
+        "1e308", "-1e308", "1e-308", "3.5e38", "-3.5e38", "1e-45", "inf", "0",
+    ];
+    let mut trained = 0;
+    for task in ["cartpole", "quadruped-pomdp"] {
+        for &key in &keys {
+            for v in values {
+                let mut b = ConfigBuilder::for_task(task).unwrap();
+                for s in super::train::SMALL_RUN.iter().chain(&["total_steps=128"]) {
+                    b = b.set(s).unwrap();
+                }
+                let Ok(cfg) = b.set(&format!("{key}={v}")).and_then(|b| b.build("fuzz")) else {
+                    continue;
+                };
+                if let Ok(mut t) = gruppo::train::Trainer::new(cfg, None) {
+                    let _ = t.iterate();
+                    trained += 1;
+                }
+            }
+        }
+    }
+    // 153 of the 720 validate here; far fewer would mean the small run itself fails.
+    assert!(
+        trained >= 100,
+        "only {trained} settings validated and built"
+    );
+}
