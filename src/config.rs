@@ -328,6 +328,14 @@ impl ConfigBuilder {
         }
         let value = match toml::from_str::<toml::Table>(&format!("v = {}", raw.trim())) {
             Ok(mut t) => t.remove("v").expect("parsed table has key v"),
+            // TOML's integers are i64: a larger one would become a string of the wrong type.
+            Err(_) if raw.trim().parse::<i128>().is_ok() => {
+                return Err(input_error(format!(
+                    "--set: config key '{key}' = {}: expected an integer at most {}",
+                    raw.trim(),
+                    i64::MAX
+                )))
+            }
             Err(_) => toml::Value::String(raw.trim().to_string()),
         };
         self.origins.insert(key.to_string(), "--set".to_string());

@@ -36,6 +36,16 @@ fn set_overrides_and_rejects_bad_values() {
     assert!(err(b().set("gamma=1.5").unwrap().build("t")).contains("'gamma'"));
     assert!(err(b().set("seq_len=7").unwrap().build("t")).contains("'seq_len'"));
     // Such noise made every observation non-finite and failed later on a NaN action.
+    // TOML cannot hold it, and it was read as a string: "expected u64" of a u64.
+    let e = format!(
+        "{:#}",
+        b().set("track_seed=18446744073709551615").err().unwrap()
+    );
+    assert_eq!(
+        e,
+        "--set: config key 'track_seed' = 18446744073709551615: expected an integer at most \
+         9223372036854775807"
+    );
     let e = err(b().set("log_std_min=-1e308").unwrap().build("t"));
     assert!(
         e.contains("'log_std_min' = -1e308: expected a value in [-20, 20]"),
