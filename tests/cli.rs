@@ -145,6 +145,15 @@ fn bad_inputs_get_one_line_errors_and_exit_2() {
         &["regress", "check", "any.json", "--atol", "nan"],
         "--atol NaN: expected a finite tolerance >= 0",
     );
+    // A negative number reaches the same check (clap took it for a flag and suggested `--`).
+    assert_input_error(
+        &["regress", "check", "any.json", "--rtol", "-1"],
+        "--rtol -1: expected a finite tolerance >= 0",
+    );
+    assert_input_error(
+        &["convert", urdf, "-o", xml.to_str().unwrap(), "--kp", "-5"],
+        "--kp -5: expected a finite stiffness > 0",
+    );
     // clap's usage errors are one line too, with its tip kept.
     assert_input_error(
         &["trian"],
