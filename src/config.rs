@@ -93,15 +93,15 @@ pub struct Config {
     /// eval and regress always multiply in f32. Needs `overlap = false`.
     #[serde(default)]
     pub update_precision: crate::precision::UpdatePrecision,
-    /// Half-width of the uniform reset noise on qpos and qvel; 0 starts exactly at qpos0
-    /// (for exact comparisons with other simulators).
+    /// Half-width of the uniform reset noise on qpos and qvel, in [0, 10]; 0 starts exactly
+    /// at qpos0 (for exact comparisons with other simulators).
     pub reset_noise_scale: f64,
     /// Forward velocity target of the `quadruped` tasks, in m/s (unused by other tasks;
     /// defaults to 1.0 so that configs written before the key existed still load).
     #[serde(default = "default_target_velocity")]
     pub target_velocity: f64,
-    /// Standard deviation of Gaussian noise on every observed value of the `quadruped` tasks
-    /// (0 = exact sensors; unused by other tasks).
+    /// Standard deviation of Gaussian noise on every observed value of the `quadruped` tasks,
+    /// in [0, 10] (0 = exact sensors; unused by other tasks).
     #[serde(default)]
     pub sensor_noise: f64,
     /// Track of the `racetrack` tasks (unused by other tasks).
@@ -123,9 +123,9 @@ pub struct Config {
     pub activation: Activation,
     /// Initial log standard deviation of the Gaussian policy.
     pub init_log_std: f64,
-    /// Lower clamp of the log-std, so that the std never underflows.
+    /// Lower clamp of the log-std, so that the std never underflows (at least -20).
     pub log_std_min: f64,
-    /// Upper clamp of the log-std, so that the std never explodes.
+    /// Upper clamp of the log-std, so that the std never explodes (at most 20).
     pub log_std_max: f64,
 
     /// Env steps per env per iteration (rollout length T).
