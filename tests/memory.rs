@@ -63,6 +63,26 @@ fn runs_that_cannot_fit_are_refused_in_one_line_before_their_run_folder_exists()
         assert!(err.contains("lower num_envs, n_steps"), "{err}");
         assert!(!run.exists(), "{set}: the run folder was created");
     }
+    // With --force into a run that exists, the refusal comes before the old run is removed.
+    let old = dir.join("old");
+    std::fs::create_dir(&old).unwrap();
+    std::fs::write(old.join("config.toml"), "").unwrap();
+    std::fs::write(old.join("metrics.jsonl"), "{}\n").unwrap();
+    let (code, _, err) = super::cli::gruppo(&[
+        "train",
+        "--task",
+        "cartpole",
+        "--set",
+        "num_envs=100000000",
+        "-o",
+        old.to_str().unwrap(),
+        "--force",
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        old.join("metrics.jsonl").exists(),
+        "--force removed the run it refused"
+    );
     // Recordings hold every step, and eval runs every episode at once: 10^11 steps or 10^9
     // episodes aborted in the allocator.
     let big = dir.join("big.json");
