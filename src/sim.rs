@@ -149,11 +149,7 @@ impl Model {
             .is_some_and(|e| e.eq_ignore_ascii_case("urdf"))
         {
             let conv = crate::urdf::convert_file(path, urdf)?;
-            for note in conv.notes.iter().filter(|_| urdf.show_notes) {
-                eprintln!("{note}");
-            }
-            let mut m = Self::from_xml_str(&path.display().to_string(), &conv.mjcf)?;
-            m.source = path.display().to_string();
+            let mut m = Self::from_conversion(&path.display().to_string(), &conv, urdf)?;
             m.sha256 = sha256_hex(&std::fs::read(path).unwrap_or_default());
             return Ok(m);
         }
@@ -171,10 +167,46 @@ impl Model {
 
     /// Compiles an MJCF string; `name` labels it in error messages.
     pub fn from_xml_str(name: &str, xml: &str) -> Result<Self> {
+        Self::compile(name, xml, &[])
+    }
+
+    /// Converts and compiles URDF text whose meshes are all in `urdf.embedded` (a built-in
+    /// robot); `name` labels it, and its sha256 is that of `text`.
+    pub fn from_urdf_str(name: &str, text: &str, urdf: &crate::urdf::UrdfOptions) -> Result<Self> {
+        let conv = crate::urdf::convert_str(text, Path::new("."), name, urdf)?;
+        let mut m = Self::from_conversion(name, &conv, urdf)?;
+        m.sha256 = sha256_hex(text.as_bytes());
+        Ok(m)
+    }
+
+    fn from_conversion(
+        name: &str,
+        conv: &crate::urdf::Conversion,
+        urdf: &crate::urdf::UrdfOptions,
+    ) -> Result<Self> {
+        for note in conv.notes.iter().filter(|_| urdf.show_notes) {
+            eprintln!("{note}");
+        }
+        Self::compile(name, &conv.mjcf, &conv.files)
+    }
+
+    /// Compiles `xml` in a MuJoCo virtual file system that also holds `files`, the embedded
+    /// meshes it names.
+    fn compile(name: &str, xml: &str, files: &[(&str, &[u8])]) -> Result<Self> {
+        const MJCF_NAME: &str = "model.xml";
         install_log_hook();
         holding_warnings(|| {
-            let inner = MjModel::from_xml_string(xml)
-                .map_err(|e| input_error(format!("{name}: {}", one_line(&e.to_string()))))?;
+            let bad = |e: &dyn std::fmt::Display| {
+                input_error(format!("{name}: {}", one_line(&e.to_string())))
+            };
+            let mut vfs = mujoco_rs::wrappers::MjVfs::new();
+            vfs.add_from_buffer(MJCF_NAME, xml.as_bytes())
+                .map_err(|e| bad(&e))?;
+            for (file, bytes) in files {
+                vfs.add_from_buffer(file, bytes)
+                    .map_err(|e| bad(&format!("embedded file {file}: {e}")))?;
+            }
+            let inner = MjModel::from_xml_vfs(MJCF_NAME, &vfs).map_err(|e| bad(&e))?;
             let m = Self {
                 inner: Arc::new(inner),
                 source: name.to_string(),

@@ -89,6 +89,10 @@ pub struct UrdfOptions {
     /// Print what the conversion ignored when the model loads (off for built-in robots,
     /// whose notes say nothing about the user's files).
     pub show_notes: bool,
+    /// Files compiled into the binary, named by their path from the URDF's folder (what a
+    /// relative filename or the part of `package://NAME/...` after NAME gives). They are
+    /// found before the disk, so a built-in robot does not need the source tree.
+    pub embedded: &'static [(&'static str, &'static [u8])],
 }
 
 impl Default for UrdfOptions {
@@ -98,6 +102,7 @@ impl Default for UrdfOptions {
             actuator: ActuatorKind::Motor,
             default_effort: 1.0,
             show_notes: true,
+            embedded: &[],
         }
     }
 }
@@ -109,6 +114,14 @@ pub struct Conversion {
     pub mjcf: String,
     /// Warnings (skipped visual meshes) and the summary of ignored elements.
     pub notes: Vec<String>,
+    /// The embedded files the MJCF names, by the name it uses for them.
+    pub files: Vec<(&'static str, &'static [u8])>,
+}
+
+/// A mesh file that a URDF names.
+enum MeshFile {
+    Disk(PathBuf),
+    Embedded(&'static str, &'static [u8]),
 }
 
 const JOINT_TYPES: [&str; 7] = [
@@ -353,6 +366,7 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         children: &children,
         assets: String::new(),
         mesh_names: HashMap::new(),
+        files: Vec::new(),
         notes: &mut notes,
         actuators: Vec::new(),
         min_z: f64::INFINITY,
@@ -366,6 +380,7 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
     };
     let actuators = std::mem::take(&mut conv.actuators);
     let assets = std::mem::take(&mut conv.assets);
+    let files = std::mem::take(&mut conv.files);
     let root_name = &robot.links[root].name;
 
     let mut x = String::new();
@@ -410,7 +425,11 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
     writeln!(x, "  </actuator>")?;
     writeln!(x, "  <sensor>\n    <framequat name=\"imu_quat\" objtype=\"site\" objname=\"imu\"/>\n    <gyro name=\"imu_gyro\" site=\"imu\"/>\n    <accelerometer name=\"imu_accel\" site=\"imu\"/>\n  </sensor>")?;
     writeln!(x, "</mujoco>")?;
-    Ok(Conversion { mjcf: x, notes })
+    Ok(Conversion {
+        mjcf: x,
+        notes,
+        files,
+    })
 }
 
 struct Emitter<'a> {
@@ -423,6 +442,7 @@ struct Emitter<'a> {
     children: &'a [Vec<usize>],
     assets: String,
     mesh_names: HashMap<String, String>,
+    files: Vec<(&'static str, &'static [u8])>,
     notes: &'a mut Vec<String>,
     actuators: Vec<String>,
     /// Lowest point of the collision geometry at the zero pose (bounding spheres).
@@ -470,7 +490,18 @@ impl Emitter<'_> {
         input_error(format!("{}: {msg}", self.source))
     }
 
-    fn resolve(&self, link: &str, filename: &str) -> Result<PathBuf> {
+    fn resolve(&self, link: &str, filename: &str) -> Result<MeshFile> {
+        let from_dir = match filename.strip_prefix("package://") {
+            Some(rest) => rest.split_once('/').map_or("", |(_, sub)| sub),
+            None => filename.strip_prefix("file://").unwrap_or(filename),
+        };
+        if let Some(&(name, bytes)) = self.opts.embedded.iter().find(|(n, _)| *n == from_dir) {
+            return Ok(MeshFile::Embedded(name, bytes));
+        }
+        self.resolve_on_disk(link, filename).map(MeshFile::Disk)
+    }
+
+    fn resolve_on_disk(&self, link: &str, filename: &str) -> Result<PathBuf> {
         if let Some(rest) = filename.strip_prefix("package://") {
             let (pkg, sub) = rest.split_once('/').unwrap_or((rest, ""));
             let mut candidates: Vec<PathBuf> = self
@@ -536,7 +567,11 @@ impl Emitter<'_> {
             ),
             G::Sphere { radius } => (format!("type=\"sphere\" size=\"{radius}\""), *radius),
             G::Mesh { filename, scale } => {
-                let path = self.resolve(link, filename)?;
+                let file = self.resolve(link, filename)?;
+                let path = match &file {
+                    MeshFile::Disk(p) => p.clone(),
+                    MeshFile::Embedded(name, _) => PathBuf::from(name),
+                };
                 let ext = path
                     .extension()
                     .and_then(|e| e.to_str())
@@ -556,10 +591,18 @@ impl Emitter<'_> {
                         path.display()
                     )));
                 }
-                let abs = std::fs::canonicalize(&path).unwrap_or(path);
+                let asset_file = match file {
+                    MeshFile::Disk(_) => std::fs::canonicalize(&path).unwrap_or(path),
+                    MeshFile::Embedded(name, bytes) => {
+                        if !self.files.iter().any(|(n, _)| *n == name) {
+                            self.files.push((name, bytes));
+                        }
+                        path
+                    }
+                };
                 let s = scale.as_ref().map_or([1.0; 3], |s| s.0);
                 // One asset per (file, scale): MuJoCo scales meshes per asset.
-                let key = format!("{} {} {} {}", abs.display(), s[0], s[1], s[2]);
+                let key = format!("{} {} {} {}", asset_file.display(), s[0], s[1], s[2]);
                 let name = match self.mesh_names.get(&key) {
                     Some(n) => n.clone(),
                     None => {
@@ -567,7 +610,7 @@ impl Emitter<'_> {
                         let _ = writeln!(
                             self.assets,
                             "    <mesh name=\"{n}\" file=\"{}\" scale=\"{} {} {}\"/>",
-                            xml_escape(&abs.display().to_string()),
+                            xml_escape(&asset_file.display().to_string()),
                             s[0],
                             s[1],
                             s[2]

@@ -371,3 +371,18 @@ fn a_non_finite_number_in_a_model_is_refused_naming_the_element() {
     // An infinite range is no error: it is a limit that never binds.
     load(r#"ctrlrange="-3 3""#, r#"ctrlrange="-inf inf""#).unwrap();
 }
+
+#[test]
+fn the_built_in_quadruped_is_compiled_in_with_the_sha_of_its_urdf() {
+    // It must not be read from the source tree, which a moved or installed binary lacks.
+    let t = env::task("quadruped").unwrap();
+    let m = env::default_model(t.as_ref()).unwrap();
+    assert_eq!(m.source, "models/quadruped/quadruped.urdf");
+    let on_disk = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/models/quadruped/quadruped.urdf"
+    ))
+    .unwrap();
+    assert_eq!(m.sha256, gruppo::sim::sha256_hex(&on_disk));
+    assert_eq!(m.nu(), 12);
+}

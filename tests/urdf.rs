@@ -199,3 +199,40 @@ fn meshes_resolve_package_paths_and_skip_unloadable_visuals() {
     );
     assert!(e.contains("gone.stl"), "{e}");
 }
+
+#[test]
+fn embedded_meshes_compile_with_no_file_on_disk() {
+    static FILES: &[(&str, &[u8])] = &[(
+        "virtual/part.stl",
+        include_bytes!("../models/quadruped/meshes/head.stl"),
+    )];
+    // The same embedded file through package:// and a relative name, at two scales.
+    let links = r#"<link name="m"><inertial><mass value="0.5"/><inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/></inertial>
+      <visual><geometry><mesh filename="package://any_pkg/virtual/part.stl"/></geometry></visual>
+      <visual><geometry><mesh filename="virtual/part.stl" scale="2 2 2"/></geometry></visual></link>"#;
+    let joints = format!(
+        "{JOINTS}\n  <joint name=\"jm\" type=\"continuous\"><parent link=\"b\"/><child link=\"m\"/><axis xyz=\"1 0 0\"/></joint>"
+    );
+    let text = robot(&joints, links);
+    let nowhere = std::path::Path::new("/nonexistent");
+    let opts = UrdfOptions {
+        embedded: FILES,
+        ..Default::default()
+    };
+    let c = convert_str(&text, nowhere, "embedded.urdf", &opts).unwrap();
+    assert_eq!(c.files.len(), 1, "{:?}", c.files.iter().map(|f| f.0));
+    assert_eq!(
+        c.mjcf.matches("file=\"virtual/part.stl\"").count(),
+        2,
+        "{}",
+        c.mjcf
+    );
+    let m = Model::from_urdf_str("embedded.urdf", &text, &opts).unwrap();
+    assert_eq!(m.nu(), 3);
+    assert_eq!(m.sha256, gruppo::sim::sha256_hex(text.as_bytes()));
+    // Without the embedded file, MuJoCo finds the mesh nowhere.
+    let e = format!("{:#}", Model::from_xml_str("bare", &c.mjcf).err().unwrap());
+    assert!(e.contains("part.stl"), "{e}");
+    // Nor does the converter, without the embedded list.
+    assert!(convert_str(&text, nowhere, "embedded.urdf", &UrdfOptions::default()).is_err());
+}

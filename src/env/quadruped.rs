@@ -11,10 +11,13 @@ use crate::error::input_error;
 use crate::sim::{JointKind, Model, Sim};
 use crate::urdf::{ActuatorKind, UrdfOptions};
 
-const URDF_PATH: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/models/quadruped/quadruped.urdf"
-);
+const URDF: &str = include_str!("../../models/quadruped/quadruped.urdf");
+/// The files the built-in URDF names, compiled in with it so that the binary needs no
+/// source tree.
+const URDF_FILES: &[(&str, &[u8])] = &[(
+    "meshes/head.stl",
+    include_bytes!("../../models/quadruped/meshes/head.stl"),
+)];
 /// Stiffness of the built-in quadruped's position servos.
 const BUILTIN_KP: f64 = 40.0;
 /// Physics steps per control step (0.002 s × 10 = 50 Hz control).
@@ -98,9 +101,10 @@ pub(super) fn default_model(task: &str) -> Option<Result<Model>> {
         let opts = UrdfOptions {
             actuator: ActuatorKind::Position { kp: BUILTIN_KP },
             show_notes: false,
+            embedded: URDF_FILES,
             ..Default::default()
         };
-        Model::load_with(std::path::Path::new(URDF_PATH), &opts)
+        Model::from_urdf_str("models/quadruped/quadruped.urdf", URDF, &opts)
     })
 }
 
