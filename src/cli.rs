@@ -127,7 +127,7 @@ struct BenchArgs {
     #[arg(long)]
     threads: Option<usize>,
     /// Length of each timed loop, seconds.
-    #[arg(long, default_value_t = 3.0, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = 3.0, allow_hyphen_values = true)]
     seconds: f64,
     /// Training iterations for the end-to-end figure.
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..))]
@@ -227,10 +227,10 @@ enum RegressAction {
         /// Golden file.
         golden: PathBuf,
         /// Relative tolerance (default 0).
-        #[arg(long, allow_negative_numbers = true)]
+        #[arg(long, allow_hyphen_values = true)]
         rtol: Option<f64>,
         /// Absolute tolerance (default 1e-9 for physics, 1e-5 for policy actions).
-        #[arg(long, allow_negative_numbers = true)]
+        #[arg(long, allow_hyphen_values = true)]
         atol: Option<f64>,
         /// Rewrite the golden with the re-run.
         #[arg(long)]
@@ -252,7 +252,7 @@ struct ConvertArgs {
     #[arg(long, default_value = "motor", value_parser = ["motor", "position"])]
     actuator: String,
     /// Stiffness of position actuators.
-    #[arg(long, default_value_t = 50.0, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = 50.0, allow_hyphen_values = true)]
     kp: f64,
     /// Replace an existing output file.
     #[arg(long)]

@@ -154,6 +154,15 @@ fn bad_inputs_get_one_line_errors_and_exit_2() {
         &["convert", urdf, "-o", xml.to_str().unwrap(), "--kp", "-5"],
         "--kp -5: expected a finite stiffness > 0",
     );
+    // In exponent form too, which clap's negative-number test does not recognise.
+    assert_input_error(
+        &["regress", "check", "any.json", "--atol", "-1e-3"],
+        "--atol -0.001: expected a finite tolerance >= 0",
+    );
+    assert_input_error(
+        &["bench", "--task", "cartpole", "--seconds", "-1e1"],
+        "--seconds",
+    );
     // clap's usage errors are one line too, with its tip kept.
     assert_input_error(
         &["trian"],
