@@ -98,6 +98,22 @@ impl PolicySpec {
             .saturating_add(self.act_dim as u64)
     }
 
+    /// Floats per sample that a minibatch's forward pass keeps for its backward, counted
+    /// low: each trunk's input, each encoder layer's pre-activation and output, and the
+    /// GRU's two gate projections and new state (the temporaries and gradients are left out).
+    pub fn saved_floats_per_sample(&self) -> u64 {
+        let encoder: u64 = self.encoder_layers.iter().map(|&n| 2 * n as u64).sum();
+        let gru = match self.arch {
+            Arch::Gru => 7 * self.hidden_size as u64,
+            Arch::Mlp => 0,
+        };
+        let trunks = if self.shared_trunk { 1 } else { 2 };
+        (self.obs_dim as u64)
+            .saturating_add(encoder)
+            .saturating_add(gru)
+            .saturating_mul(trunks)
+    }
+
     /// Width of the recurrent state per env (0 for `mlp`).
     pub fn state_size(&self) -> i64 {
         match (self.arch, self.shared_trunk) {

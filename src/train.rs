@@ -310,9 +310,28 @@ fn to_vec(t: &Tensor) -> Vec<f32> {
 
 /// Refuses a config whose training certainly needs more memory than the machine has left
 /// (see [`crate::memory`]). It counts only what is surely allocated: the rollout and the
-/// update's copy of it (one more with `overlap`), every parameter with its gradient and two
-/// Adam moments (and the update workers' and `overlap`'s copies), and each env's `MjData`.
+/// update's copy of it (one more with `overlap`), what a minibatch's forward keeps for its
+/// backward, every parameter with its gradient and two Adam moments (and the update
+/// workers' and `overlap`'s copies), and each env's `MjData`.
 pub fn check_memory(cfg: &Config, spec: &env::TaskSpec, model: &Model) -> Result<()> {
+    let policy = PolicySpec::for_task(cfg, spec);
+    let steps = (cfg.num_envs as u128) * cfg.n_steps as u128;
+    crate::memory::ensure_fits(
+        &format!(
+            "this run (a rollout of num_envs x n_steps = {steps} steps in minibatches of {}, \
+             a network of {} parameters, {} envs)",
+            steps.div_ceil(cfg.minibatches as u128),
+            policy.param_count(),
+            cfg.num_envs
+        ),
+        memory_floor(cfg, spec, model),
+        crate::memory::available_bytes(),
+        "lower num_envs, n_steps, encoder_layers or hidden_size, or raise minibatches",
+    )
+}
+
+/// Bytes that a run surely allocates (see [`check_memory`]), saturating.
+pub fn memory_floor(cfg: &Config, spec: &env::TaskSpec, model: &Model) -> u64 {
     let policy = PolicySpec::for_task(cfg, spec);
     let steps = (cfg.num_envs as u64).saturating_mul(cfg.n_steps as u64);
     // Observation, action, recurrent state, and six scalars (log-prob, value, reward,
@@ -320,21 +339,19 @@ pub fn check_memory(cfg: &Config, spec: &env::TaskSpec, model: &Model) -> Result
     let per_step = (spec.obs_dim + spec.act_dim + 6) as u64 + policy.state_size() as u64;
     let copies = if cfg.overlap { 3 } else { 2 };
     let rollout = steps.saturating_mul(per_step).saturating_mul(4 * copies);
+    let minibatch = steps.div_ceil(cfg.minibatches as u64);
+    let activations = minibatch
+        .saturating_mul(policy.saved_floats_per_sample())
+        .saturating_mul(4);
     let copies_of_params = (cfg.update_threads as u64 - 1) * 2 + cfg.overlap as u64;
-    let params = policy.param_count();
-    let network = params.saturating_mul(4 * (4 + copies_of_params));
+    let network = policy
+        .param_count()
+        .saturating_mul(4 * (4 + copies_of_params));
     let envs = (cfg.num_envs as u64).saturating_mul(model.data_bytes());
-    crate::memory::ensure_fits(
-        &format!(
-            "this run (a rollout of num_envs x n_steps = {} steps, a network of {params} \
-             parameters, {} envs)",
-            cfg.num_envs as u128 * cfg.n_steps as u128,
-            cfg.num_envs
-        ),
-        rollout.saturating_add(network).saturating_add(envs),
-        crate::memory::available_bytes(),
-        "lower num_envs, n_steps, encoder_layers or hidden_size",
-    )
+    rollout
+        .saturating_add(activations)
+        .saturating_add(network)
+        .saturating_add(envs)
 }
 
 impl Trainer {

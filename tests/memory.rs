@@ -1,6 +1,9 @@
 //! The memory floor: `/proc/meminfo` parsing, the refusal's wording, and the CLI refusing
 //! a run that cannot fit before it touches its run directory.
-use gruppo::memory::{ensure_fits, parse_meminfo};
+use std::collections::HashMap;
+use std::path::Path;
+
+use gruppo::memory::{cgroup_headroom, ensure_fits, parse_meminfo};
 
 /// The tiny trained cartpole run the goldens pin.
 const RUN: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/golden/cartpole-policy");
@@ -126,4 +129,120 @@ fn runs_that_cannot_fit_are_refused_in_one_line_before_their_run_folder_exists()
         assert!(err.contains(needle) && err.contains("of memory"), "{err}");
         assert!(!big.exists(), "{args:?} wrote its output");
     }
+}
+
+/// `cgroup_headroom` over a fake file system.
+fn headroom(mountinfo: &str, cgroup: &str, files: &[(&str, &str)]) -> Option<u64> {
+    let files: HashMap<&str, &str> = files.iter().copied().collect();
+    cgroup_headroom(mountinfo, cgroup, |p: &Path| {
+        files.get(p.to_str()?).map(|s| s.to_string())
+    })
+}
+
+const V1_MOUNTS: &str = "32 23 0:29 / /sys/fs/cgroup rw,relatime - tmpfs tmpfs rw,mode=755
+33 32 0:30 / /sys/fs/cgroup/cpu rw,relatime - cgroup cgroup rw,cpu
+36 32 0:33 / /sys/fs/cgroup/memory rw,relatime - cgroup cgroup rw,memory
+42 32 0:39 / /sys/fs/cgroup/unified rw,relatime - cgroup2 cgroup2 rw
+";
+const V1_GROUPS: &str = "4:memory:/jobs/a\n1:cpu:/\n0::/\n";
+
+#[test]
+fn a_memory_cgroup_limit_caps_what_is_available() {
+    let gib = 1u64 << 30;
+    let unlimited = "9223372036854771712";
+    // v1: the job's own cgroup sets 4 GiB and uses 1; its parent sets none.
+    let v1 = |own_limit: &str, parent_limit: &str, own_stat: &str| {
+        let dir = "/sys/fs/cgroup/memory";
+        let files = [
+            (format!("{dir}/jobs/a/memory.limit_in_bytes"), own_limit),
+            (
+                format!("{dir}/jobs/a/memory.usage_in_bytes"),
+                "1073741824\n",
+            ),
+            (format!("{dir}/jobs/a/memory.stat"), own_stat),
+            (format!("{dir}/jobs/memory.limit_in_bytes"), parent_limit),
+            (format!("{dir}/jobs/memory.usage_in_bytes"), "2147483648"),
+            (format!("{dir}/memory.limit_in_bytes"), unlimited),
+            (format!("{dir}/memory.usage_in_bytes"), "5000000000"),
+        ];
+        let files: Vec<(&str, &str)> = files.iter().map(|(p, v)| (p.as_str(), *v)).collect();
+        headroom(V1_MOUNTS, V1_GROUPS, &files)
+    };
+    assert_eq!(v1("4294967296\n", unlimited, ""), Some(3 * gib));
+    // Page cache in the usage is not used memory: the kernel reclaims it first.
+    let stat = "cache 7\ntotal_cache 536870912\n";
+    assert_eq!(v1("4294967296", unlimited, stat), Some(3 * gib + gib / 2));
+    // An ancestor's tighter limit counts too: 2.5 GiB less its 2 GiB used.
+    assert_eq!(v1(unlimited, "2684354560", ""), Some(gib / 2));
+    assert_eq!(
+        v1(unlimited, unlimited, stat),
+        None,
+        "no level sets a limit"
+    );
+
+    // v2 in a container that sees its own cgroup as the root of the mount.
+    let v2_mounts = "30 25 0:26 /ctr /sys/fs/cgroup rw - cgroup2 cgroup2 rw\n";
+    let v2 = |max: &str| {
+        headroom(
+            v2_mounts,
+            "0::/ctr\n",
+            &[
+                ("/sys/fs/cgroup/memory.max", max),
+                ("/sys/fs/cgroup/memory.current", "536870912\n"),
+            ],
+        )
+    };
+    assert_eq!(v2("1073741824\n"), Some(gib / 2));
+    // Page cache in the usage is not used memory: the kernel reclaims it first.
+    let with_cache = headroom(
+        v2_mounts,
+        "0::/ctr\n",
+        &[
+            ("/sys/fs/cgroup/memory.max", "1073741824"),
+            ("/sys/fs/cgroup/memory.current", "536870912"),
+            (
+                "/sys/fs/cgroup/memory.stat",
+                "anon 268435456\nfile 268435456\nkernel 0\n",
+            ),
+        ],
+    );
+    assert_eq!(with_cache, Some(3 * gib / 4));
+    assert_eq!(v2("max\n"), None);
+    // Usage past the limit leaves nothing, not an underflow.
+    assert_eq!(v2("1000\n"), Some(0));
+    // A mount whose root is not an ancestor of the process's cgroup is not its cgroup.
+    assert_eq!(
+        headroom(
+            "30 25 0:26 /ct /sys/fs/cgroup rw - cgroup2 cgroup2 rw\n",
+            "0::/ctr\n",
+            &[
+                ("/sys/fs/cgroup/r/memory.max", "1"),
+                ("/sys/fs/cgroup/memory.max", "1"),
+                ("/sys/fs/cgroup/memory.current", "0"),
+            ],
+        ),
+        None
+    );
+    // No memory controller mounted: nothing to cap.
+    assert_eq!(headroom("", V1_GROUPS, &[]), None);
+}
+
+#[test]
+fn the_floor_counts_what_a_minibatch_keeps_for_its_backward() {
+    use gruppo::config::ConfigBuilder;
+    let task = gruppo::env::task("humanoid").unwrap();
+    let model = gruppo::env::default_model(task.as_ref()).unwrap();
+    let floor = |minibatches: i64| {
+        let cfg = ConfigBuilder::for_task("humanoid")
+            .unwrap()
+            .set_value("minibatches", minibatches)
+            .build("t")
+            .unwrap();
+        gruppo::train::memory_floor(&cfg, task.spec(), &model)
+    };
+    // Two trunks of 348 inputs, encoder 256 and 128 (pre-activation and output each) and a
+    // GRU of 128 (two 3-gate projections and the new state).
+    let per_sample = 2 * (348 + 2 * (256 + 128) + 7 * 128);
+    let batch = 16 * 128;
+    assert_eq!(floor(1) - floor(4), (batch - batch / 4) * per_sample * 4);
 }
