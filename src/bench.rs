@@ -220,7 +220,7 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
     let model = env::default_model(task.as_ref())?;
     env::check_model(task.as_ref(), &model)?;
     let spec = task.spec().clone();
-    crate::train::check_memory(cfg, &spec, &model)?;
+    crate::train::check_memory(cfg, &spec, &model, 1)?;
     let ctrl = env::action_ranges(task.as_ref(), &model);
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut random_actions = |n: usize| -> Vec<f32> {

@@ -780,7 +780,8 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
             &built_in
         }
     };
-    crate::train::check_memory(&cfg, task.spec(), trained_on)?;
+    let ranks_here = crate::dist::ranks_on_this_machine(&*comm);
+    crate::train::check_memory(&cfg, task.spec(), trained_on, ranks_here)?;
     // Everything is validated; only now touch the run directory (rank 0 alone writes it).
     let _lock = if a.resume {
         resumed_lock

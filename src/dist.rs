@@ -51,6 +51,26 @@ impl Comm for Single {
     }
 }
 
+/// How many ranks of `comm` run on this machine, this one included: those on the same
+/// kernel (by its boot id, which containers on one host share), else with the same host
+/// name. A collective: every rank must call it.
+pub fn ranks_on_this_machine(comm: &dyn Comm) -> usize {
+    if comm.size() == 1 {
+        return 1;
+    }
+    let id = std::fs::read_to_string("/proc/sys/kernel/random/boot_id")
+        .or_else(|_| std::fs::read_to_string("/proc/sys/kernel/hostname"))
+        .unwrap_or_default();
+    // The same binary on every rank, so std's hasher (fixed keys) agrees across them.
+    let mut hasher = std::hash::DefaultHasher::new();
+    std::hash::Hash::hash(id.trim(), &mut hasher);
+    let key = std::hash::Hasher::finish(&hasher);
+    comm.allgather_u64(key)
+        .iter()
+        .filter(|&&k| k == key)
+        .count()
+}
+
 /// The number of ranks an MPI launcher (OpenMPI or MPICH) started, when it started this
 /// process.
 pub fn launched_ranks() -> Option<usize> {

@@ -312,19 +312,29 @@ fn to_vec(t: &Tensor) -> Vec<f32> {
 /// (see [`crate::memory`]). It counts only what is surely allocated: the rollout and the
 /// update's copy of it (one more with `overlap`), what a minibatch's forward keeps for its
 /// backward, every parameter with its gradient and two Adam moments (and the update
-/// workers' and `overlap`'s copies), and each env's `MjData`.
-pub fn check_memory(cfg: &Config, spec: &env::TaskSpec, model: &Model) -> Result<()> {
+/// workers' and `overlap`'s copies), and each env's `MjData`; times the `ranks_here` that
+/// share this machine's memory.
+pub fn check_memory(
+    cfg: &Config,
+    spec: &env::TaskSpec,
+    model: &Model,
+    ranks_here: usize,
+) -> Result<()> {
     let policy = PolicySpec::for_task(cfg, spec);
     let steps = (cfg.num_envs as u128) * cfg.n_steps as u128;
+    let ranks = match ranks_here {
+        1 => String::new(),
+        n => format!(", for each of the {n} ranks on this machine"),
+    };
     crate::memory::ensure_fits(
         &format!(
             "this run (a rollout of num_envs x n_steps = {steps} steps in minibatches of {}, \
-             a network of {} parameters, {} envs)",
+             a network of {} parameters, {} envs{ranks})",
             steps.div_ceil(cfg.minibatches as u128),
             policy.param_count(),
             cfg.num_envs
         ),
-        memory_floor(cfg, spec, model),
+        memory_floor(cfg, spec, model).saturating_mul(ranks_here as u64),
         crate::memory::available_bytes(),
         "lower num_envs, n_steps, encoder_layers or hidden_size, or raise minibatches",
     )
@@ -382,7 +392,12 @@ impl Trainer {
             !(cfg.overlap && comm.size() > 1),
             "overlap = true runs in one process; under MPI pass --threads 1 --set overlap=false"
         );
-        check_memory(&cfg, &spec, &model)?;
+        check_memory(
+            &cfg,
+            &spec,
+            &model,
+            crate::dist::ranks_on_this_machine(&*comm),
+        )?;
         let mut venv = VecEnv::new(task.clone(), &model, cfg.num_envs, cfg.env_threads())?;
         venv.reset_with(|i| derive_seed(cfg.seed, first_env + i as u64));
         let policy = ActorCritic::new(PolicySpec::for_task(&cfg, &spec), cfg.seed as i64)

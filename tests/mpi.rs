@@ -150,24 +150,42 @@ fn a_two_rank_resume_continues_the_same_run() {
 
 #[test]
 fn overlap_under_mpi_is_refused_before_the_run_folder_exists() {
-    let dir = tempdir("mpi-overlap");
-    let run = dir.join("run");
-    let args: Vec<String> = [
-        "train",
+    let set = [
         "--task",
         "humanoid",
         "--steps",
         "4096",
         "--set",
         "overlap=true",
-        "-o",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .chain([run.display().to_string()])
-    .collect();
+    ];
+    let err = refused_on_two_ranks("mpi-overlap", &set);
+    assert!(err.contains("--set overlap=false"), "{err}");
+}
+
+#[test]
+fn the_memory_floor_counts_every_rank_on_this_machine() {
+    let set = ["--task", "cartpole", "--set", "num_envs=100000000"];
+    let err = refused_on_two_ranks("mpi-memory", &set);
+    assert!(
+        err.contains("envs, for each of the 2 ranks on this machine) needs at least"),
+        "{err}"
+    );
+}
+
+/// `gruppo train ARGS -o RUN` on 2 ranks, RUN in a fresh scratch folder `name`: asserts
+/// that it fails with RUN never made, and returns stderr.
+fn refused_on_two_ranks(name: &str, args: &[&str]) -> String {
+    let dir = tempdir(name);
+    let run = dir.join("run");
+    let args: Vec<String> = ["train"]
+        .iter()
+        .chain(args)
+        .chain(&["-o"])
+        .map(|s| s.to_string())
+        .chain([run.display().to_string()])
+        .collect();
     let (code, err) = gruppo_on(2, &args);
     assert_ne!(code, 0, "{err}");
-    assert!(err.contains("--set overlap=false"), "{err}");
     assert!(!run.exists(), "nothing written");
+    err
 }

@@ -355,6 +355,16 @@ impl gruppo::dist::Comm for DivergedPeer {
 }
 
 #[test]
+fn a_rank_that_reports_another_machine_does_not_count_as_on_this_one() {
+    // DivergedPeer's other rank answers every allgather with a different value.
+    assert_eq!(gruppo::dist::ranks_on_this_machine(&DivergedPeer), 1);
+    assert_eq!(
+        gruppo::dist::ranks_on_this_machine(&gruppo::dist::Single),
+        1
+    );
+}
+
+#[test]
 fn a_rank_whose_parameters_diverge_stops_training() {
     let cfg = small_config("cartpole", &["param_check_every=1"]);
     let comm: std::rc::Rc<dyn gruppo::dist::Comm> = std::rc::Rc::new(DivergedPeer);
