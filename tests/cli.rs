@@ -137,32 +137,44 @@ fn bad_inputs_get_one_line_errors_and_exit_2() {
         "/models/quadruped/quadruped.urdf"
     );
     let xml = dir.join("q.xml");
-    assert_input_error(
-        &["convert", urdf, "-o", xml.to_str().unwrap(), "--kp", "nan"],
-        "--kp NaN: expected a finite stiffness > 0",
-    );
-    assert_input_error(
-        &["regress", "check", "any.json", "--atol", "nan"],
-        "--atol NaN: expected a finite tolerance >= 0",
-    );
-    // A negative number reaches the same check (clap took it for a flag and suggested `--`).
-    assert_input_error(
-        &["regress", "check", "any.json", "--rtol", "-1"],
-        "--rtol -1: expected a finite tolerance >= 0",
-    );
-    assert_input_error(
-        &["convert", urdf, "-o", xml.to_str().unwrap(), "--kp", "-5"],
-        "--kp -5: expected a finite stiffness > 0",
-    );
-    // In exponent form too, which clap's negative-number test does not recognise.
-    assert_input_error(
-        &["regress", "check", "any.json", "--atol", "-1e-3"],
-        "--atol -0.001: expected a finite tolerance >= 0",
-    );
-    assert_input_error(
-        &["bench", "--task", "cartpole", "--seconds", "-1e1"],
-        "--seconds",
-    );
+    let convert = ["convert", urdf, "-o", xml.to_str().unwrap()];
+    let check = ["regress", "check", "any.json"];
+    // A negative number reaches the same check as NaN (clap took it for a flag and suggested
+    // `--`), in exponent form too, which clap's negative-number test does not recognise.
+    for (args, flag, needle) in [
+        (
+            &convert[..],
+            ["--kp", "nan"],
+            "--kp NaN: expected a finite stiffness > 0",
+        ),
+        (
+            &convert,
+            ["--kp", "-5"],
+            "--kp -5: expected a finite stiffness > 0",
+        ),
+        (
+            &check,
+            ["--atol", "nan"],
+            "--atol NaN: expected a finite tolerance >= 0",
+        ),
+        (
+            &check,
+            ["--rtol", "-1"],
+            "--rtol -1: expected a finite tolerance >= 0",
+        ),
+        (
+            &check,
+            ["--atol", "-1e-3"],
+            "--atol -0.001: expected a finite tolerance >= 0",
+        ),
+        (
+            &["bench", "--task", "cartpole"],
+            ["--seconds", "-1e1"],
+            "--seconds -10: expected",
+        ),
+    ] {
+        assert_input_error(&[args, &flag[..]].concat(), needle);
+    }
     // clap's usage errors are one line too, with its tip kept.
     assert_input_error(
         &["trian"],
