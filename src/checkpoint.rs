@@ -164,16 +164,28 @@ fn write_checkpoint_files(
 ) -> Result<()> {
     fs::create_dir_all(tmp)?;
     let params = policy.named_params();
-    Tensor::write_safetensors(&params, tmp.join("policy.safetensors"))?;
+    write_safetensors(&params, &tmp.join("policy.safetensors"))?;
     let mut moments: Vec<(String, Tensor)> = Vec::new();
     for ((name, m), v) in adam.names().iter().zip(&adam.m).zip(&adam.v) {
         moments.push((format!("m.{name}"), m.shallow_clone()));
         moments.push((format!("v.{name}"), v.shallow_clone()));
     }
-    Tensor::write_safetensors(&moments, tmp.join("optimizer.safetensors"))?;
+    write_safetensors(&moments, &tmp.join("optimizer.safetensors"))?;
     fs::write(tmp.join("state.json"), serde_json::to_vec(state)?)?;
     fs::write(tmp.join("config.toml"), config_toml)?;
     Ok(())
+}
+
+/// `Tensor::write_safetensors`, with an I/O failure said as the OS says it ("No space left
+/// on device (os error 28)"), where tch shows the error's debug form.
+pub fn write_safetensors(tensors: &[(String, Tensor)], path: &Path) -> Result<()> {
+    Tensor::write_safetensors(tensors, path).map_err(|e| match e {
+        tch::TchError::SafeTensorError {
+            err: safetensors::SafeTensorError::IoError(io),
+            ..
+        } => anyhow::anyhow!("{}: {io}", path.display()),
+        e => e.into(),
+    })
 }
 
 /// The checkpoint folder `latest` names in a run.

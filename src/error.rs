@@ -49,3 +49,27 @@ pub fn check_output_folder(out: &std::path::Path) -> anyhow::Result<()> {
         _ => Ok(()),
     }
 }
+
+/// ": the file system holding DIR is full", when the folder of `out` has less than 1 MiB
+/// left for this user (the likely cause of a failed write whose own error does not say so,
+/// such as rerun's "File-writer thread shut down prematurely"); else empty.
+pub fn full_disk_note(out: &std::path::Path) -> String {
+    let dir = out
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(std::path::Path::new("."));
+    let Ok(c_dir) = std::ffi::CString::new(dir.as_os_str().as_encoded_bytes()) else {
+        return String::new();
+    };
+    // SAFETY: statvfs only writes the struct it is given; the path is NUL-terminated.
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    if unsafe { libc::statvfs(c_dir.as_ptr(), &mut st) } != 0 {
+        return String::new();
+    }
+    let free = st.f_bavail as u128 * st.f_frsize as u128;
+    if free < 1 << 20 {
+        format!(": the file system holding {} is full", dir.display())
+    } else {
+        String::new()
+    }
+}

@@ -116,9 +116,13 @@ impl Recording {
 
     /// Flushes everything to disk; call before the file is read.
     pub fn finish(&self) -> Result<()> {
-        self.stream
-            .flush_blocking()
-            .with_context(|| format!("{}: writing the recording", self.path.display()))?;
+        self.stream.flush_blocking().with_context(|| {
+            format!(
+                "{}: writing the recording{}",
+                self.path.display(),
+                crate::error::full_disk_note(&self.path)
+            )
+        })?;
         if let Some(partial) = &self.partial {
             std::fs::rename(partial, &self.path)
                 .with_context(|| format!("{}: writing the recording", self.path.display()))?;

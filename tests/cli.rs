@@ -606,7 +606,8 @@ fn convert_writes_an_mjcf_that_inspect_lists_with_12_actuators_and_the_imu() {
 }
 
 /// Runs `script` as `sh -c` inside new user and mount namespaces (`unshare -rm`), where it
-/// may mount a tmpfs, with `$1` = a scratch mount point and `$2` = the gruppo binary.
+/// may mount a tmpfs, with `$1` = a scratch mount point, `$2` = the gruppo binary and `$3` =
+/// the small trained cartpole run of the goldens.
 /// Returns `None` where the kernel allows no such namespaces.
 fn in_mount_namespace(script: &str, dir: &std::path::Path) -> Option<String> {
     let usable = Command::new("unshare")
@@ -621,6 +622,10 @@ fn in_mount_namespace(script: &str, dir: &std::path::Path) -> Option<String> {
         .args(["-rm", "sh", "-c", script, "sh"])
         .arg(dir)
         .arg(env!("CARGO_BIN_EXE_gruppo"))
+        .arg(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/tests/golden/cartpole-policy"
+        ))
         .output()
         .expect("run unshare");
     Some(String::from_utf8_lossy(&out.stdout).into_owned())
@@ -662,12 +667,32 @@ pid=$!
     };
     let (rc, err, latest, eval_ok) = fault_report(&out);
     assert_eq!(rc, "1", "{out}");
-    assert!(err.contains("No space left on device"), "{out}");
+    // The OS's words, not the debug form of the writer's error.
+    assert!(
+        err.contains("No space left on device (os error 28)"),
+        "{out}"
+    );
     assert!(err.starts_with("error: writing checkpoint step_"), "{out}");
     assert!(latest.starts_with("step_"), "{out}");
     assert!(eval_ok, "the previous checkpoint must load: {out}");
     let leftovers = out.lines().any(|l| l.starts_with(".tmp-"));
     assert!(!leftovers, "the half-written checkpoint is removed: {out}");
+
+    // A replay that fills a 64 kB disk says so (rerun's own error does not) and leaves no
+    // partial file.
+    let replay = r#"mkdir -p "$1/small" && mount -t tmpfs -o size=64k tmpfs "$1/small" || exit 90
+"$2" replay --run "$3" --episodes 20 -o "$1/small/r.rrd" 2> "$1/err"; echo "rc=$?"
+echo "err=$(tail -1 "$1/err")"
+ls -a "$1/small""#;
+    let out = in_mount_namespace(replay, &dir).expect("namespaces were usable above");
+    let (rc, err, _, _) = fault_report(&out);
+    assert_eq!(rc, "1", "{out}");
+    assert!(
+        err.contains("r.rrd: writing the recording: the file system holding"),
+        "{out}"
+    );
+    let files: Vec<&str> = out.lines().filter(|l| !l.contains('=')).collect();
+    assert_eq!(files, [".", ".."], "{out}");
 
     // The checkpoints folder becomes read-only once the first checkpoint is written.
     let read_only = format!(

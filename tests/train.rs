@@ -182,6 +182,18 @@ fn short_training_beats_the_random_baseline() {
 }
 
 #[test]
+fn a_checkpoint_write_that_fails_says_why_as_the_os_does() {
+    // /dev/full fails every write with ENOSPC, as a full disk does.
+    let t = tch::Tensor::zeros([4], (tch::Kind::Float, tch::Device::Cpu));
+    let e = checkpoint::write_safetensors(&[("w".into(), t)], std::path::Path::new("/dev/full"))
+        .unwrap_err();
+    assert_eq!(
+        format!("{e:#}"),
+        "/dev/full: No space left on device (os error 28)"
+    );
+}
+
+#[test]
 fn same_seed_same_metrics_bitwise() {
     let cfg = small_config("cartpole-swingup", &[]);
     let run = || {
