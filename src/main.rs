@@ -31,6 +31,7 @@ fn main() {
         eprintln!("{line} (see --help)");
         std::process::exit(2);
     });
+    gruppo::rrd::report_rerun_problems();
     match gruppo::cli::run(cli) {
         Ok(code) => std::process::exit(code),
         Err(e) => {

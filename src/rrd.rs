@@ -42,6 +42,43 @@ pub fn git_commit() -> &'static str {
     option_env!("GRUPPO_GIT_COMMIT").unwrap_or("unknown")
 }
 
+/// Prints rerun's own warnings and errors as `warning: rerun: ...` lines on stderr. Its file
+/// sink reports a failed write (a full disk during training, say) only as a `tracing`
+/// event, so without this the recording would end short with no word until `finish`.
+pub fn report_rerun_problems() {
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::Layer;
+    let rerun_warnings = tracing_subscriber::filter::filter_fn(|m| {
+        m.target().starts_with("re_") && *m.level() <= tracing::Level::WARN
+    });
+    let layer = tracing_subscriber::fmt::layer()
+        .with_writer(std::io::stderr)
+        .event_format(RerunLine)
+        .with_filter(rerun_warnings);
+    // Already set (a second call, or an embedding program's own): keep that one.
+    let _ = tracing::subscriber::set_global_default(tracing_subscriber::registry().with(layer));
+}
+
+/// One `warning: rerun: MESSAGE` line per event.
+struct RerunLine;
+
+impl<S, N> tracing_subscriber::fmt::FormatEvent<S, N> for RerunLine
+where
+    S: tracing::Subscriber + for<'a> tracing_subscriber::registry::LookupSpan<'a>,
+    N: for<'a> tracing_subscriber::fmt::FormatFields<'a> + 'static,
+{
+    fn format_event(
+        &self,
+        ctx: &tracing_subscriber::fmt::FmtContext<'_, S, N>,
+        mut w: tracing_subscriber::fmt::format::Writer<'_>,
+        event: &tracing::Event<'_>,
+    ) -> std::fmt::Result {
+        write!(w, "warning: rerun: ")?;
+        tracing_subscriber::fmt::FormatFields::format_fields(ctx, w.by_ref(), event)?;
+        writeln!(w)
+    }
+}
+
 /// An `.rrd` file being written.
 pub struct Recording {
     stream: RecordingStream,

@@ -694,6 +694,16 @@ ls -a "$1/small""#;
     let files: Vec<&str> = out.lines().filter(|l| !l.contains('=')).collect();
     assert_eq!(files, [".", ".."], "{out}");
 
+    // Training's streamed recording that hits a full disk is reported as rerun sees it.
+    let streamed = r#"mkdir -p "$1/small" && mount -t tmpfs -o size=64k tmpfs "$1/small" || exit 90
+"$2" train --task humanoid --steps 4096 -o "$1/small/run" 2> "$1/err"
+grep '^warning: rerun: ' "$1/err""#;
+    let out = in_mount_namespace(streamed, &dir).expect("namespaces were usable above");
+    assert!(
+        out.contains("train.rrd: Failed to write: No space left on device"),
+        "{out}"
+    );
+
     // The checkpoints folder becomes read-only once the first checkpoint is written.
     let read_only = format!(
         r#"mount -t tmpfs tmpfs "$1" || exit 90
