@@ -1085,8 +1085,14 @@ fn replay(a: ReplayArgs) -> Result<i32> {
     Ok(0)
 }
 
-/// Refuses to replace an existing output file unless asked to.
+/// Refuses to replace an existing output file unless asked to, and a folder always.
 fn refuse_existing(out: &Path, force: bool) -> Result<()> {
+    if out.is_dir() {
+        return Err(input_error(format!(
+            "{}: is a folder; expected the name of an output file",
+            out.display()
+        )));
+    }
     if out.exists() && !force {
         return Err(input_error(format!(
             "{}: already exists; pass --force to replace it",

@@ -175,6 +175,25 @@ fn bad_inputs_get_one_line_errors_and_exit_2() {
     ] {
         assert_input_error(&[args, &flag[..]].concat(), needle);
     }
+    // An output that names a folder is refused, --force or not, and the folder is kept.
+    let folder = dir.join("a-folder");
+    std::fs::create_dir_all(folder.join("inside")).unwrap();
+    let f = folder.to_str().unwrap();
+    let run = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/golden/cartpole-policy");
+    let zero = ["--task", "cartpole", "--policy", "zero", "--steps", "3"];
+    for args in [
+        &["convert", urdf][..],
+        &["plot", "--run", run],
+        &["replay", "--run", run],
+        &[&["rollout"][..], &zero].concat(),
+        &[&["regress", "record"][..], &zero].concat(),
+    ] {
+        assert_input_error(
+            &[args, &["-o", f, "--force"]].concat(),
+            "a-folder: is a folder; expected the name of an output file",
+        );
+    }
+    assert!(folder.join("inside").is_dir());
     // clap's usage errors are one line too, with its tip kept.
     assert_input_error(
         &["trian"],
