@@ -87,8 +87,12 @@ fn register_font() {
     });
 }
 
-/// Range with a margin, never empty.
+/// Range with a margin, never empty, and never wider than ±1.1e300: plotters' tick search
+/// never ends on an axis of infinite width (a curve from -1e308 to 1e308), and points past
+/// the limit are clipped at the edge.
 fn padded(lo: f64, hi: f64) -> std::ops::Range<f64> {
+    const LIMIT: f64 = 1e300;
+    let (lo, hi) = (lo.clamp(-LIMIT, LIMIT), hi.clamp(-LIMIT, LIMIT));
     let pad = if hi > lo {
         (hi - lo) * 0.05
     } else {

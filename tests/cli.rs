@@ -811,6 +811,19 @@ fn plot_draws_a_png_from_a_small_metrics_file() {
         err.contains("metrics.jsonl:4: incomplete last line"),
         "{err}"
     );
+    // Curves from -1e308 to 1e308 (an axis of infinite width) kept plotters' tick search
+    // looping for good; under `timeout` a return of that makes this fail, not hang.
+    let extreme = [row(512, Some(1e308)), row(1024, Some(-1e308))].join("\n");
+    std::fs::write(run.join("metrics.jsonl"), extreme).unwrap();
+    let bounded = Command::new("timeout")
+        .args(["60", env!("CARGO_BIN_EXE_gruppo"), "plot", "--run"])
+        .arg(&*run)
+        .arg("-o")
+        .arg(&out)
+        .arg("--force")
+        .output()
+        .unwrap();
+    assert!(bounded.status.success(), "{bounded:?}");
     std::fs::write(
         run.join("metrics.jsonl"),
         "{\"global_step\": 1}\nnot json\n",
