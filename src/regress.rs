@@ -402,6 +402,17 @@ pub fn compare(
                 }
             }
         }
+        // An episode that now runs on past the golden's end is a divergence too.
+        if g_ep.len() > w_ep.len() {
+            first.get_or_insert(Divergence {
+                episode: e,
+                step: w_ep.len(),
+                field: "length".into(),
+                index: None,
+                expected: w_ep.len().to_string(),
+                got: g_ep.len().to_string(),
+            });
+        }
     }
     if first.is_none() && want.len() != got.len() {
         first = Some(Divergence {
@@ -514,6 +525,19 @@ pub fn read_golden(path: &Path) -> Result<Golden> {
             "{}: golden format {}, this gruppo reads format {GOLDEN_FORMAT}",
             path.display(),
             g.format
+        )));
+    }
+    // A golden without steps would pass every check while pinning nothing.
+    if let Some(e) = g.episodes.iter().position(Vec::is_empty) {
+        return Err(input_error(format!(
+            "{}: episode {e} holds no steps; record the golden again",
+            path.display()
+        )));
+    }
+    if g.episodes.is_empty() {
+        return Err(input_error(format!(
+            "{}: holds no episodes; record the golden again",
+            path.display()
         )));
     }
     Ok(g)

@@ -146,13 +146,32 @@ fn a_golden_of_another_format_or_with_a_changed_task_is_refused() {
         e.contains("g.json: golden format 2, this gruppo reads format 1"),
         "{e}"
     );
-    let mut g = golden;
+    let mut g = golden.clone();
     g.task = "walker".into();
     let e = refused(&g);
     assert!(
         e.contains("key 'task' is 'walker'") && e.contains("'cartpole'"),
         "{e}"
     );
+    // A golden that holds no steps would pass while pinning nothing.
+    let mut g = golden.clone();
+    g.episodes.clear();
+    assert!(refused(&g).contains("g.json: holds no episodes"));
+    let mut g = golden.clone();
+    g.episodes[0].clear();
+    assert!(refused(&g).contains("g.json: episode 0 holds no steps"));
+    // One whose episode ends before the re-run's (its last step cut) diverges in length.
+    let mut g = golden;
+    let n = g.episodes[0].len();
+    g.episodes[0].pop();
+    write_golden(&path, &g).unwrap();
+    let d = check_golden(&path, None)
+        .unwrap()
+        .comparison
+        .first
+        .expect("diverges");
+    assert_eq!((d.field.as_str(), d.step), ("length", n - 1));
+    assert_eq!((d.expected, d.got), ((n - 1).to_string(), n.to_string()));
 }
 
 #[test]
