@@ -243,8 +243,87 @@ pub fn load_state(ckpt: &Path) -> Result<TrainState> {
     }
     let bytes = fs::read(&file)
         .map_err(|e| input_error(format!("{}: cannot read checkpoint: {e}", file.display())))?;
-    serde_json::from_slice(&bytes)
-        .map_err(|e| input_error(format!("{}: corrupt checkpoint state: {e}", file.display())))
+    let state: TrainState = serde_json::from_slice(&bytes)
+        .map_err(|e| input_error(format!("{}: corrupt checkpoint state: {e}", file.display())))?;
+    state.inconsistency().map_or(Ok(state), |why| {
+        Err(input_error(format!(
+            "{}: corrupt checkpoint state: {why}",
+            file.display()
+        )))
+    })
+}
+
+impl TrainState {
+    /// What in the state contradicts itself or cannot have been written by a run (a
+    /// negative learning rate, a normalizer of another size, ...): these would train wrongly
+    /// or panic later. `None` when all is consistent.
+    fn inconsistency(&self) -> Option<String> {
+        let n = &self.normalizer;
+        let envs = self.starts.len();
+        let bad =
+            |key: &str, want: &str, got: String| Some(format!("{key} = {got}: expected {want}"));
+        if !(self.lr.is_finite() && self.lr >= 0.0) {
+            return bad("lr", "a finite value >= 0", self.lr.to_string());
+        }
+        if !(self.wall_s.is_finite() && self.wall_s >= 0.0) {
+            return bad("wall_s", "a finite value >= 0", self.wall_s.to_string());
+        }
+        if self.adam_t < 0 {
+            return bad("adam_t", "a count >= 0", self.adam_t.to_string());
+        }
+        if self.iteration > self.global_step {
+            return bad(
+                "iteration",
+                "at most global_step",
+                self.iteration.to_string(),
+            );
+        }
+        if n.mean.len() != self.obs_dim || n.var.len() != self.obs_dim {
+            let got = format!("{} means and {} variances", n.mean.len(), n.var.len());
+            return bad(
+                "normalizer",
+                &format!("obs_dim = {} of each", self.obs_dim),
+                got,
+            );
+        }
+        if !n.mean.iter().all(|m| m.is_finite())
+            || !n.var.iter().all(|v| v.is_finite() && *v >= 0.0)
+        {
+            return Some(
+                "normalizer: a mean or variance is not finite, or a variance is < 0".into(),
+            );
+        }
+        if !(n.count.is_finite() && n.count >= 0.0) {
+            return bad(
+                "normalizer.count",
+                "a finite value >= 0",
+                n.count.to_string(),
+            );
+        }
+        if n.clip.is_nan() || n.clip <= 0.0 {
+            return bad("normalizer.clip", "a value > 0", n.clip.to_string());
+        }
+        if self.envs.len() != envs {
+            return bad(
+                "envs",
+                &format!("one per entry of starts ({envs})"),
+                self.envs.len().to_string(),
+            );
+        }
+        if !(self.env_rngs.is_empty() || self.env_rngs.len() == envs) {
+            let want = format!("one per env ({envs}), or none");
+            return bad("env_rngs", &want, self.env_rngs.len().to_string());
+        }
+        if envs > 0 && !self.recurrent_state.len().is_multiple_of(envs) {
+            let want = format!("a multiple of the {envs} envs");
+            return bad(
+                "recurrent_state",
+                &want,
+                self.recurrent_state.len().to_string(),
+            );
+        }
+        None
+    }
 }
 
 fn read_tensors(file: &Path) -> Result<Vec<(String, Tensor)>> {

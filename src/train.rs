@@ -18,6 +18,7 @@ use crate::config::Config;
 use crate::crew::Offer;
 use crate::dist::{Comm, Single};
 use crate::env::{self, Task};
+use crate::error::input_error;
 use crate::normalizer::ObsNormalizer;
 use crate::policy::{
     gaussian_log_prob, log_softmax, ActorCritic, PolicySpec, StepRows, StepWeights,
@@ -479,23 +480,25 @@ impl Trainer {
         checkpoint::load_policy(ckpt, &st, &t.cfg.task, &t.policy)?;
         checkpoint::load_optimizer(ckpt, &st, &mut t.ppo.adam)?;
         let (b, ranks) = (t.cfg.num_envs, t.comm.size());
-        anyhow::ensure!(
-            st.starts.len() == b * ranks,
-            "{}: checkpoint has {} envs, this run has {} (num_envs = {b} on each of {ranks} \
-             rank(s))",
-            ckpt.display(),
-            st.starts.len(),
-            b * ranks
-        );
+        if st.starts.len() != b * ranks {
+            return Err(input_error(format!(
+                "{}: checkpoint has {} envs, this run has {} (num_envs = {b} on each of \
+                 {ranks} rank(s))",
+                ckpt.display(),
+                st.starts.len(),
+                b * ranks
+            )));
+        }
         let mine = t.comm.rank() * b..(t.comm.rank() + 1) * b;
         t.collector.venv.restore(&st.envs[mine.clone()])?;
         t.collector.starts = st.starts[mine.clone()].to_vec();
         let s = t.policy.spec.state_size() as usize;
-        anyhow::ensure!(
-            st.recurrent_state.len() == b * ranks * s,
-            "{}: recurrent state size does not match the policy",
-            ckpt.display()
-        );
+        if st.recurrent_state.len() != b * ranks * s {
+            return Err(input_error(format!(
+                "{}: recurrent state size does not match the policy",
+                ckpt.display()
+            )));
+        }
         t.collector.state = st.recurrent_state[mine.start * s..mine.end * s].to_vec();
         if st.env_rngs.len() == b * ranks {
             t.collector.env_rngs = st.env_rngs[mine].to_vec();

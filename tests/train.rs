@@ -144,8 +144,58 @@ fn corrupt_checkpoint_is_an_input_error() {
     let mut o = Trainer::new(other, None).unwrap();
     o.iterate().unwrap();
     let ockpt = o.save_checkpoint(&dir.join("pomdp")).unwrap().unwrap();
-    let e = Trainer::resume(cfg, None, &ockpt).err().unwrap();
+    let e = Trainer::resume(cfg.clone(), None, &ockpt).err().unwrap();
     assert!(format!("{e:#}").contains("cartpole-pomdp"), "{e:#}");
+
+    // A state that contradicts itself is refused by key; the env list and the normalizer's
+    // clip panicked, the negative learning rate trained uphill.
+    std::fs::write(&f, &bytes).unwrap();
+    let state_file = ckpt.join("state.json");
+    let good: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&state_file).unwrap()).unwrap();
+    let one_rng = serde_json::json!([good["env_rngs"][0]]);
+    let json = |text: &str| serde_json::from_str::<serde_json::Value>(text).unwrap();
+    for (path, value, needle) in [
+        ("/lr", json("-1"), "lr = -1: expected a finite value >= 0"),
+        ("/wall_s", json("-5"), "wall_s = -5"),
+        ("/adam_t", json("-3"), "adam_t = -3"),
+        (
+            "/iteration",
+            json("18446744073709551615"),
+            "iteration = 18446744073709551615",
+        ),
+        (
+            "/envs",
+            json("[]"),
+            "envs = 0: expected one per entry of starts",
+        ),
+        ("/env_rngs", one_rng, "env_rngs = 1: expected one per env"),
+        ("/recurrent_state", json("[1]"), "recurrent_state = 1"),
+        ("/normalizer/mean", json("[]"), "normalizer = 0 means"),
+        (
+            "/normalizer/var",
+            json("[-1, 1, 1, 1]"),
+            "a variance is < 0",
+        ),
+        ("/normalizer/count", json("-1"), "normalizer.count = -1"),
+        ("/normalizer/clip", json("-1"), "normalizer.clip = -1"),
+    ] {
+        let mut bad = good.clone();
+        *bad.pointer_mut(path).unwrap() = value;
+        std::fs::write(&state_file, bad.to_string()).unwrap();
+        let e = Trainer::resume(cfg.clone(), None, &ckpt).err().unwrap();
+        assert_eq!(gruppo::error::exit_code(&e), 2, "{path}: {e:#}");
+        let e = format!("{e:#}");
+        assert!(
+            e.contains("corrupt checkpoint state") && e.contains(needle),
+            "{path}: {e}"
+        );
+    }
+    // Checkpoints from before the action-noise streams have none: still accepted.
+    let mut old = good;
+    *old.pointer_mut("/env_rngs").unwrap() = serde_json::json!([]);
+    std::fs::write(&state_file, old.to_string()).unwrap();
+    assert!(Trainer::resume(cfg, None, &ckpt).is_ok());
 }
 
 #[test]
