@@ -490,7 +490,10 @@ impl Trainer {
             )));
         }
         let mine = t.comm.rank() * b..(t.comm.rank() + 1) * b;
-        t.collector.venv.restore(&st.envs[mine.clone()])?;
+        t.collector
+            .venv
+            .restore(&st.envs[mine.clone()])
+            .map_err(|e| input_error(format!("{}: {e:#}", ckpt.display())))?;
         t.collector.starts = st.starts[mine.clone()].to_vec();
         let s = t.policy.spec.state_size() as usize;
         if st.recurrent_state.len() != b * ranks * s {

@@ -191,6 +191,16 @@ fn corrupt_checkpoint_is_an_input_error() {
             "{path}: {e}"
         );
     }
+    // An env's simulation state of the wrong size names the checkpoint (it was exit 1).
+    let mut bad = good.clone();
+    *bad.pointer_mut("/envs/0/env/before_last_step").unwrap() = serde_json::json!([1.0]);
+    std::fs::write(&state_file, bad.to_string()).unwrap();
+    let e = Trainer::resume(cfg.clone(), None, &ckpt).err().unwrap();
+    assert_eq!(gruppo::error::exit_code(&e), 2, "{e:#}");
+    assert!(
+        format!("{e:#}").contains(&format!("{}: ", ckpt.display())),
+        "{e:#}"
+    );
     // Checkpoints from before the action-noise streams have none: still accepted.
     let mut old = good;
     *old.pointer_mut("/env_rngs").unwrap() = serde_json::json!([]);
