@@ -351,6 +351,14 @@ fn copy_named(file: &Path, dst: &[(String, Tensor)], src: Vec<(String, Tensor)>)
                 t.size()
             )));
         }
+        // A run never saves a non-finite weight or moment (such updates are reverted), so
+        // one here is damage, and it would only show later as NaN actions.
+        if !bool::try_from(s.isfinite().all()).unwrap_or(false) {
+            return Err(input_error(format!(
+                "{}: tensor '{name}' holds a non-finite value",
+                file.display()
+            )));
+        }
         t.shallow_clone().copy_(s);
     }
     Ok(())

@@ -149,6 +149,15 @@ fn corrupt_checkpoint_is_an_input_error() {
 
     // A state that contradicts itself is refused by key; the env list and the normalizer's
     // clip panicked, the negative learning rate trained uphill.
+    // A NaN weight is named at load, not met later as NaN actions.
+    std::fs::write(&f, &bytes).unwrap();
+    let mut named = tch::Tensor::read_safetensors(&f).unwrap();
+    let _ = named[0].1.fill_(f64::NAN);
+    tch::Tensor::write_safetensors(&named, &f).unwrap();
+    let e = Trainer::resume(cfg.clone(), None, &ckpt).err().unwrap();
+    assert_eq!(gruppo::error::exit_code(&e), 2, "{e:#}");
+    let want = format!("tensor '{}' holds a non-finite value", named[0].0);
+    assert!(format!("{e:#}").contains(&want), "{e:#}");
     std::fs::write(&f, &bytes).unwrap();
     let state_file = ckpt.join("state.json");
     let good: serde_json::Value =
