@@ -124,6 +124,10 @@ enum MeshFile {
     Embedded(&'static str, &'static [u8]),
 }
 
+/// Deepest link chain converted (a legged robot has under 10 levels, a long arm under 50):
+/// MuJoCo's XML reader stops at 500 levels of nesting, with an error that names no link.
+const MAX_DEPTH: usize = 400;
+
 const JOINT_TYPES: [&str; 7] = [
     "revolute",
     "continuous",
@@ -334,13 +338,22 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
     };
     // A cycle elsewhere leaves links unreachable from the root.
     let mut seen = vec![false; robot.links.len()];
-    let mut stack = vec![root];
-    while let Some(l) = stack.pop() {
+    let mut stack = vec![(root, 1usize)];
+    while let Some((l, depth)) = stack.pop() {
         seen[l] = true;
+        // The emitter and MuJoCo's compiler recurse once per level; a chain of 10^5 links
+        // overflowed the stack.
+        if depth > MAX_DEPTH {
+            return Err(err(format!(
+                "link '{}' is {depth} links deep from the root; at most {MAX_DEPTH} are \
+                 supported",
+                robot.links[l].name
+            )));
+        }
         for &j in &children[l] {
             let c = link_ix[robot.joints[j].child.link.as_str()];
             if !seen[c] {
-                stack.push(c);
+                stack.push((c, depth + 1));
             }
         }
     }

@@ -236,3 +236,27 @@ fn embedded_meshes_compile_with_no_file_on_disk() {
     // Nor does the converter, without the embedded list.
     assert!(convert_str(&text, nowhere, "embedded.urdf", &UrdfOptions::default()).is_err());
 }
+
+#[test]
+fn a_chain_too_deep_for_mujoco_is_refused_naming_its_link() {
+    // A chain of `n` links, each hanging from the one before.
+    let chain = |n: usize| {
+        let link = |i| {
+            format!("<link name=\"l{i}\"><inertial><mass value=\"1\"/><inertia ixx=\"0.01\" ixy=\"0\" ixz=\"0\" iyy=\"0.01\" iyz=\"0\" izz=\"0.01\"/></inertial><collision><geometry><sphere radius=\"0.01\"/></geometry></collision></link>")
+        };
+        let joint = |i| {
+            format!("<joint name=\"j{i}\" type=\"revolute\"><parent link=\"l{i}\"/><child link=\"l{}\"/><origin xyz=\"0 0 0.02\"/><axis xyz=\"0 1 0\"/><limit lower=\"-1\" upper=\"1\" effort=\"1\" velocity=\"1\"/></joint>", i + 1)
+        };
+        let links: String = (0..n).map(link).collect();
+        let joints: String = (0..n - 1).map(joint).collect();
+        format!("<robot name=\"chain\">{links}{joints}</robot>")
+    };
+    // 100,000 links overflowed the converter's stack and aborted the process.
+    let e = format!("{:#}", convert(&chain(5_000)).err().unwrap());
+    assert!(
+        e.contains("link 'l400' is 401 links deep from the root; at most 400"),
+        "{e}"
+    );
+    // The deepest accepted chain compiles.
+    assert_eq!(compile(&chain(400)).nu(), 399);
+}
