@@ -102,9 +102,11 @@ impl PolicySpec {
     /// low: each trunk's input, each encoder layer's pre-activation and output, and the
     /// GRU's two gate projections and new state (the temporaries and gradients are left out).
     pub fn saved_floats_per_sample(&self) -> u64 {
-        let encoder: u64 = self.encoder_layers.iter().map(|&n| 2 * n as u64).sum();
+        let encoder = (self.encoder_layers.iter()).fold(0u64, |sum, &n| {
+            sum.saturating_add((n as u64).saturating_mul(2))
+        });
         let gru = match self.arch {
-            Arch::Gru => 7 * self.hidden_size as u64,
+            Arch::Gru => (self.hidden_size as u64).saturating_mul(7),
             Arch::Mlp => 0,
         };
         let trunks = if self.shared_trunk { 1 } else { 2 };
@@ -119,7 +121,7 @@ impl PolicySpec {
         match (self.arch, self.shared_trunk) {
             (Arch::Mlp, _) => 0,
             (Arch::Gru, true) => self.hidden_size,
-            (Arch::Gru, false) => 2 * self.hidden_size,
+            (Arch::Gru, false) => self.hidden_size.saturating_mul(2),
         }
     }
 }

@@ -347,7 +347,8 @@ pub fn memory_floor(cfg: &Config, spec: &env::TaskSpec, model: &Model) -> u64 {
     let steps = (cfg.num_envs as u64).saturating_mul(cfg.n_steps as u64);
     // Observation, action, recurrent state, and six scalars (log-prob, value, reward,
     // advantage, return, start) per step, in f32.
-    let per_step = (spec.obs_dim + spec.act_dim + 6) as u64 + policy.state_size() as u64;
+    let per_step =
+        ((spec.obs_dim + spec.act_dim + 6) as u64).saturating_add(policy.state_size() as u64);
     let copies = if cfg.overlap { 3 } else { 2 };
     let rollout = steps.saturating_mul(per_step).saturating_mul(4 * copies);
     let minibatch = steps.div_ceil(cfg.minibatches as u64);

@@ -443,4 +443,6 @@ fn param_count_is_the_networks_own() {
     let mut huge = spec(false);
     huge.hidden_size = i64::MAX;
     assert_eq!(huge.param_count(), u64::MAX, "saturates");
+    assert_eq!(huge.saved_floats_per_sample(), u64::MAX, "saturates");
+    assert_eq!(huge.state_size(), i64::MAX, "saturates");
 }
