@@ -87,12 +87,25 @@ fn register_font() {
     });
 }
 
-/// Range with a margin, never empty, and never wider than ±1.1e300: plotters' tick search
-/// never ends on an axis of infinite width (a curve from -1e308 to 1e308), and points past
-/// the limit are clipped at the edge.
+/// Values past ±this are drawn at it: plotters' tick search never ends on an axis of
+/// infinite width (a curve from -1e308 to 1e308), and a point far outside the axis
+/// overflows its pixel arithmetic.
+const AXIS_LIMIT: f64 = 1e300;
+
+/// The point with both coordinates within ±[`AXIS_LIMIT`].
+fn on_axes((x, y): (f64, f64)) -> (f64, f64) {
+    (
+        x.clamp(-AXIS_LIMIT, AXIS_LIMIT),
+        y.clamp(-AXIS_LIMIT, AXIS_LIMIT),
+    )
+}
+
+/// Range with a margin, never empty, within ±1.1 [`AXIS_LIMIT`].
 fn padded(lo: f64, hi: f64) -> std::ops::Range<f64> {
-    const LIMIT: f64 = 1e300;
-    let (lo, hi) = (lo.clamp(-LIMIT, LIMIT), hi.clamp(-LIMIT, LIMIT));
+    let (lo, hi) = (
+        lo.clamp(-AXIS_LIMIT, AXIS_LIMIT),
+        hi.clamp(-AXIS_LIMIT, AXIS_LIMIT),
+    );
     let pad = if hi > lo {
         (hi - lo) * 0.05
     } else {
@@ -152,7 +165,7 @@ pub fn plot_runs(runs: &[PathBuf], out: &Path) -> Result<()> {
             let color = COLORS[i % COLORS.len()];
             chart
                 .draw_series(LineSeries::new(
-                    c.panels[p].iter().copied(),
+                    c.panels[p].iter().copied().map(on_axes),
                     color.stroke_width(1),
                 ))
                 .map_err(|e| err(&e))?
