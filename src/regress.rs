@@ -383,18 +383,7 @@ pub fn compare(
     let mut matched = 0;
     let mut first = None;
     for (e, (w_ep, g_ep)) in want.iter().zip(got).enumerate() {
-        for (k, w) in w_ep.iter().enumerate() {
-            let Some(g) = g_ep.get(k) else {
-                first.get_or_insert(Divergence {
-                    episode: e,
-                    step: k,
-                    field: "length".into(),
-                    index: None,
-                    expected: w_ep.len().to_string(),
-                    got: g_ep.len().to_string(),
-                });
-                break;
-            };
+        for (w, g) in w_ep.iter().zip(g_ep) {
             match step_divergence(e, w, g, physics_tol, action_tol) {
                 None => matched += 1,
                 Some(d) => {
@@ -402,11 +391,11 @@ pub fn compare(
                 }
             }
         }
-        // An episode that now runs on past the golden's end is a divergence too.
-        if g_ep.len() > w_ep.len() {
+        // An episode that now ends sooner, or runs on past the golden's end.
+        if g_ep.len() != w_ep.len() {
             first.get_or_insert(Divergence {
                 episode: e,
-                step: w_ep.len(),
+                step: w_ep.len().min(g_ep.len()),
                 field: "length".into(),
                 index: None,
                 expected: w_ep.len().to_string(),

@@ -172,6 +172,16 @@ fn a_golden_of_another_format_or_with_a_changed_task_is_refused() {
         .expect("diverges");
     assert_eq!((d.field.as_str(), d.step), ("length", n - 1));
     assert_eq!((d.expected, d.got), ((n - 1).to_string(), n.to_string()));
+    // And one that ends sooner than the golden, the other way round.
+    let full = gruppo::regress::read_golden(&dir().join("cartpole-random.json")).unwrap();
+    let tol = gruppo::regress::Tolerance::PHYSICS;
+    let c = gruppo::regress::compare(&full.episodes, &g.episodes, tol, tol);
+    let d = c.first.expect("diverges");
+    assert_eq!(
+        (d.field.as_str(), d.step, c.matched),
+        ("length", n - 1, n - 1)
+    );
+    assert_eq!((d.expected, d.got), (n.to_string(), (n - 1).to_string()));
 }
 
 #[test]
