@@ -447,14 +447,15 @@ pub enum GeomShape {
         /// Half-extents.
         half: [f64; 3],
     },
-    /// A triangle mesh, as compiled into the model.
+    /// A triangle mesh: a mesh asset as compiled into the model, or a height field's top
+    /// surface.
     Mesh {
         /// Vertex positions in the geom frame.
         vertices: Vec<[f32; 3]>,
         /// Vertex indices of each triangle.
         triangles: Vec<[u32; 3]>,
     },
-    /// A height field or SDF, which gruppo does not draw.
+    /// An SDF, or a height field of fewer than 2 × 2 samples, which gruppo does not draw.
     Other,
 }
 
@@ -499,6 +500,9 @@ impl Model {
                     },
                     MjtGeomBase::mjGEOM_BOX => GeomShape::Box { half: s },
                     MjtGeomBase::mjGEOM_MESH if dataid[g] >= 0 => self.mesh(dataid[g] as usize),
+                    MjtGeomBase::mjGEOM_HFIELD if dataid[g] >= 0 => {
+                        self.height_field(dataid[g] as usize)
+                    }
                     _ => GeomShape::Other,
                 };
                 let rgba = match usize::try_from(matid[g]) {
@@ -532,6 +536,39 @@ impl Model {
                 .iter()
                 .map(|f| f.map(|i| i as u32))
                 .collect(),
+        }
+    }
+
+    /// A height field's top surface as a triangle mesh (its base is not drawn). MuJoCo
+    /// puts sample (row r, column c) at x = (2c/(ncol−1) − 1)·size_x, y = (2r/(nrow−1) − 1)
+    /// ·size_y, z = elevation·size_z, with elevations normalized to [0, 1] at compile time.
+    fn height_field(&self, id: usize) -> GeomShape {
+        let m = &self.inner;
+        let (rows, cols) = (m.hfield_nrow()[id] as usize, m.hfield_ncol()[id] as usize);
+        if rows < 2 || cols < 2 || u32::try_from(rows * cols).is_err() {
+            return GeomShape::Other;
+        }
+        let (adr, size) = (m.hfield_adr()[id] as usize, m.hfield_size()[id]);
+        let heights = &m.hfield_data()[adr..adr + rows * cols];
+        let at =
+            |i: usize, n: usize, half: f64| (half * (2.0 * i as f64 / (n - 1) as f64 - 1.0)) as f32;
+        let vertices = (0..rows)
+            .flat_map(|r| {
+                (0..cols).map(move |c| {
+                    let z = f64::from(heights[r * cols + c]) * size[2];
+                    [at(c, cols, size[0]), at(r, rows, size[1]), z as f32]
+                })
+            })
+            .collect();
+        let cols32 = cols as u32;
+        // Two triangles per grid cell, counter-clockwise seen from above.
+        let triangles = (0..rows as u32 - 1)
+            .flat_map(|r| (0..cols32 - 1).map(move |c| r * cols32 + c))
+            .flat_map(|i| [[i, i + 1, i + cols32 + 1], [i, i + cols32 + 1, i + cols32]])
+            .collect();
+        GeomShape::Mesh {
+            vertices,
+            triangles,
         }
     }
 }

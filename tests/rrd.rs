@@ -296,3 +296,63 @@ fn a_recording_replaces_its_file_only_when_finished() {
         .collect();
     assert_eq!(names, ["out.rrd"], "no partial file is left");
 }
+
+#[test]
+fn a_height_field_is_drawn_where_mujoco_puts_it() {
+    // MuJoCo stores the `elevation` rows bottom-up: the last row written here is row 0, at
+    // y = -size_y. A ray cast with MuJoCo 3.17 (`mj_ray` straight down) meets this field at
+    // height 0.975 near (3, -2) and at 0 near the other three corners.
+    let xml = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/models/cartpole.xml"))
+        .unwrap()
+        .replace(
+            "<worldbody>",
+            r#"<asset><hfield name="bumps" nrow="3" ncol="4" size="3 2 1 0.1"
+                 elevation="0 0 0 0  0 0 0 0  0 0 0 1"/></asset>
+               <worldbody><geom name="terrain" type="hfield" hfield="bumps" pos="0 0 -1"/>"#,
+        );
+    let model = gruppo::sim::Model::from_xml_str("terrain.xml", &xml).unwrap();
+    let terrain = model
+        .geoms()
+        .into_iter()
+        .find(|g| g.name == "terrain")
+        .unwrap();
+    let GeomShape::Mesh {
+        vertices,
+        triangles,
+    } = &terrain.shape
+    else {
+        panic!("the height field is not drawn: {:?}", terrain.shape);
+    };
+    assert_eq!(vertices.len(), 12);
+    assert_eq!(triangles.len(), 2 * 2 * 3, "two triangles per grid cell");
+    assert_eq!(vertices[0], [-3.0, -2.0, 0.0]);
+    assert_eq!(
+        vertices[3],
+        [3.0, -2.0, 1.0],
+        "row 0 runs along y = -size_y"
+    );
+    assert_eq!(vertices[11], [3.0, 2.0, 0.0]);
+    for t in triangles {
+        // Counter-clockwise seen from above, so the surface faces up.
+        let [a, b, c] = t.map(|i| vertices[i as usize]);
+        let cross_z = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
+        assert!(cross_z > 0.0, "{t:?}");
+    }
+
+    let dir = tempdir("rrd-hfield");
+    let path = dir.join("terrain.rrd");
+    let task = env::task("cartpole").unwrap();
+    let rec = rrd::create(&path, "test", &provenance("cartpole")).unwrap();
+    let mut observer = ReplayRecorder::new(&rec, false);
+    record_observed(task, &model, &Scripted::Zero, 1, 5, &mut observer).unwrap();
+    rec.finish().unwrap();
+    drop(rec);
+    let file = read(&path);
+    let comp = rerun::Mesh3D::descriptor_vertex_positions().component;
+    let logged: Vec<_> = file["episode_0/world/world/terrain"]
+        .iter()
+        .flat_map(|c| c.iter_component::<rerun::components::Position3D>(comp))
+        .flat_map(|row| row.iter().map(|p| p.0 .0).collect::<Vec<_>>())
+        .collect();
+    assert_eq!(&logged, vertices);
+}
