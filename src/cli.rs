@@ -300,9 +300,7 @@ fn convert(a: ConvertArgs) -> Result<i32> {
     }
     // Compile it once so that a broken result is reported here, not at training time.
     Model::from_xml_str(&a.urdf.display().to_string(), &conv.mjcf)?;
-    let tmp = a.out.with_extension("xml.tmp");
-    fs::write(&tmp, &conv.mjcf).with_context(|| format!("writing {}", tmp.display()))?;
-    fs::rename(&tmp, &a.out)?;
+    crate::output::write_whole(&a.out, conv.mjcf.as_bytes())?;
     eprintln!("wrote {}", a.out.display());
     Ok(0)
 }
@@ -434,6 +432,10 @@ static SIGNAL: AtomicUsize = AtomicUsize::new(0);
 /// Parses the command line and runs it; returns the process exit code on success paths that
 /// still need one (130/143 after a signal).
 pub fn run(cli: Cli) -> Result<i32> {
+    // `train` handles these signals itself: it finishes the iteration and checkpoints.
+    if !matches!(cli.command, Command::Train(_)) {
+        crate::output::clean_up_on_signals()?;
+    }
     match cli.command {
         Command::Tasks { json } => tasks(json),
         Command::Inspect { model, json } => inspect(&model, json),
@@ -630,10 +632,7 @@ fn truncate_metrics(file: &Path, global_step: u64) -> Result<()> {
         })
         .map(|l| format!("{l}\n"))
         .collect();
-    let tmp = file.with_extension("jsonl.tmp");
-    fs::write(&tmp, kept)?;
-    fs::rename(&tmp, file)?;
-    Ok(())
+    crate::output::write_whole(file, kept.as_bytes())
 }
 
 fn train(a: TrainArgs) -> Result<i32> {
@@ -858,7 +857,7 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
         );
     }
     let mut metrics_out = if root {
-        fs::write(&config_file, cfg.to_toml())?;
+        crate::output::write_whole(&config_file, cfg.to_toml().as_bytes())?;
         Some(
             OpenOptions::new()
                 .create(true)
@@ -1295,7 +1294,7 @@ fn rollout(a: RolloutArgs) -> Result<i32> {
         }
     };
     match &a.out {
-        Some(p) => fs::write(p, text).with_context(|| format!("writing {}", p.display()))?,
+        Some(p) => crate::output::write_whole(p, text.as_bytes())?,
         None => print!("{text}"),
     }
     Ok(0)

@@ -16,6 +16,7 @@ pub mod eval;
 pub mod gru;
 pub mod memory;
 pub mod normalizer;
+pub mod output;
 pub mod plot;
 pub mod policy;
 pub mod ppo;

@@ -4,7 +4,10 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use anyhow::{anyhow, Result};
+use plotters::drawing::DrawingAreaErrorKind;
 use plotters::prelude::*;
+use plotters_backend::DrawingErrorKind;
+use plotters_bitmap::BitMapBackendError;
 
 use crate::error::input_error;
 
@@ -130,7 +133,8 @@ pub fn plot_runs(runs: &[PathBuf], out: &Path) -> Result<()> {
         .collect::<Result<Vec<_>>>()?;
     crate::error::check_output_folder(out)?;
     register_font();
-    let root = BitMapBackend::new(out, (1200, 1200)).into_drawing_area();
+    let partial = crate::output::Partial::new(out);
+    let root = BitMapBackend::new(partial.path(), (1200, 1200)).into_drawing_area();
     let err = |e: &dyn std::fmt::Display| anyhow!("{}: drawing the plot: {e}", out.display());
     root.fill(&WHITE).map_err(|e| err(&e))?;
     for (p, (area, (_, title))) in root.split_evenly((4, 2)).iter().zip(PANELS).enumerate() {
@@ -181,6 +185,17 @@ pub fn plot_runs(runs: &[PathBuf], out: &Path) -> Result<()> {
                 .map_err(|e| err(&e))?;
         }
     }
-    root.present().map_err(|e| err(&e))?;
-    Ok(())
+    root.present().map_err(|e| match e {
+        // plotters shows the file's I/O error only in its debug form.
+        DrawingAreaErrorKind::BackendError(DrawingErrorKind::DrawingError(
+            BitMapBackendError::ImageError(io),
+        )) => anyhow!(
+            "writing {}{}: {io}",
+            out.display(),
+            crate::error::full_disk_note(out)
+        ),
+        e => err(&e),
+    })?;
+    drop(root);
+    partial.commit()
 }

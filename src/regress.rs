@@ -534,10 +534,7 @@ pub fn read_golden(path: &Path) -> Result<Golden> {
 
 /// Writes a golden file atomically.
 pub fn write_golden(path: &Path, g: &Golden) -> Result<()> {
-    let tmp = path.with_extension("json.tmp");
-    std::fs::write(&tmp, serde_json::to_string(g)?)?;
-    std::fs::rename(&tmp, path)?;
-    Ok(())
+    crate::output::write_whole(path, serde_json::to_string(g)?.as_bytes())
 }
 
 /// What a golden re-runs: everything but the trajectories.

@@ -4,6 +4,7 @@
 //! which keeps the per-step cost to a few copies.
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 
 use anyhow::{Context, Result};
 use rerun::{
@@ -83,22 +84,25 @@ where
 pub struct Recording {
     stream: RecordingStream,
     path: PathBuf,
-    /// For a file written whole: the temporary file that [`Recording::finish`] renames to
+    /// For a file written whole: the partial file that [`Recording::finish`] renames to
     /// `path`, so that a run that fails midway leaves any file already there untouched.
-    partial: Option<PathBuf>,
+    /// Declared after `stream`, so that an unfinished one goes after the stream closes it.
+    partial: Mutex<Option<crate::output::Partial>>,
 }
 
 /// Opens an `.rrd` file for writing and stores `what` as the recording's properties. The
 /// file appears at `path` only when [`Recording::finish`] succeeds.
 pub fn create(path: &Path, name: &str, what: &Provenance) -> Result<Recording> {
-    let file = path
-        .file_name()
-        .map_or("out.rrd".into(), |f| f.to_string_lossy());
-    let partial = path.with_file_name(format!(".{file}.partial"));
     crate::error::check_output_folder(path)?;
-    let mut rec = create_builder(&partial, RecordingStreamBuilder::new(APP_ID), name, what)?;
+    let partial = crate::output::Partial::new(path);
+    let mut rec = create_builder(
+        partial.path(),
+        RecordingStreamBuilder::new(APP_ID),
+        name,
+        what,
+    )?;
     rec.path = path.to_path_buf();
-    rec.partial = Some(partial);
+    rec.partial = Mutex::new(Some(partial));
     Ok(rec)
 }
 
@@ -132,17 +136,8 @@ fn create_builder(
     Ok(Recording {
         stream: rec,
         path: path.to_path_buf(),
-        partial: None,
+        partial: Mutex::new(None),
     })
-}
-
-impl Drop for Recording {
-    fn drop(&mut self) {
-        // Unfinished: the partial file goes (after `finish` it has been renamed away).
-        if let Some(partial) = &self.partial {
-            let _ = std::fs::remove_file(partial);
-        }
-    }
 }
 
 impl Recording {
@@ -160,11 +155,15 @@ impl Recording {
                 crate::error::full_disk_note(&self.path)
             )
         })?;
-        if let Some(partial) = &self.partial {
-            std::fs::rename(partial, &self.path)
-                .with_context(|| format!("{}: writing the recording", self.path.display()))?;
+        let partial = self
+            .partial
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .take();
+        match partial {
+            Some(p) => p.commit(),
+            None => Ok(()),
         }
-        Ok(())
     }
 
     /// Sends the viewer layout of a replay: one 3D view per episode (as tabs), beside the

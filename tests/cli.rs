@@ -570,6 +570,52 @@ fn sigint_run(name: &str, extra: &[&str]) -> Scratch {
 }
 
 #[test]
+fn a_signal_during_a_replay_leaves_the_old_file_and_no_partial_one() {
+    let dir = tempdir("signal-replay");
+    let run = dir.join("run");
+    let r = run.to_str().unwrap();
+    let (code, _, err) = gruppo(&[
+        "train", "--task", "cartpole", "--steps", "1024", "--no-rrd", "-o", r,
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let out = dir.join("replay.rrd");
+    for (signal, exit) in [("-INT", 130), ("-TERM", 143)] {
+        std::fs::write(&out, "the previous replay").unwrap();
+        let mut child = Command::new(env!("CARGO_BIN_EXE_gruppo"))
+            .args(["replay", "--run", r, "--episodes", "100000", "--force"])
+            .args(["-o", out.to_str().unwrap()])
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        // Signal once the replay is being written.
+        let partial = dir.join(".partial-replay.rrd");
+        let start = std::time::Instant::now();
+        while !std::fs::metadata(&partial).is_ok_and(|m| m.len() > 0) {
+            if let Some(status) = child.try_wait().unwrap() {
+                panic!("the replay ended before writing: {status}");
+            }
+            assert!(start.elapsed().as_secs() < 60, "no partial file in 60 s");
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        let pid = child.id().to_string();
+        assert!(Command::new("kill")
+            .args([signal, &pid])
+            .status()
+            .unwrap()
+            .success());
+        let done = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&done.stderr);
+        assert_eq!(done.status.code(), Some(exit), "{signal}: {err}");
+        assert_eq!(
+            std::fs::read_to_string(&out).unwrap(),
+            "the previous replay",
+            "{signal}"
+        );
+        assert!(!partial.exists(), "{signal}: the partial file is left");
+    }
+}
+
+#[test]
 fn convert_writes_an_mjcf_that_inspect_lists_with_12_actuators_and_the_imu() {
     let dir = tempdir("convert");
     let out = dir.join("quadruped.xml");
@@ -712,6 +758,32 @@ ls -a "$1/small""#;
     );
     let files: Vec<&str> = out.lines().filter(|l| !l.contains('=')).collect();
     assert_eq!(files, [".", ".."], "{out}");
+
+    // A rollout or a plot that fills the disk while replacing a file (--force) leaves the old
+    // one as it was, and no partial file. Both wrote over it in place before session 17.
+    let replace = r#"mkdir -p "$1/small" "$1/tiny" "$1/plotrun" || exit 90
+mount -t tmpfs -o size=64k tmpfs "$1/small" && mount -t tmpfs -o size=8k tmpfs "$1/tiny" || exit 90
+echo old > "$1/small/r.json"; echo old > "$1/tiny/c.png"
+"$2" rollout --task humanoid --policy random --steps 2000 -o "$1/small/r.json" --force 2> "$1/err"
+echo "rc=$?"; echo "err=$(tail -1 "$1/err")"
+for s in 512 1024; do echo "{\"iteration\":1,\"global_step\":$s,\"episode_return_mean\":$s}"; done > "$1/plotrun/metrics.jsonl"
+"$2" plot --run "$1/plotrun" -o "$1/tiny/c.png" --force 2> "$1/err"
+echo "plot_rc=$?"; echo "plot_err=$(tail -1 "$1/err")"
+cat "$1/small/r.json" "$1/tiny/c.png"; ls -a "$1/small"; ls -a "$1/tiny""#;
+    let out = in_mount_namespace(replace, &dir).expect("namespaces were usable above");
+    let (rc, err, _, _) = fault_report(&out);
+    assert_eq!(rc, "1", "{out}");
+    assert!(err.contains("r.json: the file system holding"), "{out}");
+    assert!(out.contains("plot_rc=1"), "{out}");
+    assert!(
+        out.contains("plot_err=error: writing ")
+            && out.contains("c.png: the file system holding")
+            && out.contains("No space left on device (os error 28)"),
+        "{out}"
+    );
+    let files: Vec<&str> = out.lines().filter(|l| !l.contains('=')).collect();
+    let want = ["old", "old", ".", "..", "r.json", ".", "..", "c.png"];
+    assert_eq!(files, want, "{out}");
 
     // Training's streamed recording that hits a full disk is reported as rerun sees it.
     let streamed = r#"mkdir -p "$1/small" && mount -t tmpfs -o size=64k tmpfs "$1/small" || exit 90
