@@ -24,13 +24,14 @@ pub struct Partial {
 }
 
 impl Partial {
-    /// Reserves `.partial-NAME` in the target's folder. The name keeps the target's extension,
-    /// which some writers (plotters, for one) read to choose the format.
+    /// Reserves `.partial-PID-NAME` in the target's folder: the process id keeps two
+    /// processes writing one target apart, and the name keeps the target's extension, which
+    /// some writers (plotters, for one) read to choose the format.
     pub fn new(target: &Path) -> Self {
         let name = target
             .file_name()
             .map_or("out".into(), |f| f.to_string_lossy());
-        let partial = target.with_file_name(format!(".partial-{name}"));
+        let partial = target.with_file_name(format!(".partial-{}-{name}", std::process::id()));
         live().push(partial.clone());
         Self {
             target: target.to_path_buf(),

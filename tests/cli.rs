@@ -588,7 +588,7 @@ fn a_signal_during_a_replay_leaves_the_old_file_and_no_partial_one() {
             .spawn()
             .unwrap();
         // Signal once the replay is being written.
-        let partial = dir.join(".partial-replay.rrd");
+        let partial = dir.join(format!(".partial-{}-replay.rrd", child.id()));
         let start = std::time::Instant::now();
         while !std::fs::metadata(&partial).is_ok_and(|m| m.len() > 0) {
             if let Some(status) = child.try_wait().unwrap() {
