@@ -16,6 +16,8 @@
 //!   a floor plane that is added;
 //! - every non-fixed joint gets an actuator: by default a motor with `gear` = the URDF effort
 //!   limit and ctrlrange ±1 (so actions are normalized torques), or a position servo;
+//! - except a `<mimic>` joint, which is coupled to its leader by a MuJoCo `<joint>` equality
+//!   (q = multiplier · q_leader + offset) and has no actuator of its own;
 //! - an IMU site on the base with `framequat`, `gyro` and `accelerometer` sensors
 //!   (`imu_quat`, `imu_gyro`, `imu_accel`).
 //!
@@ -23,7 +25,7 @@
 //! non-finite effort, damping, friction or mass, a zero axis, a spherical joint; and a NaN
 //! or infinity in any pose, inertia, size or scale, naming the element.
 //!
-//! What it ignores, with one summary line: `<gazebo>`, `<transmission>`, `<mimic>`,
+//! What it ignores, with one summary line: `<gazebo>`, `<transmission>`,
 //! `<safety_controller>` and `<calibration>`; joint velocity limits (MuJoCo actuators have
 //! none); material textures. Visual meshes in formats MuJoCo cannot load (anything but STL,
 //! OBJ and MSH, e.g. `.dae`) are skipped with one warning naming the file.
@@ -62,6 +64,35 @@ fn bad_joint_numbers(j: &urdf_rs::Joint) -> Option<String> {
         .into_iter()
         .find(|&(_, v)| !(v.is_finite() && v >= 0.0))
         .map(|(key, v)| format!("dynamics {key} = {v}, expected a finite value >= 0"))
+}
+
+/// What is wrong with a joint's `<mimic>`, if anything: it must follow another 1-DoF joint,
+/// by finite numbers, and be a 1-DoF joint itself.
+fn bad_mimic(j: &urdf_rs::Joint, joints: &[urdf_rs::Joint]) -> Option<String> {
+    use urdf_rs::JointType as T;
+    let m = j.mimic.as_ref()?;
+    let one_dof = |t: &T| matches!(t, T::Revolute | T::Continuous | T::Prismatic);
+    if !one_dof(&j.joint_type) {
+        return Some("on a joint that is not revolute, continuous or prismatic".into());
+    }
+    if m.joint == j.name {
+        return Some("names the joint itself".into());
+    }
+    let Some(leader) = joints.iter().find(|l| l.name == m.joint) else {
+        return Some(format!("names joint '{}', which does not exist", m.joint));
+    };
+    if !one_dof(&leader.joint_type) {
+        return Some(format!(
+            "follows joint '{}', which is not revolute, continuous or prismatic",
+            m.joint
+        ));
+    }
+    for (key, v) in [("multiplier", m.multiplier), ("offset", m.offset)] {
+        if v.is_some_and(|v| !v.is_finite()) {
+            return Some(format!("{key} is {}; expected a finite number", v?));
+        }
+    }
+    None
 }
 
 /// Actuator family for the converted joints.
@@ -137,13 +168,7 @@ const JOINT_TYPES: [&str; 7] = [
     "planar",
     "spherical",
 ];
-const IGNORED: [&str; 5] = [
-    "gazebo",
-    "transmission",
-    "mimic",
-    "safety_controller",
-    "calibration",
-];
+const IGNORED: [&str; 4] = ["gazebo", "transmission", "safety_controller", "calibration"];
 
 /// Converts a URDF file.
 pub fn convert_file(path: &Path, opts: &UrdfOptions) -> Result<Conversion> {
@@ -305,6 +330,11 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
             return Err(err(format!("joint '{}': {why}", joint.name)));
         }
     }
+    for joint in &robot.joints {
+        if let Some(why) = bad_mimic(joint, &robot.joints) {
+            return Err(err(format!("joint '{}': <mimic> {why}", joint.name)));
+        }
+    }
     for link in &robot.links {
         let m = link.inertial.mass.value;
         if !(m.is_finite() && m >= 0.0) {
@@ -382,6 +412,7 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         files: Vec::new(),
         notes: &mut notes,
         actuators: Vec::new(),
+        couplings: Vec::new(),
         min_z: f64::INFINITY,
     };
     let mut body = String::new();
@@ -392,6 +423,7 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         0.0
     };
     let actuators = std::mem::take(&mut conv.actuators);
+    let couplings = std::mem::take(&mut conv.couplings);
     let assets = std::mem::take(&mut conv.assets);
     let files = std::mem::take(&mut conv.files);
     let root_name = &robot.links[root].name;
@@ -436,6 +468,13 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         writeln!(x, "    {a}")?;
     }
     writeln!(x, "  </actuator>")?;
+    if !couplings.is_empty() {
+        writeln!(x, "  <equality>")?;
+        for c in &couplings {
+            writeln!(x, "    {c}")?;
+        }
+        writeln!(x, "  </equality>")?;
+    }
     writeln!(x, "  <sensor>\n    <framequat name=\"imu_quat\" objtype=\"site\" objname=\"imu\"/>\n    <gyro name=\"imu_gyro\" site=\"imu\"/>\n    <accelerometer name=\"imu_accel\" site=\"imu\"/>\n  </sensor>")?;
     writeln!(x, "</mujoco>")?;
     Ok(Conversion {
@@ -458,6 +497,8 @@ struct Emitter<'a> {
     files: Vec<(&'static str, &'static [u8])>,
     notes: &'a mut Vec<String>,
     actuators: Vec<String>,
+    /// `<joint>` equality constraints, one per mimic joint.
+    couplings: Vec<String>,
     /// Lowest point of the collision geometry at the zero pose (bounding spheres).
     min_z: f64,
 }
@@ -671,6 +712,17 @@ impl Emitter<'_> {
                 return Ok(());
             }
             T::Spherical => return Err(self.err(format!("joint '{}': type 'spherical' is not supported", j.name))),
+        }
+        if let Some(m) = &j.mimic {
+            // URDF's q = multiplier · q_leader + offset, as MuJoCo's joint coupling
+            // q − q0 = a0 + a1 (q_leader − q0_leader); q0 is 0 for every converted joint. The
+            // follower is driven through the coupling, so it gets no actuator.
+            let (a1, a0) = (m.multiplier.unwrap_or(1.0), m.offset.unwrap_or(0.0));
+            self.couplings.push(format!(
+                "<joint name=\"mimic_{name}\" joint1=\"{name}\" joint2=\"{}\" polycoef=\"{a0} {a1} 0 0 0\"/>",
+                xml_escape(&m.joint)
+            ));
+            return Ok(());
         }
         let effort = if j.limit.effort > 0.0 {
             j.limit.effort

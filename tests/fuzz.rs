@@ -44,6 +44,8 @@ const FRAGMENTS: &[&str] = &[
     "-->",
     "<gazebo>",
     "<transmission>",
+    "<mimic joint=\"hip\"/>",
+    "<mimic joint=\"leg\" multiplier=\"1e308\" offset=\"-inf\"/>",
     "name=\"hip\"",
     "\u{0}",
     "é",

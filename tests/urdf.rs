@@ -260,3 +260,91 @@ fn a_chain_too_deep_for_mujoco_is_refused_naming_its_link() {
     // The deepest accepted chain compiles.
     assert_eq!(compile(&chain(400)).nu(), 399);
 }
+
+#[test]
+fn a_mimic_joint_follows_its_leader_and_has_no_actuator() {
+    // A two-finger gripper on the test robot's base: the right finger mirrors the left one.
+    let finger = |name: &str, x: f64, mimic: &str| {
+        format!(
+            r#"<joint name="{name}" type="prismatic"><parent link="base"/><child link="{name}_link"/>
+    <origin xyz="{x} 0 0.1"/><axis xyz="1 0 0"/><limit lower="-0.04" upper="0.04" effort="10" velocity="1"/>{mimic}</joint>"#
+        )
+    };
+    let links = |names: &[&str]| {
+        names
+            .iter()
+            .map(|n| format!(r#"<link name="{n}_link"><inertial><mass value="0.1"/><inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/></inertial></link>"#))
+            .collect::<String>()
+    };
+    let gripper = |mimic: &str| {
+        robot(
+            &(JOINTS.to_string() + &finger("left", 0.05, "") + &finger("right", -0.05, mimic)),
+            &links(&["left", "right"]),
+        )
+    };
+    let c = convert(&gripper(
+        r#"<mimic joint="left" multiplier="-1" offset="0.01"/>"#,
+    ))
+    .unwrap();
+    assert!(
+        !c.notes.iter().any(|n| n.contains("mimic")),
+        "{:?}",
+        c.notes
+    );
+    let m = Model::from_xml_str("gripper", &c.mjcf).unwrap();
+    assert_eq!(m.names(ObjKind::Actuator), ["j_rev", "j_slide", "left"]);
+
+    // Held in the air (no gravity, a fixed base), the follower tracks -left + 0.01 while the
+    // motor drives the leader across its range.
+    let mjcf = c.mjcf.replace(r#"<freejoint name="root"/>"#, "").replace(
+        r#"<option timestep="0.002""#,
+        r#"<option gravity="0 0 0" timestep="0.002""#,
+    );
+    let m = Model::from_xml_str("gripper", &mjcf).unwrap();
+    let (left, right) = (
+        m.joint_addr(m.id(ObjKind::Joint, "left").unwrap()).0,
+        m.joint_addr(m.id(ObjKind::Joint, "right").unwrap()).0,
+    );
+    let mut sim = gruppo::sim::Sim::new(&m).unwrap();
+    for ctrl in [0.3, -0.3] {
+        sim.ctrl_mut()[2] = ctrl;
+        sim.step(300);
+        let q = sim.qpos();
+        assert!(q[left].abs() > 0.02, "the leader moved: {}", q[left]);
+        assert!(
+            (q[right] - (0.01 - q[left])).abs() < 2e-3,
+            "left {} right {}",
+            q[left],
+            q[right]
+        );
+    }
+
+    // Bad couplings are refused, naming the joint.
+    let err = |mimic: &str| format!("{:#}", convert(&gripper(mimic)).err().unwrap());
+    let e = err(r#"<mimic joint="ghost"/>"#);
+    assert!(
+        e.contains("joint 'right': <mimic> names joint 'ghost', which does not exist"),
+        "{e}"
+    );
+    let e = err(r#"<mimic joint="right"/>"#);
+    assert!(
+        e.contains("joint 'right': <mimic> names the joint itself"),
+        "{e}"
+    );
+    let e = err(r#"<mimic joint="left" multiplier="nan"/>"#);
+    assert!(
+        e.contains("joint 'right': <mimic> multiplier is NaN; expected a finite number"),
+        "{e}"
+    );
+    let fixed = robot(
+        &(JOINTS.to_string()
+            + &finger("left", 0.05, "")
+            + r#"<joint name="weld" type="fixed"><parent link="base"/><child link="right_link"/><mimic joint="left"/></joint>"#),
+        &links(&["left", "right"]),
+    );
+    let e = format!("{:#}", convert(&fixed).err().unwrap());
+    assert!(
+        e.contains("joint 'weld': <mimic> on a joint that is not revolute"),
+        "{e}"
+    );
+}
