@@ -30,7 +30,10 @@ fn holding_warnings<T>(load: impl FnOnce() -> Result<T>) -> Result<T> {
     }
     LOAD_WARNINGS.set(Some(Vec::new()));
     let result = load();
-    let warnings = LOAD_WARNINGS.take().unwrap_or_default();
+    let mut warnings = LOAD_WARNINGS.take().unwrap_or_default();
+    // A failed load runs twice (see `load_error`), and warns twice.
+    let mut seen = std::collections::HashSet::new();
+    warnings.retain(|w| seen.insert(w.clone()));
     if let Some(InputError(msg)) = result.as_ref().err().and_then(|e| e.downcast_ref()) {
         if !warnings.is_empty() {
             let msg = format!("{msg} (MuJoCo warned: {})", warnings.join("; "));
@@ -154,7 +157,8 @@ impl Model {
             return Ok(m);
         }
         let inner = MjModel::from_xml(path).map_err(|e| {
-            input_error(format!("{}: {}", path.display(), one_line(&e.to_string())))
+            let why = load_error(&path.to_string_lossy(), None, &e);
+            input_error(format!("{}: {why}", path.display()))
         })?;
         let m = Self {
             inner: Arc::new(inner),
@@ -187,7 +191,19 @@ impl Model {
         for note in conv.notes.iter().filter(|_| urdf.show_notes) {
             eprintln!("{note}");
         }
-        Self::compile(name, &conv.mjcf, &conv.files)
+        Self::compile(name, &conv.mjcf, &conv.files).map_err(|e| {
+            // MuJoCo's "Element name 'L', id N, line K" counts lines of the converted MJCF,
+            // which the user never sees (`convert` checks it before writing): drop the line.
+            match e.downcast_ref::<InputError>() {
+                Some(InputError(msg)) => match msg.rfind(", line ") {
+                    Some(at) if msg[at + 7..].bytes().all(|b| b.is_ascii_digit()) => {
+                        input_error(msg[..at].to_string())
+                    }
+                    _ => e,
+                },
+                None => e,
+            }
+        })
     }
 
     /// Compiles `xml` in a MuJoCo virtual file system that also holds `files`, the embedded
@@ -206,7 +222,8 @@ impl Model {
                 vfs.add_from_buffer(file, bytes)
                     .map_err(|e| bad(&format!("embedded file {file}: {e}")))?;
             }
-            let inner = MjModel::from_xml_vfs(MJCF_NAME, &vfs).map_err(|e| bad(&e))?;
+            let inner = MjModel::from_xml_vfs(MJCF_NAME, &vfs)
+                .map_err(|e| bad(&load_error(MJCF_NAME, Some(&vfs), &e)))?;
             let m = Self {
                 inner: Arc::new(inner),
                 source: name.to_string(),
@@ -837,6 +854,38 @@ impl Sim {
             self.data.sensordata_mut().copy_from_slice(&state.0[need..]);
         }
         Ok(())
+    }
+}
+
+/// MuJoCo's whole message, on one line, for a load of `path` that failed with `e`. mujoco-rs
+/// keeps only the first 99 characters, which cut off the element and line the message names
+/// (`Element name 'tip', id 3, lin`), so a failed load is run again with room for 1,000.
+fn load_error(path: &str, vfs: Option<&mujoco_rs::wrappers::MjVfs>, e: &MjModelError) -> String {
+    let short = one_line(&e.to_string());
+    let MjModelError::LoadFailed(first) = e else {
+        return short;
+    };
+    let Ok(c_path) = std::ffi::CString::new(path) else {
+        return short;
+    };
+    let mut buf: Vec<std::ffi::c_char> = vec![0; 1000];
+    let vfs = vfs.map_or(std::ptr::null(), |v| v.ffi() as *const _);
+    // SAFETY: a NUL-terminated path, a VFS that outlives the call (or none), and a zeroed
+    // buffer whose length is passed; MuJoCo NUL-terminates what it writes there.
+    let model = unsafe {
+        mujoco_rs::mujoco_c::mj_loadXML(c_path.as_ptr(), vfs, buf.as_mut_ptr(), buf.len() as i32)
+    };
+    if !model.is_null() {
+        // SAFETY: a model MuJoCo just allocated and nothing else holds.
+        unsafe { mujoco_rs::mujoco_c::mj_deleteModel(model) };
+        return short;
+    }
+    // SAFETY: as above, the buffer holds a NUL-terminated string.
+    let full = unsafe { std::ffi::CStr::from_ptr(buf.as_ptr()) }.to_string_lossy();
+    if full.len() > first.len() {
+        short.replacen(&one_line(first), &one_line(&full), 1)
+    } else {
+        short
     }
 }
 

@@ -773,7 +773,19 @@ impl Emitter<'_> {
             )?;
         }
         if let Some(j) = joint {
-            self.joint_elements(&robot.joints[j], &inner, out)?;
+            let j = &robot.joints[j];
+            // MuJoCo refuses a moving body without mass, with a message that names the line
+            // of the converted MJCF; common in URDFs for frames hung on a revolute joint.
+            let massless = link.inertial.mass.value == 0.0 && link.collision.is_empty();
+            let moving = !matches!(j.joint_type, urdf_rs::JointType::Fixed);
+            if massless && moving && self.children[l].is_empty() {
+                return Err(self.err(format!(
+                    "link '{}': joint '{}' moves it, but it has no mass (no <inertial> mass \
+                     and no collision geometry); give it an <inertial>, or make '{}' fixed",
+                    link.name, j.name, j.name
+                )));
+            }
+            self.joint_elements(j, &inner, out)?;
         }
         let inertial = &link.inertial;
         if inertial.mass.value > 0.0 {

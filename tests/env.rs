@@ -197,6 +197,17 @@ fn bad_model_input_is_an_error_not_a_crash() {
         .err()
         .unwrap();
     assert!(format!("{e:#}").contains("/no/such/model.xml"));
+    // MuJoCo's whole message, with the element and line it names (mujoco-rs cut it at 99
+    // characters, inside the line number).
+    let dir = crate::cli::tempdir("env-bad-model");
+    let file = dir.join("massless.xml");
+    let xml = "<mujoco>\n<worldbody>\n<body name='b'>\n<joint type='hinge'/>\n</body>\n</worldbody>\n</mujoco>";
+    std::fs::write(&file, xml).unwrap();
+    let msg = format!("{:#}", Model::load(&file).err().unwrap());
+    assert!(
+        msg.ends_with("model load failed: Error: mass and inertia of moving bodies must be larger than mjMINVAL Element name 'b', id 1, line 3"),
+        "{msg}"
+    );
     // A model without actuators is refused for a control task.
     let m = Model::from_xml_str(
         "noact",

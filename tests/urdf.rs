@@ -142,6 +142,33 @@ fn bad_robots_name_the_joint_or_link() {
     let e = err(robot(&cycle, ""));
     assert!(e.contains("cycle"), "{e}");
     assert!(e.starts_with("inline.urdf:"), "{e}");
+
+    // A frame without mass hung on a moving joint: refused by name. With a massless child
+    // welded to it, MuJoCo refuses it, and the line its message names (of the converted MJCF,
+    // which the user never sees) is dropped.
+    let moving = JOINTS.replace(
+        r#"<joint name="j_fixed" type="fixed">"#,
+        r#"<joint name="j_fixed" type="continuous"><axis xyz="0 0 1"/>"#,
+    );
+    let e = err(robot(&moving, ""));
+    assert!(
+        e.contains("link 'sensor_frame': joint 'j_fixed' moves it, but it has no mass"),
+        "{e}"
+    );
+    let welded = r#"<joint name="weld" type="fixed"><parent link="sensor_frame"/><child link="lens"/></joint>"#;
+    let text = robot(&format!("{moving}{welded}"), r#"<link name="lens"/>"#);
+    let c = convert(&text).unwrap();
+    let e = format!(
+        "{:#}",
+        Model::from_urdf_str("inline.urdf", &text, &UrdfOptions::default())
+            .err()
+            .unwrap()
+    );
+    assert!(
+        e.ends_with("must be larger than mjMINVAL Element name 'sensor_frame', id 4"),
+        "{e}\n{}",
+        c.mjcf
+    );
 }
 
 #[test]
