@@ -15,7 +15,7 @@ use crate::config::{Arch, ConfigBuilder};
 use crate::dist::{self, Comm};
 use crate::env;
 use crate::error::input_error;
-use crate::eval::{evaluate, Actor, Baseline};
+use crate::eval::{evaluate_observed, Actor, Baseline, EpisodeEnd, EpisodeObserver, NoObserver};
 use crate::precision::UpdatePrecision;
 use crate::sim::{Model, ObjKind};
 use crate::train::{Metrics, Trainer};
@@ -894,7 +894,7 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
         )?)
     };
     let bar = if root {
-        progress_bar(cfg.total_steps, trainer.global_step)
+        progress_bar(cfg.total_steps, trainer.global_step, "steps")
     } else {
         None
     };
@@ -1060,15 +1060,15 @@ fn replay(a: ReplayArgs) -> Result<i32> {
         normalizer: &loaded.normalizer,
         stochastic: false,
     };
-    let mut observer = crate::rrd::ReplayRecorder::new(&rec, a.obs);
-    let report = crate::eval::evaluate_observed(
+    let mut recorder = crate::rrd::ReplayRecorder::new(&rec, a.obs);
+    let report = evaluate_observed(
         task,
         &loaded.model,
         &actor,
         a.episodes,
         a.seed,
         a.steps,
-        &mut observer,
+        &mut EpisodeProgress::new(&mut recorder, a.episodes),
     )?;
     rec.finish()?;
     eprintln!(
@@ -1115,25 +1115,74 @@ fn spawn_viewer(file: &Path) -> Result<()> {
     Ok(())
 }
 
-fn progress_bar(total: u64, pos: u64) -> Option<indicatif::ProgressBar> {
+/// A progress bar on stderr counting `unit`, or none when stderr is not a terminal.
+fn progress_bar(total: u64, pos: u64, unit: &str) -> Option<indicatif::ProgressBar> {
     if !std::io::stderr().is_terminal() {
         return None;
     }
     let b = indicatif::ProgressBar::new(total);
     b.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{bar:30} {pos}/{len} steps  {msg}  [{elapsed}, eta {eta}]",
-        )
+        indicatif::ProgressStyle::with_template(&format!(
+            "{{bar:30}} {{pos}}/{{len}} {unit}  {{msg}}  [{{elapsed}}, eta {{eta}}]"
+        ))
         .expect("valid template"),
     );
     b.set_position(pos);
     Some(b)
 }
 
+/// An evaluation's observer that also counts finished episodes on a progress bar.
+struct EpisodeProgress<'a> {
+    inner: &'a mut dyn EpisodeObserver,
+    bar: Option<indicatif::ProgressBar>,
+}
+
+impl<'a> EpisodeProgress<'a> {
+    fn new(inner: &'a mut dyn EpisodeObserver, episodes: usize) -> Self {
+        let bar = progress_bar(episodes as u64, 0, "episodes");
+        Self { inner, bar }
+    }
+}
+
+impl Drop for EpisodeProgress<'_> {
+    fn drop(&mut self) {
+        if let Some(b) = &self.bar {
+            b.finish_and_clear();
+        }
+    }
+}
+
+impl EpisodeObserver for EpisodeProgress<'_> {
+    fn begin(&mut self, k: usize, seed: Option<u64>, env: &env::Env, obs: &[f32]) -> Result<()> {
+        self.inner.begin(k, seed, env, obs)
+    }
+    fn step(
+        &mut self,
+        k: usize,
+        env: &env::Env,
+        action: &[f32],
+        obs: &[f32],
+        step: &env::Step,
+    ) -> Result<()> {
+        self.inner.step(k, env, action, obs, step)
+    }
+    fn end(&mut self, k: usize, ret: f64, length: u32, how: EpisodeEnd) -> Result<()> {
+        if let Some(b) = &self.bar {
+            b.inc(1);
+        }
+        self.inner.end(k, ret, length, how)
+    }
+}
+
 fn eval(a: EvalArgs) -> Result<i32> {
     if a.episodes == 0 {
         return Err(input_error("--episodes must be at least 1"));
     }
+    let run_eval = |task, model: &Model, actor: &Actor| {
+        let mut none = NoObserver;
+        let mut progress = EpisodeProgress::new(&mut none, a.episodes);
+        evaluate_observed(task, model, actor, a.episodes, a.seed, None, &mut progress)
+    };
     let report = match (&a.run, &a.task, a.policy) {
         (Some(run), _, _) => {
             let loaded = checkpoint::load_run_policy(
@@ -1149,7 +1198,7 @@ fn eval(a: EvalArgs) -> Result<i32> {
                 normalizer: &loaded.normalizer,
                 stochastic: a.stochastic,
             };
-            evaluate(task, &model, &actor, a.episodes, a.seed)?
+            run_eval(task, &model, &actor)?
         }
         (None, Some(t), Some(p)) => {
             let mut builder = ConfigBuilder::for_task(t)?;
@@ -1159,7 +1208,7 @@ fn eval(a: EvalArgs) -> Result<i32> {
             let cfg = builder.build("--set")?;
             let task = env::task_with(t, cfg.task_params())?;
             let model = load_model(&task, a.model.as_deref())?;
-            evaluate(task, &model, &Actor::Baseline(p), a.episodes, a.seed)?
+            run_eval(task, &model, &Actor::Baseline(p))?
         }
         _ => {
             return Err(input_error(
