@@ -210,6 +210,10 @@ pub struct Ppo {
     /// Where each minibatch's critic half is offered to another thread (see
     /// [`Ppo::set_helper`]).
     helper: Option<Arc<Offer>>,
+    /// Whether a minibatch has run yet: the first one runs its critic half on this thread
+    /// too, as [`crate::vec_env::VecEnv::run_beside`] does its first inference, for the same
+    /// reason.
+    warmed: bool,
 }
 
 /// Skipped minibatch updates in a row after which training stops.
@@ -658,6 +662,7 @@ impl Ppo {
                 .map(|_| ActorCritic::new(policy.spec.clone(), 0).on(policy.device()))
                 .collect(),
             helper: None,
+            warmed: false,
         }
     }
 
@@ -792,7 +797,8 @@ impl Ppo {
                             sums: Mutex::new(None),
                             picked: Mutex::new(None),
                         };
-                        let helper = self.helper.as_deref();
+                        let warmed = std::mem::replace(&mut self.warmed, true);
+                        let helper = self.helper.as_deref().filter(|_| warmed);
                         let after_critic =
                             (helper.is_some() && policy.critic_is_separate()).then_some(&after);
                         let (stats, finite) =

@@ -61,6 +61,8 @@ pub struct VecEnv {
     /// rows where that env finished are meaningful.
     pub final_obs: Vec<f32>,
     auto_reset: bool,
+    /// Whether [`VecEnv::run_beside`] has run its jobs once (see there).
+    beside_warmed: bool,
 }
 
 /// Derives a well-mixed 64-bit seed for stream `index` of a run seed (splitmix64).
@@ -211,6 +213,7 @@ impl VecEnv {
             order: (0..slots.len()).collect(),
             slots,
             crew,
+            beside_warmed: false,
             obs_dim: spec.obs_dim,
             act_dim: spec.act_dim,
             obs: vec![0.0; n * spec.obs_dim],
@@ -261,18 +264,24 @@ impl VecEnv {
     /// Runs `a` on this thread and `b` on an env worker if one is free to take it, else here
     /// after `a`; returns when both are done. For work between steps, such as the two
     /// halves of the policy's inference, so that the workers do not sit idle through it.
+    ///
+    /// The first call runs both here, one after the other. Two threads making their first
+    /// libtorch products of one shape at the same moment (the actor's and the critic's halves
+    /// have the same shapes) now and then got other floats than one thread does: about 1
+    /// training run in 250 came out different, with nothing else changed.
     pub fn run_beside(
         &mut self,
         a: &(dyn Fn() + Sync),
         b: &(dyn Fn() + Sync),
     ) -> Result<(), HelperPanicked> {
+        let warmed = std::mem::replace(&mut self.beside_warmed, true);
         match &mut self.crew {
-            None => {
+            Some(crew) if warmed => crew.run(2, &|i| if i == 0 { a() } else { b() }),
+            _ => {
                 a();
                 b();
                 Ok(())
             }
-            Some(crew) => crew.run(2, &|i| if i == 0 { a() } else { b() }),
         }
     }
 
