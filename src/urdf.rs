@@ -68,7 +68,7 @@ fn bad_joint_numbers(j: &urdf_rs::Joint) -> Option<String> {
 
 /// What is wrong with a joint's `<mimic>`, if anything: it must follow another 1-DoF joint,
 /// by finite numbers, and be a 1-DoF joint itself.
-fn bad_mimic(j: &urdf_rs::Joint, joints: &[urdf_rs::Joint]) -> Option<String> {
+fn bad_mimic(j: &urdf_rs::Joint, joints: &HashMap<&str, &urdf_rs::Joint>) -> Option<String> {
     use urdf_rs::JointType as T;
     let m = j.mimic.as_ref()?;
     let one_dof = |t: &T| matches!(t, T::Revolute | T::Continuous | T::Prismatic);
@@ -78,7 +78,7 @@ fn bad_mimic(j: &urdf_rs::Joint, joints: &[urdf_rs::Joint]) -> Option<String> {
     if m.joint == j.name {
         return Some("names the joint itself".into());
     }
-    let Some(leader) = joints.iter().find(|l| l.name == m.joint) else {
+    let Some(leader) = joints.get(m.joint.as_str()) else {
         return Some(format!("names joint '{}', which does not exist", m.joint));
     };
     if !one_dof(&leader.joint_type) {
@@ -330,8 +330,10 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
             return Err(err(format!("joint '{}': {why}", joint.name)));
         }
     }
+    let joints_by_name: HashMap<&str, &urdf_rs::Joint> =
+        robot.joints.iter().map(|j| (j.name.as_str(), j)).collect();
     for joint in &robot.joints {
-        if let Some(why) = bad_mimic(joint, &robot.joints) {
+        if let Some(why) = bad_mimic(joint, &joints_by_name) {
             return Err(err(format!("joint '{}': <mimic> {why}", joint.name)));
         }
     }
