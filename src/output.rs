@@ -44,11 +44,6 @@ impl Partial {
         &self.partial
     }
 
-    /// The file it becomes.
-    pub fn target(&self) -> &Path {
-        &self.target
-    }
-
     /// Moves the written file over the target.
     pub fn commit(self) -> Result<()> {
         let mut live = live();
