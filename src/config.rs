@@ -96,7 +96,7 @@ pub struct Config {
     /// Half-width of the uniform reset noise on qpos and qvel, in [0, 10]; 0 starts exactly
     /// at qpos0 (for exact comparisons with other simulators).
     pub reset_noise_scale: f64,
-    /// Forward velocity target of the `quadruped` tasks, in m/s (unused by other tasks;
+    /// Forward velocity target of the `quadruped` tasks, in m/s within ±10 (unused by other tasks;
     /// defaults to 1.0 so that configs written before the key existed still load).
     #[serde(default = "default_target_velocity")]
     pub target_velocity: f64,
@@ -202,6 +202,9 @@ pub const MAX_RESET_NOISE: f64 = 10.0;
 
 /// The bound on `log_std_min` and `log_std_max`, either way.
 pub const MAX_LOG_STD: f64 = 20.0;
+
+/// The largest forward speed `target_velocity` accepts either way, in m/s.
+pub const MAX_TARGET_VELOCITY: f64 = 10.0;
 
 /// The largest `sensor_noise` accepted.
 pub const MAX_SENSOR_NOISE: f64 = 10.0;
@@ -508,6 +511,15 @@ impl Config {
                 shown(self.reset_noise_scale),
             );
         }
+        // No legged robot here reaches 10 m/s; far beyond what one reaches, the tracking
+        // reward is 0 for any gait, and the run trained on the other terms without a word.
+        if !(-MAX_TARGET_VELOCITY..=MAX_TARGET_VELOCITY).contains(&self.target_velocity) {
+            return bad(
+                "target_velocity",
+                &format!("a forward speed in [-{MAX_TARGET_VELOCITY}, {MAX_TARGET_VELOCITY}] m/s"),
+                shown(self.target_velocity),
+            );
+        }
         // The standard deviation of the noise on every observed value: past that, the
         // observations carry no signal, and huge ones failed later on a NaN action.
         if !(0.0..=MAX_SENSOR_NOISE).contains(&self.sensor_noise) {
@@ -554,7 +566,6 @@ impl Config {
         // Keys that must be finite numbers, beyond the range checks around them; where a
         // limit may be infinite (clip_eps, target_kl, max_grad_norm, obs_clip) it means none.
         let finite = [
-            ("target_velocity", self.target_velocity),
             ("lr_max", self.lr_max),
             ("log_std_min", self.log_std_min),
             ("log_std_max", self.log_std_max),

@@ -219,6 +219,28 @@ pub struct Ppo {
 /// Skipped minibatch updates in a row after which training stops.
 pub const MAX_CONSECUTIVE_SKIPS: u32 = 3;
 
+/// The likely cause of non-finite losses when it is the returns' size: a squared error of
+/// returns beyond √f32::MAX overflows, which `reward_scale` (or the task's reward) sets.
+fn overflow_hint(rollout: &Rollout, cfg: &Config) -> String {
+    // Non-finite returns can come from the values as well, so they alone blame nothing.
+    let largest = rollout
+        .returns
+        .iter()
+        .chain(&rollout.rewards)
+        .filter(|r| r.is_finite())
+        .fold(0f32, |m, r| m.max(r.abs()));
+    if largest > f32::MAX.sqrt() {
+        format!(
+            "; the rollout's rewards or returns reach {largest:e}, beyond ±{:.1e} where their squared \
+             error overflows f32; expected a smaller reward_scale (now {:e})",
+            f32::MAX.sqrt(),
+            cfg.reward_scale
+        )
+    } else {
+        String::new()
+    }
+}
+
 /// The rollout rearranged into `[L, C, ...]` chunks, C = (T / L) · B; chunk `c·B + b` holds
 /// steps `c·L .. (c+1)·L` of env `b`.
 struct Chunks {
@@ -849,7 +871,8 @@ impl Ppo {
                         anyhow::ensure!(
                             self.consecutive_skips < MAX_CONSECUTIVE_SKIPS,
                             "{MAX_CONSECUTIVE_SKIPS} minibatch updates in a row had non-finite \
-                             loss or gradients; stopping (the latest checkpoint is intact)"
+                             loss or gradients; stopping (the latest checkpoint is intact){}",
+                            overflow_hint(rollout, cfg)
                         );
                         continue;
                     }
@@ -885,7 +908,8 @@ impl Ppo {
             anyhow::ensure!(
                 self.consecutive_skips < MAX_CONSECUTIVE_SKIPS,
                 "{MAX_CONSECUTIVE_SKIPS} updates in a row were skipped for non-finite values; \
-                 stopping (the latest checkpoint is intact)"
+                 stopping (the latest checkpoint is intact){}",
+                overflow_hint(rollout, cfg)
             );
         }
         let n = count.max(1) as f64;

@@ -214,7 +214,16 @@ impl Collector {
             let mut any_truncated = false;
             for e in 0..b {
                 let st = self.venv.last_step(e);
-                rollout.rewards[i0 + e] = (st.reward * cfg.reward_scale) as f32;
+                let reward = (st.reward * cfg.reward_scale) as f32;
+                anyhow::ensure!(
+                    reward.is_finite() || !st.reward.is_finite(),
+                    "reward_scale = {:e} puts env {e}'s reward of {} beyond f32's range; \
+                     expected a scale that keeps rewards within ±{:.1e}",
+                    cfg.reward_scale,
+                    st.reward,
+                    f32::MAX
+                );
+                rollout.rewards[i0 + e] = reward;
                 rollout.terminated[i0 + e] = st.terminated;
                 rollout.truncated[i0 + e] = st.truncated;
                 rollout.final_values[i0 + e] = 0.0;

@@ -51,6 +51,12 @@ fn set_overrides_and_rejects_bad_values() {
         e.contains("'log_std_min' = -1e308: expected a value in [-20, 20]"),
         "{e}"
     );
+    let e = err(b().set("target_velocity=1e308").unwrap().build("t"));
+    assert!(
+        e.contains("'target_velocity' = 1e308: expected a forward speed in [-10, 10] m/s"),
+        "{e}"
+    );
+    assert!(b().set("target_velocity=-10").unwrap().build("t").is_ok());
     for key in ["reset_noise_scale", "sensor_noise"] {
         let e = err(b().set(&format!("{key}=1e300")).unwrap().build("t"));
         assert!(

@@ -132,7 +132,7 @@ fn extreme_float_settings_that_validate_never_panic_in_training() {
             }
         }
     }
-    // 153 of the 720 validate here; far fewer would mean the small run itself fails.
+    // 145 of the 720 validate here; far fewer would mean the small run itself fails.
     assert!(
         trained >= 100,
         "only {trained} settings validated and built"

@@ -298,8 +298,34 @@ fn non_finite_updates_are_skipped_then_stop_training() {
         .iterate()
         .expect_err("NaN values poison every minibatch loss");
     assert!(
-        format!("{e:#}").contains("3 minibatch updates in a row"),
+        format!("{e:#}").contains("3 minibatch updates in a row")
+            && !format!("{e:#}").contains("reward_scale"),
         "{e:#}"
+    );
+}
+
+#[test]
+fn a_reward_scale_beyond_f32_is_named_where_it_breaks_training() {
+    // The reward itself overflows f32 when it is stored.
+    let mut t = Trainer::new(small_config("cartpole", &["reward_scale=1e300"]), None).unwrap();
+    let e = format!(
+        "{:#}",
+        t.iterate().expect_err("rewards of 1e300 are not f32")
+    );
+    assert!(
+        e.starts_with("reward_scale = 1e300 puts env 0's reward of 1 beyond f32's range"),
+        "{e}"
+    );
+    // The rewards fit, but the returns' squared error in the value loss does not.
+    let mut t = Trainer::new(small_config("cartpole", &["reward_scale=1e30"]), None).unwrap();
+    let e = format!(
+        "{:#}",
+        t.iterate().expect_err("a value loss of 1e60 is not f32")
+    );
+    assert!(
+        e.contains("3 minibatch updates in a row")
+            && e.contains("expected a smaller reward_scale (now 1e30)"),
+        "{e}"
     );
 }
 
