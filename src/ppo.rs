@@ -211,8 +211,8 @@ pub struct Ppo {
     /// [`Ppo::set_helper`]).
     helper: Option<Arc<Offer>>,
     /// Whether a minibatch has run yet: the first one runs its critic half on this thread
-    /// too, as [`crate::vec_env::VecEnv::run_beside`] does its first inference, for the same
-    /// reason.
+    /// too, and the update workers' shares one after another, as
+    /// [`crate::vec_env::VecEnv::run_beside`] does its first inference, for the same reason.
     warmed: bool,
 }
 
@@ -589,6 +589,13 @@ struct JobResult {
 }
 
 /// Runs jobs on a replica of the policy until the job channel closes.
+/// The next result from an update worker.
+fn recv_result(results: &Receiver<JobResult>) -> anyhow::Result<JobResult> {
+    results
+        .recv()
+        .map_err(|_| anyhow::anyhow!("an update worker stopped"))
+}
+
 fn update_worker(replica: &mut ActorCritic, jobs: Receiver<Job>, results: Sender<JobResult>) {
     tch::set_num_threads(1);
     let mut params = replica.named_params();
@@ -786,8 +793,12 @@ impl Ppo {
                     } else {
                         Vec::new()
                     });
+                    // The first minibatch of a run makes its products one share at a time,
+                    // as `warmed` does for the halves (see there).
+                    let warm_up = !self.warmed;
+                    let mut early = Vec::new();
                     let mut sent = 0;
-                    for (lane, (part, (job_tx, _))) in shares.zip(&lanes).enumerate() {
+                    for (lane, (part, (job_tx, res_rx))) in shares.zip(&lanes).enumerate() {
                         job_tx
                             .send(Job {
                                 params: params.clone(),
@@ -798,6 +809,9 @@ impl Ppo {
                             })
                             .map_err(|_| anyhow::anyhow!("an update worker stopped"))?;
                         sent += 1;
+                        if warm_up {
+                            early.push(recv_result(res_rx)?);
+                        }
                     }
                     // Statistics weighted by each share of the minibatch, then summed over
                     // shares and ranks, with a count of shares whose loss was not finite.
@@ -834,10 +848,12 @@ impl Ppo {
                     }
                     if sent > 0 || comm.size() > 1 {
                         let mut flat = self.adam.flat_grads();
-                        for (_, res_rx) in &lanes[..sent] {
-                            let r = res_rx
-                                .recv()
-                                .map_err(|_| anyhow::anyhow!("an update worker stopped"))?;
+                        if early.is_empty() {
+                            for (_, res_rx) in &lanes[..sent] {
+                                early.push(recv_result(res_rx)?);
+                            }
+                        }
+                        for r in early {
                             for (f, g) in flat.iter_mut().zip(&r.grads) {
                                 *f += g;
                             }
