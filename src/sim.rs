@@ -633,6 +633,17 @@ impl Model {
         let nq = self.nq();
         self.inner.key_qpos().get(k * nq..(k + 1) * nq)
     }
+
+    /// The geoms a robot can stand on: fixed to the world (welded to it, not mocap) and
+    /// colliding, in id order.
+    pub fn ground_geoms(&self) -> Vec<usize> {
+        let m = &self.inner;
+        let (bodies, weld) = (m.geom_bodyid(), m.body_weldid());
+        let (contype, conaffinity) = (m.geom_contype(), m.geom_conaffinity());
+        (0..m.ffi().ngeom as usize)
+            .filter(|&g| weld[bodies[g] as usize] == 0 && (contype[g] | conaffinity[g]) != 0)
+            .collect()
+    }
 }
 
 /// The `mjtState` components that determine the future of a simulation exactly.
@@ -768,6 +779,46 @@ impl Sim {
     pub fn time_s(&self) -> f64 {
         self.data.time()
     }
+    /// How far straight down from `point` the first of `geoms` is, if one lies below it.
+    /// Geom positions are those of the last forward pass or step.
+    pub fn distance_down(&self, geoms: &[usize], point: [f64; 3]) -> Option<f64> {
+        use mujoco_rs::mujoco_c::{mj_rayHfield, mj_rayMesh, mju_rayGeom};
+        let (m, d) = (&self.model.inner, &self.data);
+        let (types, sizes) = (m.geom_type(), m.geom_size());
+        let (xpos, xmat) = (d.geom_xpos(), d.geom_xmat());
+        let down = [0.0, 0.0, -1.0];
+        let none = std::ptr::null_mut();
+        geoms
+            .iter()
+            .map(|&g| {
+                let id = g as i32;
+                // SAFETY: the model and data are alive and of one model, `g` is one of its
+                // geoms, and these read them and the three points only.
+                unsafe {
+                    match types[g] {
+                        MjtGeomBase::mjGEOM_HFIELD => {
+                            mj_rayHfield(m.ffi(), d.ffi(), id, &point, &down, none)
+                        }
+                        MjtGeomBase::mjGEOM_MESH => {
+                            mj_rayMesh(m.ffi(), d.ffi(), id, &point, &down, none)
+                        }
+                        t @ (MjtGeomBase::mjGEOM_PLANE
+                        | MjtGeomBase::mjGEOM_SPHERE
+                        | MjtGeomBase::mjGEOM_CAPSULE
+                        | MjtGeomBase::mjGEOM_ELLIPSOID
+                        | MjtGeomBase::mjGEOM_CYLINDER
+                        | MjtGeomBase::mjGEOM_BOX) => mju_rayGeom(
+                            &xpos[g], &xmat[g], &sizes[g], &point, &down, t as i32, none,
+                        ),
+                        // mju_rayGeom raises an error, which ends the process, on others (SDF).
+                        _ => -1.0,
+                    }
+                }
+            })
+            .filter(|&x| x >= 0.0)
+            .min_by(f64::total_cmp)
+    }
+
     /// How many times MuJoCo has found a bad state (a non-finite or huge position, velocity
     /// or acceleration: its `mjWARN_BADQPOS`, `BADQVEL` and `BADQACC` counters) and reset the
     /// simulation itself.

@@ -27,7 +27,8 @@ const TRACKING_SIGMA_SQ: f64 = 1.0;
 const UPRIGHT_WEIGHT: f64 = 0.5;
 const TORQUE_WEIGHT: f64 = 2e-5;
 const JOINT_ACC_WEIGHT: f64 = 2.5e-7;
-/// A fall: base below this fraction of the nominal height, or tilted past 60°.
+/// A fall: base below this fraction of its starting height above the ground, or tilted past
+/// 60°.
 const FALL_HEIGHT_FRACTION: f64 = 0.5;
 const FALL_UP_Z: f64 = 0.5;
 
@@ -43,7 +44,10 @@ struct Layout {
     joints: Vec<(usize, usize)>,
     /// sensordata ranges of the IMU (quat, gyro, accel), if the model has them.
     imu: Option<[(usize, usize); 3]>,
+    /// Base height above the ground at the start.
     nominal_height: f64,
+    /// The geoms that count as ground ([`Model::ground_geoms`]).
+    ground: Vec<usize>,
 }
 
 struct Quadruped {
@@ -145,14 +149,16 @@ impl Quadruped {
             (Some(q), Some(g), Some(a)) if q.1 == 4 && g.1 == 3 && a.1 == 3 => Some([q, g, a]),
             _ => None,
         };
-        let nominal_height = model
-            .key_qpos(0)
-            .unwrap_or(model.qpos0())
-            .get(base_qpos + 2)
-            .copied()
-            .unwrap_or(0.0);
+        let ground = model.ground_geoms();
+        let start = model.key_qpos(0).unwrap_or(model.qpos0());
+        let mut sim = Sim::new(model)?;
+        sim.qpos_mut().copy_from_slice(start);
+        sim.forward();
+        let nominal_height = height_above_ground(&sim, &ground, &start[base_qpos..]);
         if nominal_height <= 0.0 {
-            return Err(bad("a base that starts above the floor (z > 0)"));
+            return Err(bad(
+                "a base that starts above the ground (or above z = 0 where no ground is under it)",
+            ));
         }
         let n = joints.len();
         let mut spec = self.default_spec.clone();
@@ -169,6 +175,7 @@ impl Quadruped {
             joints,
             imu,
             nominal_height,
+            ground,
         })
     }
 
@@ -292,10 +299,17 @@ impl Task for Quadruped {
                 .map(|&(_, va)| acc[va] * acc[va])
                 .sum::<f64>();
         let finite = all_finite(q) && all_finite(v);
-        let fallen =
-            !finite || q[b + 2] < FALL_HEIGHT_FRACTION * l.nominal_height || up < FALL_UP_Z;
+        let height = height_above_ground(sim, &l.ground, &q[b..]);
+        let fallen = !finite || height < FALL_HEIGHT_FRACTION * l.nominal_height || up < FALL_UP_Z;
         terms.copy_from_slice(&[tracking, upright, torque, joint_acc, vx]);
         let r = tracking + upright + torque + joint_acc;
         (if r.is_finite() { r } else { 0.0 }, fallen)
     }
+}
+
+/// The height of the point `xyz[..3]` above the ground straight below it; where no ground
+/// is below (the robot sank through it or left it), its height above z = 0.
+fn height_above_ground(sim: &Sim, ground: &[usize], xyz: &[f64]) -> f64 {
+    sim.distance_down(ground, [xyz[0], xyz[1], xyz[2]])
+        .unwrap_or(xyz[2])
 }
