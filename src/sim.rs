@@ -635,13 +635,22 @@ impl Model {
     }
 
     /// The geoms a robot can stand on: fixed to the world (welded to it, not mocap) and
-    /// colliding, in id order.
+    /// colliding, by their contact bits or an explicit `<pair>`, in id order.
     pub fn ground_geoms(&self) -> Vec<usize> {
         let m = &self.inner;
         let (bodies, weld) = (m.geom_bodyid(), m.body_weldid());
         let (contype, conaffinity) = (m.geom_contype(), m.geom_conaffinity());
+        let paired: std::collections::HashSet<i32> = m
+            .pair_geom1()
+            .iter()
+            .chain(m.pair_geom2())
+            .copied()
+            .collect();
         (0..m.ffi().ngeom as usize)
-            .filter(|&g| weld[bodies[g] as usize] == 0 && (contype[g] | conaffinity[g]) != 0)
+            .filter(|&g| {
+                weld[bodies[g] as usize] == 0
+                    && ((contype[g] | conaffinity[g]) != 0 || paired.contains(&(g as i32)))
+            })
             .collect()
     }
 }

@@ -197,7 +197,7 @@ fn the_quadruped_falls_by_its_height_above_the_ground_under_it() {
         let leg = |i: usize, x: f64, y: f64| {
             format!(
                 r#"<body name="leg{i}" pos="{x} {y} 0"><joint name="slide{i}" type="slide" axis="0 0 1" range="0 0.35" limited="true"/>
-  <geom type="capsule" fromto="0 0 0 0 0 -0.45" size="0.02" mass="0.1"/></body>"#
+  <geom name="leg{i}" type="capsule" fromto="0 0 0 0 0 -0.45" size="0.02" mass="0.1"/></body>"#
             )
         };
         let legs: String = [(0.15, 0.08), (0.15, -0.08), (-0.15, 0.08), (-0.15, -0.08)]
@@ -225,6 +225,11 @@ fn the_quadruped_falls_by_its_height_above_the_ground_under_it() {
         (
             "height field at 2",
             r#"<geom type="hfield" hfield="hf"/>"#,
+            2.0,
+        ),
+        (
+            "plane at 2 touched through contact pairs only",
+            r#"<geom name="g" type="plane" size="5 5 0.1" pos="0 0 2" contype="0" conaffinity="0"/></worldbody><contact><pair geom1="g" geom2="leg0"/><pair geom1="g" geom2="leg1"/><pair geom1="g" geom2="leg2"/><pair geom1="g" geom2="leg3"/></contact><worldbody>"#,
             2.0,
         ),
         (
