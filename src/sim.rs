@@ -797,8 +797,14 @@ impl Sim {
         let (xpos, xmat) = (d.geom_xpos(), d.geom_xmat());
         let down = [0.0, 0.0, -1.0];
         let none = std::ptr::null_mut();
+        let rbound = m.geom_rbound();
         geoms
             .iter()
+            // A vertical ray misses a bounding sphere its x, y lie outside (planes have 0).
+            .filter(|&&g| {
+                let (dx, dy) = (point[0] - xpos[g][0], point[1] - xpos[g][1]);
+                rbound[g] <= 0.0 || dx * dx + dy * dy <= rbound[g] * rbound[g]
+            })
             .map(|&g| {
                 let id = g as i32;
                 // SAFETY: the model and data are alive and of one model, `g` is one of its
