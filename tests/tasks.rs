@@ -213,13 +213,18 @@ fn the_quadruped_falls_by_its_height_above_the_ground_under_it() {
 </worldbody><actuator>{motors}</actuator></mujoco>"#
         )
     };
-    // The ground at z = 0, a plane and a height field with their tops at z = 2, and at
+    // The ground at z = 0, a plane, a box and a height field with their tops at z = 2, and at
     // z = 0 a floor with a visual-only slab at z = 0.3 above it, which is not ground.
     let grounds = [
         ("plane at 0", r#"<geom type="plane" size="5 5 0.1"/>"#, 0.0),
         (
             "plane at 2",
             r#"<geom type="plane" size="5 5 0.1" pos="0 0 2"/>"#,
+            2.0,
+        ),
+        (
+            "box off its centre, top at 2",
+            r#"<geom type="box" size="1 1 1" pos="0.9 0 1"/>"#,
             2.0,
         ),
         (
