@@ -215,14 +215,15 @@ impl Collector {
             for e in 0..b {
                 let st = self.venv.last_step(e);
                 let reward = (st.reward * cfg.reward_scale) as f32;
-                anyhow::ensure!(
-                    reward.is_finite() || !st.reward.is_finite(),
-                    "reward_scale = {:e} puts env {e}'s reward of {} beyond f32's range; \
-                     expected a scale that keeps rewards within ±{:.1e}",
-                    cfg.reward_scale,
-                    st.reward,
-                    f32::MAX
-                );
+                if !reward.is_finite() && st.reward.is_finite() {
+                    crate::bail_input!(
+                        "config key 'reward_scale' = {:e} puts env {e}'s reward of {} beyond \
+                         f32's range; expected a scale that keeps rewards within ±{:.1e}",
+                        cfg.reward_scale,
+                        st.reward,
+                        f32::MAX
+                    );
+                }
                 rollout.rewards[i0 + e] = reward;
                 rollout.terminated[i0 + e] = st.terminated;
                 rollout.truncated[i0 + e] = st.truncated;

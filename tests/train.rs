@@ -313,7 +313,9 @@ fn a_reward_scale_beyond_f32_is_named_where_it_breaks_training() {
         t.iterate().expect_err("rewards of 1e300 are not f32")
     );
     assert!(
-        e.starts_with("reward_scale = 1e300 puts env 0's reward of 1 beyond f32's range"),
+        e.starts_with(
+            "config key 'reward_scale' = 1e300 puts env 0's reward of 1 beyond f32's range"
+        ),
         "{e}"
     );
     // The rewards fit, but the returns' squared error in the value loss does not.
