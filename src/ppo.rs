@@ -588,7 +588,6 @@ struct JobResult {
     finite: bool,
 }
 
-/// Runs jobs on a replica of the policy until the job channel closes.
 /// The next result from an update worker.
 fn recv_result(results: &Receiver<JobResult>) -> anyhow::Result<JobResult> {
     results
@@ -596,6 +595,7 @@ fn recv_result(results: &Receiver<JobResult>) -> anyhow::Result<JobResult> {
         .map_err(|_| anyhow::anyhow!("an update worker stopped"))
 }
 
+/// Runs jobs on a replica of the policy until the job channel closes.
 fn update_worker(replica: &mut ActorCritic, jobs: Receiver<Job>, results: Sender<JobResult>) {
     tch::set_num_threads(1);
     let mut params = replica.named_params();

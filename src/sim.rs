@@ -788,6 +788,7 @@ impl Sim {
     pub fn time_s(&self) -> f64 {
         self.data.time()
     }
+
     /// How far straight down from `point` the first of `geoms` is, if one lies below it.
     /// Geom positions are those of the last forward pass or step.
     pub fn distance_down(&self, geoms: &[usize], point: [f64; 3]) -> Option<f64> {
