@@ -18,3 +18,13 @@ mod rrd;
 mod tasks;
 mod train;
 mod urdf;
+
+/// The path of `rel` in this repository, read at run time: a test binary that another
+/// checkout built into a shared target dir (and that cargo then finds fresh) would otherwise
+/// look in that checkout, which may be gone.
+/// Leaked, so that it stands where a `concat!` literal stood (a few short strings per run).
+pub fn repo(rel: &str) -> &'static str {
+    let root = std::env::var("CARGO_MANIFEST_DIR")
+        .unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string());
+    format!("{root}/{rel}").leak()
+}

@@ -48,7 +48,7 @@ fn bad_inputs_get_one_line_errors_and_exit_2() {
         ],
         "--steps must be at least 1",
     );
-    let cartpole = concat!(env!("CARGO_MANIFEST_DIR"), "/models/cartpole.xml");
+    let cartpole = crate::repo("models/cartpole.xml");
     assert_input_error(
         &["train", "--task", "walker", "--model", cartpole, "-o", o],
         "cartpole.xml: model has 1 actuator, task 'walker' expects 6",
@@ -132,10 +132,7 @@ fn bad_inputs_get_one_line_errors_and_exit_2() {
         err.trim(),
         "warning: MuJoCo: XML contains a 'NaN'. Please check it carefully."
     );
-    let urdf = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/models/quadruped/quadruped.urdf"
-    );
+    let urdf = crate::repo("models/quadruped/quadruped.urdf");
     let xml = dir.join("q.xml");
     let convert = ["convert", urdf, "-o", xml.to_str().unwrap()];
     let check = ["regress", "check", "any.json"];
@@ -179,7 +176,7 @@ fn bad_inputs_get_one_line_errors_and_exit_2() {
     let folder = dir.join("a-folder");
     std::fs::create_dir_all(folder.join("inside")).unwrap();
     let f = folder.to_str().unwrap();
-    let run = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/golden/cartpole-policy");
+    let run = crate::repo("tests/golden/cartpole-policy");
     let zero = ["--task", "cartpole", "--policy", "zero", "--steps", "3"];
     for args in [
         &["convert", urdf][..],
@@ -306,7 +303,7 @@ fn tasks_and_inspect_json() {
         at.len() > 5 && at.iter().all(|&c| c.is_some() && c == at[0]),
         "{table}"
     );
-    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/cartpole.xml");
+    let model = crate::repo("models/cartpole.xml");
     let (code, out, _) = gruppo(&["inspect", model, "--json"]);
     assert_eq!(code, 0);
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
@@ -619,10 +616,7 @@ fn a_signal_during_a_replay_leaves_the_old_file_and_no_partial_one() {
 fn convert_writes_an_mjcf_that_inspect_lists_with_12_actuators_and_the_imu() {
     let dir = tempdir("convert");
     let out = dir.join("quadruped.xml");
-    let urdf = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/models/quadruped/quadruped.urdf"
-    );
+    let urdf = crate::repo("models/quadruped/quadruped.urdf");
     let (code, _, err) = gruppo(&["convert", urdf, "-o", out.to_str().unwrap()]);
     assert_eq!(code, 0, "{err}");
     assert!(
@@ -687,10 +681,7 @@ fn in_mount_namespace(script: &str, dir: &std::path::Path) -> Option<String> {
         .args(["-rm", "sh", "-c", script, "sh"])
         .arg(dir)
         .arg(env!("CARGO_BIN_EXE_gruppo"))
-        .arg(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/tests/golden/cartpole-policy"
-        ))
+        .arg(crate::repo("tests/golden/cartpole-policy"))
         .output()
         .expect("run unshare");
     Some(String::from_utf8_lossy(&out.stdout).into_owned())
@@ -1016,11 +1007,7 @@ fn bench_prints_every_figure_as_json_or_as_a_table() {
 #[test]
 fn a_run_keeps_its_model_from_any_folder_and_on_resume_and_names_it_once_moved() {
     let dir = tempdir("model-path");
-    std::fs::copy(
-        concat!(env!("CARGO_MANIFEST_DIR"), "/models/cartpole.xml"),
-        dir.join("cp.xml"),
-    )
-    .unwrap();
+    std::fs::copy(crate::repo("models/cartpole.xml"), dir.join("cp.xml")).unwrap();
     // Trained with a relative --model path, from the model's folder.
     let out = Command::new(env!("CARGO_BIN_EXE_gruppo"))
         .current_dir(&dir)

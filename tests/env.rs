@@ -389,11 +389,7 @@ fn the_built_in_quadruped_is_compiled_in_with_the_sha_of_its_urdf() {
     let t = env::task("quadruped").unwrap();
     let m = env::default_model(t.as_ref()).unwrap();
     assert_eq!(m.source, "models/quadruped/quadruped.urdf");
-    let on_disk = std::fs::read(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/models/quadruped/quadruped.urdf"
-    ))
-    .unwrap();
+    let on_disk = std::fs::read(crate::repo("models/quadruped/quadruped.urdf")).unwrap();
     assert_eq!(m.sha256, gruppo::sim::sha256_hex(&on_disk));
     assert_eq!(m.nu(), 12);
 }

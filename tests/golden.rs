@@ -1,7 +1,7 @@
 //! The project's own goldens: zero and random actions on every task, and a tiny trained
 //! cartpole policy, 200 steps each. Physics fields must match to 1e-9, policy actions to
 //! 1e-5. Regenerate with `GRUPPO_BLESS=1 make test` after an intended change.
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use gruppo::config::ConfigBuilder;
 use gruppo::regress::{check_golden, record_golden, write_golden, GoldenInputs, GoldenPolicy};
@@ -22,7 +22,7 @@ const TASKS: [&str; 11] = [
 ];
 
 fn dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden")
+    PathBuf::from(crate::repo("tests/golden"))
 }
 
 fn cases() -> Vec<(PathBuf, GoldenInputs, Option<String>)> {

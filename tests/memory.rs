@@ -6,7 +6,9 @@ use std::path::Path;
 use gruppo::memory::{cgroup_headroom, ensure_fits, parse_meminfo};
 
 /// The tiny trained cartpole run the goldens pin.
-const RUN: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/golden/cartpole-policy");
+fn golden_run() -> &'static str {
+    crate::repo("tests/golden/cartpole-policy")
+}
 
 #[test]
 fn meminfo_gives_available_memory_plus_free_swap() {
@@ -116,7 +118,7 @@ fn runs_that_cannot_fit_are_refused_in_one_line_before_their_run_folder_exists()
         ),
         (
             [
-                &["replay", "--run", RUN, "--episodes", "1000000000"][..],
+                &["replay", "--run", golden_run(), "--episodes", "1000000000"][..],
                 &["-o", b],
             ]
             .concat(),

@@ -170,7 +170,7 @@ fn rollout_replay_has_the_model_tree_and_mujoco_poses() {
 
 #[test]
 fn replay_rewards_sum_to_the_eval_returns() {
-    let run = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/golden/cartpole-policy");
+    let run = PathBuf::from(crate::repo("tests/golden/cartpole-policy"));
     let loaded = load_run_policy(&run, None, &[], None).unwrap();
     let task = env::task_with(&loaded.config.task, loaded.config.task_params()).unwrap();
     let actor = Actor::Policy {
@@ -302,7 +302,7 @@ fn a_height_field_is_drawn_where_mujoco_puts_it() {
     // MuJoCo stores the `elevation` rows bottom-up: the last row written here is row 0, at
     // y = -size_y. A ray cast with MuJoCo 3.17 (`mj_ray` straight down) meets this field at
     // height 0.975 near (3, -2) and at 0 near the other three corners.
-    let xml = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/models/cartpole.xml"))
+    let xml = std::fs::read_to_string(crate::repo("models/cartpole.xml"))
         .unwrap()
         .replace(
             "<worldbody>",

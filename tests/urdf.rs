@@ -176,10 +176,7 @@ fn meshes_resolve_package_paths_and_skip_unloadable_visuals() {
     let dir = super::cli::tempdir("urdf-mesh");
     let pkg = dir.join("my_pkg");
     std::fs::create_dir_all(pkg.join("meshes")).unwrap();
-    let stl = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/models/quadruped/meshes/head.stl"
-    );
+    let stl = crate::repo("models/quadruped/meshes/head.stl");
     std::fs::copy(stl, pkg.join("meshes/part.stl")).unwrap();
     std::fs::write(pkg.join("meshes/part.dae"), "<COLLADA/>").unwrap();
     let links = r#"<link name="m"><inertial><mass value="0.5"/><inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/></inertial>
