@@ -271,3 +271,27 @@ fn the_quadruped_falls_by_its_height_above_the_ground_under_it() {
         );
     }
 }
+
+#[test]
+fn the_terrain_script_puts_the_built_in_quadruped_on_bumps_it_stands_on() {
+    let dir = super::cli::tempdir("terrain");
+    let out = dir.join("bumps.xml");
+    let status = std::process::Command::new(crate::repo("benches/terrain.sh"))
+        .arg(&out)
+        .env("BIN", env!("CARGO_BIN_EXE_gruppo"))
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let model = gruppo::sim::Model::load(&out).unwrap();
+    assert!(model
+        .geoms()
+        .iter()
+        .any(|g| matches!(g.shape, gruppo::sim::GeomShape::Mesh { .. }) && g.body == 0));
+    // Holding its starting pose, it stands on the bumps for a whole episode.
+    let mut e = Env::new(env::task("quadruped").unwrap(), &model).unwrap();
+    e.reset(Some(0));
+    for k in 0..1000 {
+        let t = e.step(&[0.0; 12]).unwrap();
+        assert!(!t.terminated, "fell at step {k}");
+    }
+}
