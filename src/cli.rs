@@ -498,6 +498,13 @@ fn inspect(path: &Path, json: bool) -> Result<i32> {
         ("actuators", ObjKind::Actuator),
         ("sensors", ObjKind::Sensor),
     ];
+    // What the quadruped's fall check measures heights from.
+    let geoms = m.geoms();
+    let ground: Vec<&str> = m
+        .ground_geoms()
+        .into_iter()
+        .map(|g| geoms[g].name.as_str())
+        .collect();
     if json {
         let mut obj = serde_json::json!({
             "model": m.source, "nbody": m.nbody(), "njnt": m.njnt(), "nq": m.nq(),
@@ -506,6 +513,7 @@ fn inspect(path: &Path, json: bool) -> Result<i32> {
         for (key, kind) in lists {
             obj[key] = serde_json::json!(m.names(kind));
         }
+        obj["ground"] = serde_json::json!(ground);
         println!("{}", serde_json::to_string(&obj)?);
     } else {
         println!(
@@ -521,6 +529,7 @@ fn inspect(path: &Path, json: bool) -> Result<i32> {
         for (key, kind) in lists {
             println!("{key}: {}", m.names(kind).join(", "));
         }
+        println!("ground: {}", ground.join(", "));
     }
     Ok(0)
 }

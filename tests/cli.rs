@@ -310,6 +310,13 @@ fn tasks_and_inspect_json() {
     assert_eq!(v["nu"], 1);
     assert_eq!(v["nq"], 2);
     assert_eq!(v["joints"], serde_json::json!(["slider", "hinge"]));
+    // The cart-pole's rail collides with nothing; a converted URDF stands on its floor.
+    assert_eq!(v["ground"], serde_json::json!([]));
+    let urdf = crate::repo("models/quadruped/quadruped.urdf");
+    let (code, out, _) = gruppo(&["inspect", urdf, "--json"]);
+    assert_eq!(code, 0);
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["ground"], serde_json::json!(["floor"]));
 }
 
 /// A test's scratch folder under the system temp dir: removed when the test passes, kept
