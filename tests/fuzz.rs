@@ -1,4 +1,5 @@
-//! Hostile input: generated URDF and config texts must give errors, never panics.
+//! Hostile input: generated URDF, config and MJCF-world texts must give errors, never panics
+//! or aborts.
 //! 10,000 cases each; the counts are recorded in docs/RELIABILITY.md.
 use proptest::prelude::*;
 
@@ -89,6 +90,53 @@ proptest! {
                 // One line, naming a key: every error here comes from one overridden value.
                 let msg = format!("{e:#}");
                 prop_assert!(!msg.contains('\n') && msg.contains("config key '"), "{}", msg);
+            }
+        }
+    }
+
+    #[test]
+    fn quadruped_ground_rays_never_panic_or_abort(
+        geoms in prop::collection::vec((0usize..8, 0usize..6, 0usize..6, -3i32..4, 0u8..4, any::<bool>()), 0..5),
+        z in prop::sample::select(vec![0.05, 0.5, 3.0, 1e3]),
+        elevation in prop::collection::vec(0u8..10, 9),
+    ) {
+        // World geoms of every type the ray handles and one it skips (the height field's
+        // samples and the shapes' sizes from tiny to huge), around and under the robot.
+        let sizes = ["1e-6 1e-6 1e-6", "0.1 0.2 0.3", "5 5 0.1", "1e3 1e3 1e3", "0 0 0.05", "2 0.01 4"];
+        let types = ["plane", "sphere", "capsule", "ellipsoid", "cylinder", "box", "hfield", "mesh"];
+        let mut world = String::new();
+        for (k, &(t, size, euler, x, zi, collides)) in geoms.iter().enumerate() {
+            let shape = if types[t] == "hfield" {
+                r#"type="hfield" hfield="hf""#.to_string()
+            } else if types[t] == "mesh" {
+                r#"type="mesh" mesh="m""#.to_string()
+            } else {
+                format!(r#"type="{}" size="{}""#, types[t], sizes[size])
+            };
+            world += &format!(
+                r#"<geom name="g{k}" {shape} pos="{} 0 {}" euler="{} 0 0" contype="{}" conaffinity="{}"/>"#,
+                x as f64 * 0.7,
+                zi as f64 - 1.0,
+                euler * 30,
+                u8::from(collides),
+                u8::from(collides)
+            );
+        }
+        let samples: Vec<String> = elevation.iter().map(|e| e.to_string()).collect();
+        let xml = format!(
+            r#"<mujoco><asset><hfield name="hf" nrow="3" ncol="3" size="2 2 0.5 0.1" elevation="{}"/><mesh name="m" vertex="0 0 0 2 0 0 0 2 0 0 0 2"/></asset>
+<worldbody>{world}{}"#,
+            samples.join(" "),
+            super::tasks::sinking_robot(z)
+        );
+        if let Ok(model) = gruppo::sim::Model::from_xml_str("fuzz.xml", &xml) {
+            if let Ok(mut e) = gruppo::env::Env::new(gruppo::env::task("quadruped").unwrap(), &model) {
+                e.reset(Some(0));
+                for _ in 0..10 {
+                    if e.step(&[0.0; 4]).is_err() {
+                        break;
+                    }
+                }
             }
         }
     }

@@ -188,31 +188,33 @@ fn quadruped_task_binds_to_another_legged_robot() {
     assert!(format!("{err:#}").contains("free-floating base"), "{err:#}");
 }
 
-#[test]
-fn the_quadruped_falls_by_its_height_above_the_ground_under_it() {
-    // A level box on four sliding legs that give way under zero action: the base sinks
-    // from 0.5 above the ground to about 0.12, below half its starting height, and stays
-    // level, so only the height check can end the episode.
-    let robot = |z: f64| {
-        let leg = |i: usize, x: f64, y: f64| {
-            format!(
-                r#"<body name="leg{i}" pos="{x} {y} 0"><joint name="slide{i}" type="slide" axis="0 0 1" range="0 0.35" limited="true"/>
-  <geom name="leg{i}" type="capsule" fromto="0 0 0 0 0 -0.45" size="0.02" mass="0.1"/></body>"#
-            )
-        };
-        let legs: String = [(0.15, 0.08), (0.15, -0.08), (-0.15, 0.08), (-0.15, -0.08)]
-            .iter()
-            .enumerate()
-            .map(|(i, &(x, y))| leg(i, x, y))
-            .collect();
-        let motors: String = (0..4)
-            .map(|i| format!(r#"<motor joint="slide{i}" ctrlrange="-1 1"/>"#))
-            .collect();
+/// The end of an MJCF `<worldbody>`: a level box with a free base at height `z` on four
+/// sliding legs that give way under zero action, and the closing tags with its motors.
+pub fn sinking_robot(z: f64) -> String {
+    let leg = |i: usize, x: f64, y: f64| {
         format!(
-            r#"<body name="base" pos="0 0 {z}"><freejoint/><geom type="box" size="0.2 0.1 0.05" mass="2"/>{legs}</body>
-</worldbody><actuator>{motors}</actuator></mujoco>"#
+            r#"<body name="leg{i}" pos="{x} {y} 0"><joint name="slide{i}" type="slide" axis="0 0 1" range="0 0.35" limited="true"/>
+  <geom name="leg{i}" type="capsule" fromto="0 0 0 0 0 -0.45" size="0.02" mass="0.1"/></body>"#
         )
     };
+    let legs: String = [(0.15, 0.08), (0.15, -0.08), (-0.15, 0.08), (-0.15, -0.08)]
+        .iter()
+        .enumerate()
+        .map(|(i, &(x, y))| leg(i, x, y))
+        .collect();
+    let motors: String = (0..4)
+        .map(|i| format!(r#"<motor joint="slide{i}" ctrlrange="-1 1"/>"#))
+        .collect();
+    format!(
+        r#"<body name="base" pos="0 0 {z}"><freejoint/><geom type="box" size="0.2 0.1 0.05" mass="2"/>{legs}</body>
+</worldbody><actuator>{motors}</actuator></mujoco>"#
+    )
+}
+
+#[test]
+fn the_quadruped_falls_by_its_height_above_the_ground_under_it() {
+    // The base sinks from 0.5 above the ground to about 0.12, below half its starting height,
+    // and stays level, so only the height check can end the episode.
     // The ground at z = 0, a plane, a box and a height field with their tops at z = 2, and at
     // z = 0 a floor with a visual-only slab at z = 0.3 above it, which is not ground.
     let grounds = [
@@ -248,7 +250,7 @@ fn the_quadruped_falls_by_its_height_above_the_ground_under_it() {
         let xml = format!(
             r#"<mujoco><asset><hfield name="hf" nrow="3" ncol="3" size="5 5 2 0.5" elevation="1 1 1 1 1 1 1 1 0"/></asset>
 <worldbody>{ground}{}"#,
-            robot(z + 0.5)
+            sinking_robot(z + 0.5)
         );
         let model = gruppo::sim::Model::from_xml_str(what, &xml).unwrap();
         let mut e = Env::new(env::task("quadruped").unwrap(), &model).unwrap();
