@@ -51,7 +51,42 @@ fn bad_inputs_get_one_line_errors_and_exit_2() {
     let cartpole = crate::repo("models/cartpole.xml");
     assert_input_error(
         &["train", "--task", "walker", "--model", cartpole, "-o", o],
-        "cartpole.xml: model has 1 actuator, task 'walker' expects 6",
+        "cartpole.xml: model has nq 2, nv 2; task 'walker' reads nq 9, nv 9 (Gymnasium's \
+         walker2d.xml: root x, z and angle, then 6 hinges)",
+    );
+    // A model with the right actuators but not the layout a task reads panicked on its
+    // first observation (found by `fuzz::mutated_task_models_never_panic_or_abort`).
+    let slider = dir.join("slider.xml");
+    std::fs::write(
+        &slider,
+        r#"<mujoco><worldbody><body><joint name="s" type="slide" axis="1 0 0"/><geom size="0.1"/></body></worldbody><actuator><motor joint="s"/></actuator></mujoco>"#,
+    )
+    .unwrap();
+    assert_input_error(
+        &[
+            "eval",
+            "--task",
+            "cartpole",
+            "--policy",
+            "zero",
+            "--model",
+            slider.to_str().unwrap(),
+        ],
+        "slider.xml: model has nq 1, nv 1; task 'cartpole' reads nq 2, nv 2 (a slide joint for \
+         the cart, then a hinge for the pole)",
+    );
+    let humanoid_like = crate::repo("models/walker.xml");
+    assert_input_error(
+        &[
+            "eval",
+            "--task",
+            "humanoid",
+            "--policy",
+            "zero",
+            "--model",
+            humanoid_like,
+        ],
+        "walker.xml: model has nq 9, nv 9, 8 bodies; task 'humanoid' reads nq 24, nv 23, 14 bodies",
     );
     assert_input_error(
         &["inspect", "/no/such/file.xml"],

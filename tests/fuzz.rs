@@ -52,7 +52,51 @@ const FRAGMENTS: &[&str] = &[
     "é",
 ];
 
+/// Fragments that are meaningful to MuJoCo's compiler and to the tasks' model checks.
+const MJCF_FRAGMENTS: &[&str] = &[
+    "<body>",
+    "</body>",
+    "<body name=\"b\"><joint type=\"free\"/><geom size=\"0.1\"/></body>",
+    "<joint name=\"j\" type=\"ball\"/>",
+    "<geom type=\"hfield\" size=\"1 1 1 1\"/>",
+    "<geom type=\"mesh\" mesh=\"none\"/>",
+    "<include file=\"/nonexistent.xml\"/>",
+    " pos=\"nan 0 0\"",
+    " size=\"-1\"",
+    " size=\"0\"",
+    " mass=\"0\"",
+    " range=\"1 -1\"",
+    " ctrlrange=\"1e308 -1e308\"",
+    " gear=\"1e308\"",
+    " timestep=\"0\"",
+    " timestep=\"1e9\"",
+    " damping=\"-5\"",
+    " axis=\"0 0 0\"",
+    " quat=\"0 0 0 0\"",
+    " joint=\"nope\"",
+    " type=\"free\"",
+    " type=\"slide\"",
+    " name=\"pole\"",
+    " name=\"\"",
+    "<motor joint=\"hinge\"/>",
+    "<actuator><motor joint=\"j\"/></actuator>",
+    "<keyframe><key qpos=\"1\"/></keyframe>",
+    "<sensor><framepos objtype=\"body\" objname=\"pole\"/></sensor>",
+    "<equality><weld body1=\"pole\"/></equality>",
+    "\"",
+    "<",
+    ">",
+    "/>",
+    "<!--",
+    "-->",
+    "\u{0}",
+];
+
 fn mutate(seed: &str, ops: &[(usize, usize, bool)]) -> String {
+    mutate_with(seed, FRAGMENTS, ops)
+}
+
+fn mutate_with(seed: &str, fragments: &[&str], ops: &[(usize, usize, bool)]) -> String {
     let mut s: Vec<char> = seed.chars().collect();
     for &(pos, frag, delete) in ops {
         let at = pos % (s.len() + 1);
@@ -60,7 +104,7 @@ fn mutate(seed: &str, ops: &[(usize, usize, bool)]) -> String {
             let end = (at + 1 + frag % 7).min(s.len());
             s.drain(at..end);
         } else {
-            let f: Vec<char> = FRAGMENTS[frag % FRAGMENTS.len()].chars().collect();
+            let f: Vec<char> = fragments[frag % fragments.len()].chars().collect();
             s.splice(at..at, f);
         }
     }
@@ -134,6 +178,30 @@ proptest! {
                 e.reset(Some(0));
                 for _ in 0..10 {
                     if e.step(&[0.0; 4]).is_err() {
+                        break;
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn mutated_task_models_never_panic_or_abort(
+        model in 0usize..3,
+        ops in prop::collection::vec((0usize..4000, 0usize..64, any::<bool>()), 1..5),
+    ) {
+        let (task, text) = [
+            ("cartpole", include_str!("../models/cartpole.xml")),
+            ("cartpole-swingup", include_str!("../models/cartpole_swingup.xml")),
+            ("walker", include_str!("../models/walker.xml")),
+        ][model];
+        let xml = mutate_with(text, MJCF_FRAGMENTS, &ops);
+        if let Ok(m) = gruppo::sim::Model::from_xml_str("fuzz.xml", &xml) {
+            if let Ok(mut e) = gruppo::env::Env::new(gruppo::env::task(task).unwrap(), &m) {
+                let act = vec![0.5f32; e.spec().act_dim];
+                e.reset(Some(0));
+                for _ in 0..20 {
+                    if e.step(&act).is_err() {
                         break;
                     }
                 }

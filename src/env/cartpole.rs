@@ -5,7 +5,7 @@ use std::sync::Arc;
 use anyhow::Result;
 use rand_chacha::ChaCha8Rng;
 
-use super::{all_finite, noisy_reset, Task, TaskSpec};
+use super::{all_finite, expect_sizes, noisy_reset, Task, TaskSpec};
 use crate::sim::{Model, Sim};
 
 const CARTPOLE_XML: &str = include_str!("../../models/cartpole.xml");
@@ -127,6 +127,15 @@ pub(super) fn default_model(task: &str) -> Option<Result<Model>> {
 impl Task for CartPole {
     fn spec(&self) -> &TaskSpec {
         &self.spec
+    }
+
+    fn bind(&self, model: &Model) -> Result<()> {
+        expect_sizes(
+            model,
+            self.spec.name,
+            (2, 2, None),
+            "a slide joint for the cart, then a hinge for the pole",
+        )
     }
 
     fn reset(&self, sim: &mut Sim, rng: &mut ChaCha8Rng) {

@@ -5,7 +5,7 @@ use std::sync::Arc;
 use anyhow::Result;
 use rand_chacha::ChaCha8Rng;
 
-use super::{all_finite, noisy_reset, Task, TaskParams, TaskSpec};
+use super::{all_finite, expect_sizes, noisy_reset, Task, TaskParams, TaskSpec};
 use crate::sim::{Model, Sim};
 
 const HUMANOID_XML: &str = include_str!("../../models/humanoid.xml");
@@ -152,6 +152,23 @@ fn push(obs: &mut [f32], at: &mut usize, xs: &[f64]) {
 impl Task for Locomotion {
     fn spec(&self) -> &TaskSpec {
         &self.spec
+    }
+
+    fn bind(&self, model: &Model) -> Result<()> {
+        match self.robot {
+            Robot::Humanoid => expect_sizes(
+                model,
+                self.spec.name,
+                (24, 23, Some(14)),
+                "Gymnasium's humanoid.xml: a free root and 17 hinges on 13 bodies",
+            ),
+            Robot::Walker => expect_sizes(
+                model,
+                self.spec.name,
+                (9, 9, None),
+                "Gymnasium's walker2d.xml: root x, z and angle, then 6 hinges",
+            ),
+        }
     }
 
     fn reset(&self, sim: &mut Sim, rng: &mut ChaCha8Rng) {

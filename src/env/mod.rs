@@ -256,6 +256,28 @@ pub fn check_model(task: &dyn Task, model: &Model) -> Result<()> {
     Ok(())
 }
 
+/// Refuses a model whose sizes differ from those a task with a fixed observation layout
+/// reads (`nbody` where the task reads per-body arrays), naming what the layout is.
+pub(super) fn expect_sizes(
+    model: &Model,
+    task: &str,
+    (nq, nv, nbody): (usize, usize, Option<usize>),
+    layout: &str,
+) -> Result<()> {
+    let bodies = |n: usize| nbody.map_or(String::new(), |_| format!(", {n} bodies"));
+    if model.nq() != nq || model.nv() != nv || nbody.is_some_and(|n| model.nbody() != n) {
+        return Err(input_error(format!(
+            "{}: model has nq {}, nv {}{}; task '{task}' reads nq {nq}, nv {nv}{} ({layout})",
+            model.source,
+            model.nq(),
+            model.nv(),
+            bodies(model.nbody()),
+            bodies(nbody.unwrap_or(0)),
+        )));
+    }
+    Ok(())
+}
+
 /// Range of each continuous action value: the actuators' ctrlrange, or [−1, 1] for a task
 /// that drives the simulation itself.
 pub fn action_ranges(task: &dyn Task, model: &Model) -> Vec<[f64; 2]> {
