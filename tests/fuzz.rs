@@ -187,13 +187,17 @@ proptest! {
 
     #[test]
     fn mutated_task_models_never_panic_or_abort(
-        model in 0usize..3,
-        ops in prop::collection::vec((0usize..4000, 0usize..64, any::<bool>()), 1..5),
+        model in 0usize..6,
+        // Positions wrap at the text's length, so a wide range spreads over any file.
+        ops in prop::collection::vec((0usize..100_000, 0usize..64, any::<bool>()), 1..5),
     ) {
         let (task, text) = [
             ("cartpole", include_str!("../models/cartpole.xml")),
             ("cartpole-swingup", include_str!("../models/cartpole_swingup.xml")),
             ("walker", include_str!("../models/walker.xml")),
+            ("cartpole-discrete", include_str!("../models/cartpole_v1.xml")),
+            ("cartpole-pomdp", include_str!("../models/cartpole_pomdp.xml")),
+            ("humanoid", include_str!("../models/humanoid.xml")),
         ][model];
         let xml = mutate_with(text, MJCF_FRAGMENTS, &ops);
         if let Ok(m) = gruppo::sim::Model::from_xml_str("fuzz.xml", &xml) {
