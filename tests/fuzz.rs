@@ -8,11 +8,12 @@ use gruppo::urdf::{convert_str, UrdfOptions};
 
 const CASES: u32 = 10_000;
 
-/// A valid robot to mutate.
+/// A valid robot to mutate. The leg has mass: a massless leg on a moving joint is refused
+/// (since session 17), and then no case converted at all.
 const SEED_URDF: &str = r#"<robot name="r">
 <link name="base"><inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="1"/><inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/></inertial>
 <collision><geometry><box size="0.2 0.2 0.2"/></geometry></collision></link>
-<link name="leg"><visual><geometry><cylinder radius="0.02" length="0.3"/></geometry></visual></link>
+<link name="leg"><inertial><mass value="0.2"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial><visual><geometry><cylinder radius="0.02" length="0.3"/></geometry></visual></link>
 <joint name="hip" type="revolute"><parent link="base"/><child link="leg"/><origin xyz="0 0 -0.1" rpy="0 0 0"/>
 <axis xyz="0 1 0"/><limit lower="-1" upper="1" effort="5" velocity="3"/></joint>
 </robot>"#;
@@ -92,6 +93,33 @@ const MJCF_FRAGMENTS: &[&str] = &[
     "\u{0}",
 ];
 
+/// Binds `task` to `model` and, if that succeeds, steps it `steps` times with a constant
+/// action or until a step fails: errors are fine, panics and aborts are not.
+fn bind_and_step(task: &str, model: &gruppo::sim::Model, steps: usize) {
+    if let Ok(mut e) = gruppo::env::Env::new(gruppo::env::task(task).unwrap(), model) {
+        let act = vec![0.5f32; e.spec().act_dim];
+        e.reset(Some(0));
+        for _ in 0..steps {
+            if e.step(&act).is_err() {
+                break;
+            }
+        }
+    }
+}
+
+#[test]
+fn the_fuzzed_robot_converts_and_binds_unmutated() {
+    let c = convert_str(
+        SEED_URDF,
+        std::path::Path::new("/nonexistent"),
+        "seed.urdf",
+        &UrdfOptions::default(),
+    )
+    .unwrap();
+    let m = gruppo::sim::Model::from_xml_str("seed.xml", &c.mjcf).unwrap();
+    gruppo::env::Env::new(gruppo::env::task("quadruped").unwrap(), &m).unwrap();
+}
+
 fn mutate(seed: &str, ops: &[(usize, usize, bool)]) -> String {
     mutate_with(seed, FRAGMENTS, ops)
 }
@@ -123,7 +151,12 @@ proptest! {
     #[test]
     fn urdf_converter_never_panics(ops in prop::collection::vec((0usize..2000, 0usize..64, any::<bool>()), 0..6)) {
         let text = mutate(SEED_URDF, &ops);
-        let _ = convert_str(&text, std::path::Path::new("/nonexistent"), "fuzz.urdf", &UrdfOptions::default());
+        if let Ok(c) = convert_str(&text, std::path::Path::new("/nonexistent"), "fuzz.urdf", &UrdfOptions::default()) {
+            if let Ok(m) = gruppo::sim::Model::from_xml_str("fuzz.xml", &c.mjcf) {
+                // What converts also binds to the quadruped task and steps.
+                bind_and_step("quadruped", &m, 20);
+            }
+        }
     }
 
     #[test]
@@ -174,14 +207,7 @@ proptest! {
             super::tasks::sinking_robot(z)
         );
         if let Ok(model) = gruppo::sim::Model::from_xml_str("fuzz.xml", &xml) {
-            if let Ok(mut e) = gruppo::env::Env::new(gruppo::env::task("quadruped").unwrap(), &model) {
-                e.reset(Some(0));
-                for _ in 0..10 {
-                    if e.step(&[0.0; 4]).is_err() {
-                        break;
-                    }
-                }
-            }
+            bind_and_step("quadruped", &model, 10);
         }
     }
 
@@ -201,15 +227,7 @@ proptest! {
         ][model];
         let xml = mutate_with(text, MJCF_FRAGMENTS, &ops);
         if let Ok(m) = gruppo::sim::Model::from_xml_str("fuzz.xml", &xml) {
-            if let Ok(mut e) = gruppo::env::Env::new(gruppo::env::task(task).unwrap(), &m) {
-                let act = vec![0.5f32; e.spec().act_dim];
-                e.reset(Some(0));
-                for _ in 0..20 {
-                    if e.step(&act).is_err() {
-                        break;
-                    }
-                }
-            }
+            bind_and_step(task, &m, 20);
         }
     }
 
