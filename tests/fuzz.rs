@@ -93,9 +93,11 @@ const MJCF_FRAGMENTS: &[&str] = &[
     "\u{0}",
 ];
 
-/// Binds `task` to `model` and, if that succeeds, steps it `steps` times with a constant
-/// action or until a step fails: errors are fine, panics and aborts are not.
+/// Reads `model`'s geometry as a replay draws it, binds `task` to it and, if that succeeds,
+/// steps it `steps` times with a constant action or until a step fails: errors are fine,
+/// panics and aborts are not.
 fn bind_and_step(task: &str, model: &gruppo::sim::Model, steps: usize) {
+    let _ = model.geoms();
     if let Ok(mut e) = gruppo::env::Env::new(gruppo::env::task(task).unwrap(), model) {
         let act = vec![0.5f32; e.spec().act_dim];
         e.reset(Some(0));
