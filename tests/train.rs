@@ -500,3 +500,72 @@ fn a_second_thread_changes_only_the_speed() {
     };
     assert_eq!(run("1"), run("2"));
 }
+
+/// 1,000 checkpoint states with 1–3 values (numbers, arrays, flags, the rng's words) replaced
+/// by extremes, wrong types or empty arrays: resuming one is an error or a run, never a panic.
+#[test]
+fn corrupted_checkpoint_states_never_panic_on_resume() {
+    use rand::{Rng, SeedableRng};
+    let dir = super::cli::tempdir("state-fuzz");
+    let cfg = small_config("cartpole", &[]);
+    let mut t = Trainer::new(cfg.clone(), None).unwrap();
+    t.iterate().unwrap();
+    let ckpt = t.save_checkpoint(&dir).unwrap().unwrap();
+    let state_file = ckpt.join("state.json");
+    let good: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&state_file).unwrap()).unwrap();
+    fn pointers(v: &serde_json::Value, at: String, out: &mut Vec<String>) {
+        match v {
+            serde_json::Value::Object(m) => {
+                for (k, x) in m {
+                    pointers(x, format!("{at}/{k}"), out)
+                }
+            }
+            serde_json::Value::Array(a) => {
+                out.push(at.clone());
+                for (i, x) in a.iter().enumerate() {
+                    pointers(x, format!("{at}/{i}"), out)
+                }
+            }
+            _ => out.push(at),
+        }
+    }
+    let mut paths = Vec::new();
+    pointers(&good, String::new(), &mut paths);
+    let values = [
+        "-1",
+        "0",
+        "1e308",
+        "-1e308",
+        "1e-308",
+        "18446744073709551615",
+        "-9223372036854775808",
+        "0.5",
+        "3",
+        "1e20",
+        "[]",
+        "[0]",
+        "true",
+        "\"x\"",
+        "null",
+    ];
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let mut resumed = 0;
+    for _ in 0..1000 {
+        let mut bad = good.clone();
+        for _ in 0..rng.random_range(1..4) {
+            let at = &paths[rng.random_range(0..paths.len())];
+            if let Some(slot) = bad.pointer_mut(at) {
+                *slot = serde_json::from_str(values[rng.random_range(0..values.len())]).unwrap();
+            }
+        }
+        std::fs::write(&state_file, bad.to_string()).unwrap();
+        if let Ok(mut r) = Trainer::resume(cfg.clone(), None, &ckpt) {
+            resumed += 1;
+            let _ = r.iterate();
+        }
+    }
+    // About 1 in 5 resume (a replaced recurrent state or observation, say); far fewer would
+    // mean the unmutated checkpoint itself no longer resumes.
+    assert!(resumed >= 100, "only {resumed} of 1000 resumed");
+}
