@@ -468,6 +468,7 @@ pub struct ActorCritic {
 impl ActorCritic {
     /// A freshly initialised network (CPU, f32) whose initial weights depend only on `seed`.
     pub fn new(spec: PolicySpec, seed: i64) -> Self {
+        crate::precision::resolve_unary_kernels();
         // Torch's init RNG is process-global: hold a lock from seeding to the last draw so
         // that networks built on other threads cannot interleave their draws with ours.
         static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());

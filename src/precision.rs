@@ -75,3 +75,43 @@ pub fn cpu_has_bf16() -> bool {
         false
     }
 }
+
+/// Makes libtorch's MKL-backed float unary kernels (`exp`, `log`, `tanh`, `sqrt`, ...) pick
+/// their CPU kernel once, on one thread, before anything computes with them. oneMKL picks each
+/// function's kernel on its first call, and first calls made at once from two threads can run
+/// a low-accuracy kernel for one of them (pytorch/pytorch#188792). Callers block until it is
+/// done; later calls return at once.
+pub fn resolve_unary_kernels() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let _no_grad = tch::no_grad_guard();
+        for kind in [tch::Kind::Float, tch::Kind::Double] {
+            // A superset of the ops ATen's `cpu/vml.h` sends to MKL's vector math.
+            let x = tch::Tensor::from_slice(&[0.5f64]).to_kind(kind);
+            let _ = [
+                x.abs(),
+                x.acos(),
+                x.asin(),
+                x.atan(),
+                x.cos(),
+                x.cosh(),
+                x.erf(),
+                x.erfc(),
+                x.erfinv(),
+                x.exp(),
+                x.expm1(),
+                x.lgamma(),
+                x.log(),
+                x.log10(),
+                x.log1p(),
+                x.log2(),
+                x.sin(),
+                x.sinh(),
+                x.sqrt(),
+                x.tan(),
+                x.tanh(),
+                x.trunc(),
+            ];
+        }
+    });
+}
