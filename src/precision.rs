@@ -1,4 +1,5 @@
-//! The precision of the update's matrix products. With `bf16`, libtorch's float32 products on
+//! The precision of the update's matrix products, and of the first call of each of MKL's
+//! vector-math kernels ([`resolve_unary_kernels`]). With `bf16`, libtorch's float32 products on
 //! the CPU go through oneDNN with their inputs rounded to bf16, accumulated and stored in f32
 //! (AMX or AVX512-BF16 do that several times faster than f32 FMA). Tensors, parameters,
 //! optimizer state and every other op stay f32.
