@@ -126,13 +126,19 @@ fn overlap_is_deterministic_drains_at_checkpoints_and_resumes_exactly() {
     assert!(straight.save_checkpoint(&dir.join("drained")).is_ok());
 }
 
-#[test]
-fn corrupt_checkpoint_is_an_input_error() {
-    let dir = super::cli::tempdir("corrupt");
+/// The small cartpole config and the checkpoint of its first iteration, saved in `run`.
+fn one_iteration_checkpoint(run: &std::path::Path) -> (gruppo::config::Config, std::path::PathBuf) {
     let cfg = small_config("cartpole", &[]);
     let mut t = Trainer::new(cfg.clone(), None).unwrap();
     t.iterate().unwrap();
-    let ckpt = t.save_checkpoint(&dir).unwrap().unwrap();
+    let ckpt = t.save_checkpoint(run).unwrap().unwrap();
+    (cfg, ckpt)
+}
+
+#[test]
+fn corrupt_checkpoint_is_an_input_error() {
+    let dir = super::cli::tempdir("corrupt");
+    let (cfg, ckpt) = one_iteration_checkpoint(&dir);
     let f = ckpt.join("policy.safetensors");
     let bytes = std::fs::read(&f).unwrap();
     std::fs::write(&f, &bytes[..bytes.len() / 2]).unwrap();
@@ -507,10 +513,7 @@ fn a_second_thread_changes_only_the_speed() {
 fn corrupted_checkpoint_states_never_panic_on_resume() {
     use rand::{Rng, SeedableRng};
     let dir = super::cli::tempdir("state-fuzz");
-    let cfg = small_config("cartpole", &[]);
-    let mut t = Trainer::new(cfg.clone(), None).unwrap();
-    t.iterate().unwrap();
-    let ckpt = t.save_checkpoint(&dir).unwrap().unwrap();
+    let (cfg, ckpt) = one_iteration_checkpoint(&dir);
     let state_file = ckpt.join("state.json");
     let good: serde_json::Value =
         serde_json::from_slice(&std::fs::read(&state_file).unwrap()).unwrap();
