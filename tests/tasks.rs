@@ -265,6 +265,25 @@ fn the_quadruped_falls_by_its_height_above_the_ground_under_it() {
             end.unwrap_or_else(|| panic!("{what}: no fall in 300 steps")),
         ));
     }
+    // One task bound to a model with two ground geoms refuses one with a single geom: its
+    // rays would index the second model with the first one's geom ids.
+    let two = format!(
+        r#"<mujoco><worldbody><geom type="plane" size="5 5 0.1"/><geom type="box" size="1 1 1" pos="20 0 0"/>{}"#,
+        sinking_robot(0.5)
+    );
+    let one = format!(
+        r#"<mujoco><worldbody><geom type="plane" size="5 5 0.1"/>{}"#,
+        sinking_robot(0.5)
+    );
+    let task = env::task("quadruped").unwrap();
+    let two = gruppo::sim::Model::from_xml_str("two.xml", &two).unwrap();
+    let one = gruppo::sim::Model::from_xml_str("one.xml", &one).unwrap();
+    Env::new(task.clone(), &two).unwrap();
+    let e = Env::new(task, &one).err().expect("another ground");
+    assert!(
+        format!("{e:#}").contains("already bound to a different model"),
+        "{e:#}"
+    );
     let first = ends[0].1;
     for &(what, end) in &ends {
         assert!(

@@ -215,7 +215,11 @@ impl Task for Quadruped {
         let layout = self.resolve(model)?;
         if let Some(old) = self.layout.get() {
             anyhow::ensure!(
-                old.joints == layout.joints && old.base_qpos == layout.base_qpos,
+                // The ground too: its geom ids index the model on every step.
+                old.joints == layout.joints
+                    && old.base_qpos == layout.base_qpos
+                    && old.ground == layout.ground
+                    && old.nominal_height == layout.nominal_height,
                 "task '{}' is already bound to a different model",
                 self.default_spec.name
             );
