@@ -254,6 +254,10 @@ struct ConvertArgs {
     /// Stiffness of position actuators.
     #[arg(long, default_value_t = 50.0, allow_hyphen_values = true)]
     kp: f64,
+    /// Name mesh files by absolute path (by default those that share a folder below the root
+    /// with the output are named by their path from its folder, so both can move together).
+    #[arg(long)]
+    absolute_mesh_paths: bool,
     /// Replace an existing output file.
     #[arg(long)]
     force: bool,
@@ -294,13 +298,34 @@ fn convert(a: ConvertArgs) -> Result<i32> {
         )));
     }
     refuse_existing(&a.out, a.force)?;
+    let out_dir = match a.out.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let out_dir = fs::canonicalize(out_dir).map_err(|e| {
+        input_error(format!(
+            "{}: cannot use the output folder {}: {e}",
+            a.out.display(),
+            out_dir.display()
+        ))
+    })?;
     let conv = crate::urdf::convert_file(&a.urdf, &opts)?;
     for note in &conv.notes {
         eprintln!("{note}");
     }
-    // Compile it once so that a broken result is reported here, not at training time.
+    // Compile it once so that a broken result is reported here, not at training time. It
+    // compiles in memory, so with the absolute mesh paths; the file differs only in them.
     Model::from_xml_str(&a.urdf.display().to_string(), &conv.mjcf)?;
-    crate::output::write_whole(&a.out, conv.mjcf.as_bytes())?;
+    let mjcf = if a.absolute_mesh_paths {
+        conv.mjcf
+    } else {
+        let relative = crate::urdf::UrdfOptions {
+            mesh_paths_from: Some(out_dir),
+            ..opts
+        };
+        crate::urdf::convert_file(&a.urdf, &relative)?.mjcf
+    };
+    crate::output::write_whole(&a.out, mjcf.as_bytes())?;
     eprintln!("wrote {}", a.out.display());
     Ok(0)
 }

@@ -124,6 +124,11 @@ pub struct UrdfOptions {
     /// relative filename or the part of `package://NAME/...` after NAME gives). They are
     /// found before the disk, so a built-in robot does not need the source tree.
     pub embedded: &'static [(&'static str, &'static [u8])],
+    /// The folder the MJCF will be written to: mesh files on disk that share a folder below
+    /// the root with it are then named by their path from there, so the MJCF and its meshes
+    /// can move together (a package in a repository, say). `None` names them by absolute
+    /// path, which is what a model compiled in memory needs.
+    pub mesh_paths_from: Option<PathBuf>,
 }
 
 impl Default for UrdfOptions {
@@ -134,6 +139,7 @@ impl Default for UrdfOptions {
             default_effort: 1.0,
             show_notes: true,
             embedded: &[],
+            mesh_paths_from: None,
         }
     }
 }
@@ -541,6 +547,21 @@ fn pos_quat(iso: &Isometry3<f64>) -> String {
     )
 }
 
+/// `path` from `dir` (both absolute), if they share a folder below the root: across the root
+/// (`/tmp/robot.xml` naming `/home/u/pkg/meshes/a.stl`), the absolute path survives moving
+/// the MJCF alone, and `../home/u/...` would not.
+fn relative_below_root(path: &Path, dir: &Path) -> Option<PathBuf> {
+    let shared = path
+        .components()
+        .zip(dir.components())
+        .take_while(|(a, b)| a == b)
+        .filter(|(a, _)| matches!(a, std::path::Component::Normal(_)))
+        .count();
+    (shared > 0)
+        .then(|| pathdiff::diff_paths(path, dir))
+        .flatten()
+}
+
 impl Emitter<'_> {
     fn err(&self, msg: String) -> anyhow::Error {
         input_error(format!("{}: {msg}", self.source))
@@ -648,7 +669,13 @@ impl Emitter<'_> {
                     )));
                 }
                 let asset_file = match file {
-                    MeshFile::Disk(_) => std::fs::canonicalize(&path).unwrap_or(path),
+                    MeshFile::Disk(_) => {
+                        let abs = std::fs::canonicalize(&path).unwrap_or(path);
+                        match &self.opts.mesh_paths_from {
+                            Some(dir) => relative_below_root(&abs, dir).unwrap_or(abs),
+                            None => abs,
+                        }
+                    }
                     MeshFile::Embedded(name, bytes) => {
                         if !self.files.iter().any(|(n, _)| *n == name) {
                             self.files.push((name, bytes));
@@ -867,5 +894,25 @@ impl Emitter<'_> {
         }
         writeln!(out, "{ind}</body>")?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mesh_paths_are_relative_only_below_a_shared_folder() {
+        let rel = |p: &str, d: &str| relative_below_root(Path::new(p), Path::new(d));
+        assert_eq!(
+            rel("/w/pkg/meshes/a.stl", "/w/pkg/mjcf"),
+            Some(PathBuf::from("../meshes/a.stl"))
+        );
+        assert_eq!(
+            rel("/w/pkg/meshes/a.stl", "/w/pkg"),
+            Some(PathBuf::from("meshes/a.stl"))
+        );
+        assert_eq!(rel("/w/pkg/meshes/a.stl", "/tmp"), None);
+        assert_eq!(rel("/a.stl", "/"), None);
     }
 }

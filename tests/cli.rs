@@ -655,6 +655,70 @@ fn a_signal_during_a_replay_leaves_the_old_file_and_no_partial_one() {
 }
 
 #[test]
+fn a_converted_mjcf_moves_with_its_package() {
+    let dir = tempdir("convert-move");
+    let pkg = dir.join("a/quadruped");
+    std::fs::create_dir_all(pkg.join("meshes")).unwrap();
+    std::fs::create_dir_all(pkg.join("mjcf")).unwrap();
+    let src = std::path::Path::new(crate::repo("models/quadruped"));
+    for f in ["quadruped.urdf", "meshes/head.stl"] {
+        std::fs::copy(src.join(f), pkg.join(f)).unwrap();
+    }
+    let urdf = pkg.join("quadruped.urdf");
+    let out = pkg.join("mjcf/q.xml");
+    let convert = |urdf: &std::path::Path, out: &std::path::Path, extra: &[&str]| {
+        let mut args = vec![
+            "convert",
+            urdf.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+        ];
+        args.extend(extra);
+        let (code, _, err) = gruppo(&args);
+        assert_eq!(code, 0, "{err}");
+        std::fs::read_to_string(out).unwrap()
+    };
+    let xml = convert(&urdf, &out, &[]);
+    assert!(xml.contains("file=\"../meshes/head.stl\""), "{xml}");
+    // The package, MJCF included, moves elsewhere, and the MJCF loads from any folder.
+    std::fs::rename(dir.join("a"), dir.join("b")).unwrap();
+    let moved = dir.join("b/quadruped/mjcf/q.xml");
+    let run = Command::new(env!("CARGO_BIN_EXE_gruppo"))
+        .args(["inspect", moved.to_str().unwrap(), "--json"])
+        .current_dir("/")
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    assert_eq!(v["nu"], 12);
+    // --absolute-mesh-paths names the mesh where it is now.
+    let urdf = dir.join("b/quadruped/quadruped.urdf");
+    let abs = dir.join("abs.xml");
+    let xml = convert(&urdf, &abs, &["--absolute-mesh-paths"]);
+    let mesh = std::fs::canonicalize(dir.join("b/quadruped/meshes/head.stl")).unwrap();
+    assert!(
+        xml.contains(&format!("file=\"{}\"", mesh.display())),
+        "{xml}"
+    );
+    // An output folder that does not exist is named, and nothing is written.
+    let nowhere = dir.join("missing/q.xml");
+    assert_input_error(
+        &[
+            "convert",
+            urdf.to_str().unwrap(),
+            "-o",
+            nowhere.to_str().unwrap(),
+        ],
+        "the output folder",
+    );
+    assert!(!dir.join("missing").exists());
+}
+
+#[test]
 fn convert_writes_an_mjcf_that_inspect_lists_with_12_actuators_and_the_imu() {
     let dir = tempdir("convert");
     let out = dir.join("quadruped.xml");
