@@ -285,7 +285,7 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
         let hs: Vec<_> = (0..2)
             .map(|i| {
                 let (m, t, sc) = (&model, task.as_ref(), &script);
-                s.spawn(move || physics_loop(m, t, sc, secs, cfg.seed + i))
+                s.spawn(move || physics_loop(m, t, sc, secs, cfg.seed.wrapping_add(i)))
             })
             .collect();
         hs.into_iter()
@@ -295,7 +295,7 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
 
     let vec_env_rate = |threads: usize| -> Result<f64> {
         let mut venv = VecEnv::new(task.clone(), &model, cfg.num_envs, threads)?;
-        venv.reset_with(|i| cfg.seed + i as u64);
+        venv.reset_with(|i| cfg.seed.wrapping_add(i as u64));
         let mut k = 0;
         rate(secs, cfg.num_envs as f64, || {
             k += 1;

@@ -209,11 +209,11 @@ pub fn evaluate_observed(
     let ctrl = crate::env::action_ranges(task.as_ref(), model);
     let mut venv = VecEnv::new(task, model, b, 1)?;
     venv.hold_finished();
-    venv.reset_with(|k| seed + k as u64);
+    venv.reset_with(|k| seed.wrapping_add(k as u64));
     for k in 0..b {
         observer.begin(
             k,
-            Some(seed + k as u64),
+            Some(seed.wrapping_add(k as u64)),
             venv.env(k),
             &venv.obs[k * d..(k + 1) * d],
         )?;
