@@ -277,11 +277,15 @@ impl ConfigBuilder {
 
     /// Starts from a complete config file (e.g. a run's saved `config.toml`).
     pub fn from_file(path: &Path) -> Result<Self> {
-        let text = read_text(path)?;
-        let source = path.display().to_string();
+        Self::from_text(&read_text(path)?, &path.display().to_string())
+    }
+
+    /// Starts from a complete config held as text (a golden's stored config); `source`
+    /// names it in errors.
+    pub fn from_text(text: &str, source: &str) -> Result<Self> {
         let table: toml::Table =
-            toml::from_str(&text).map_err(|e| toml_error(&source, Some(&text), &e))?;
-        Ok(Self::from_table(table, &source))
+            toml::from_str(text).map_err(|e| toml_error(source, Some(text), &e))?;
+        Ok(Self::from_table(table, source))
     }
 
     fn from_table(table: toml::Table, source: &str) -> Self {

@@ -507,8 +507,19 @@ pub fn resolve_near(golden: &Path, stored: &str) -> PathBuf {
 pub fn read_golden(path: &Path) -> Result<Golden> {
     let bytes = std::fs::read(path)
         .map_err(|e| input_error(format!("{}: cannot read golden: {e}", path.display())))?;
-    let g: Golden = serde_json::from_slice(&bytes)
-        .map_err(|e| input_error(format!("{}: not a gruppo golden file: {e}", path.display())))?;
+    let g: Golden =
+        serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_slice(&bytes))
+            .map_err(|e| {
+                let at = match e.path().to_string() {
+                    p if p == "." => String::new(),
+                    p => format!("key '{p}': "),
+                };
+                input_error(format!(
+                    "{}: not a gruppo golden file: {at}{}",
+                    path.display(),
+                    e.inner()
+                ))
+            })?;
     if g.format != GOLDEN_FORMAT {
         return Err(input_error(format!(
             "{}: golden format {}, this gruppo reads format {GOLDEN_FORMAT}",
@@ -527,6 +538,20 @@ pub fn read_golden(path: &Path) -> Result<Golden> {
         return Err(input_error(format!(
             "{}: holds no episodes; record the golden again",
             path.display()
+        )));
+    }
+    // Every episode is recorded for exactly `steps` steps, so that is what a check re-runs.
+    if let Some((e, ep)) = g
+        .episodes
+        .iter()
+        .enumerate()
+        .find(|(_, ep)| ep.len() != g.steps)
+    {
+        return Err(input_error(format!(
+            "{}: key 'steps' is {} but episode {e} holds {} steps; record the golden again",
+            path.display(),
+            g.steps,
+            ep.len()
         )));
     }
     Ok(g)
@@ -602,7 +627,15 @@ pub fn run_inputs(x: &GoldenInputs) -> Result<Recorded> {
         task.spec(),
     )?;
     let episodes = (0..x.episodes)
-        .map(|k| record(task.clone(), &model, &actor, x.seed + k as u64, x.steps))
+        .map(|k| {
+            record(
+                task.clone(),
+                &model,
+                &actor,
+                x.seed.wrapping_add(k as u64),
+                x.steps,
+            )
+        })
         .collect::<Result<Vec<_>>>()?;
     let checkpoint = match &loaded {
         Some(l) => {
@@ -651,13 +684,18 @@ pub fn record_golden(x: &GoldenInputs, run_label: Option<String>) -> Result<Gold
 
 /// The inputs stored in a golden at `path`.
 pub fn golden_inputs(path: &Path, g: &Golden) -> Result<GoldenInputs> {
-    let config: crate::config::Config = toml::from_str(&g.config).map_err(|e| {
-        input_error(format!(
-            "{}: stored config is invalid: {}",
-            path.display(),
-            e.message()
-        ))
-    })?;
+    let source = format!("{}: stored config", path.display());
+    let config = crate::config::ConfigBuilder::from_text(&g.config, &source)
+        .and_then(|b| b.build(&source))
+        .map_err(|e| {
+            // Type errors name the source already; range errors name only the key.
+            let msg = format!("{e:#}");
+            if msg.starts_with(&source) {
+                e
+            } else {
+                input_error(format!("{source}: {msg}"))
+            }
+        })?;
     if config.task != g.task {
         return Err(input_error(format!(
             "{}: key 'task' is '{}' but the stored config's task is '{}'",
@@ -691,11 +729,24 @@ pub struct CheckReport {
     pub fresh: Golden,
 }
 
+/// The first 12 characters of a hash, as causes print it (a hand-edited golden's may be
+/// shorter, or not hex at all).
+fn short_hash(h: &str) -> String {
+    h.chars().take(12).collect()
+}
+
 /// Re-runs a golden and compares; `tol` overrides both default tolerances.
 pub fn check_golden(path: &Path, tol: Option<Tolerance>) -> Result<CheckReport> {
     let g = read_golden(path)?;
     let inputs = golden_inputs(path, &g)?;
-    let fresh = record_golden(&inputs, g.run.clone())?;
+    // What the golden names (its model, its run) may be gone: say which golden named it.
+    let fresh = record_golden(&inputs, g.run.clone()).map_err(|e| {
+        let msg = format!("{}: {e:#}", path.display());
+        match e.downcast_ref::<crate::error::InputError>() {
+            Some(_) => input_error(msg),
+            None => anyhow::anyhow!(msg),
+        }
+    })?;
     let (pt, at) = match tol {
         Some(t) => (t, t),
         None if g.policy == GoldenPolicy::Run => (Tolerance::PHYSICS, Tolerance::POLICY),
@@ -706,16 +757,21 @@ pub fn check_golden(path: &Path, tol: Option<Tolerance>) -> Result<CheckReport> 
     if fresh.model_sha256 != g.model_sha256 {
         causes.push(format!(
             "the model changed: sha256 {} in the golden, {} now ({})",
-            &g.model_sha256[..12.min(g.model_sha256.len())],
-            &fresh.model_sha256[..12],
+            short_hash(&g.model_sha256),
+            short_hash(&fresh.model_sha256),
             g.model_path.as_deref().unwrap_or("built-in model")
         ));
     }
     if fresh.checkpoint_sha256 != g.checkpoint_sha256 {
         causes.push(format!(
             "the checkpoint changed: weights sha256 {} in the golden, {} now ({})",
-            g.checkpoint_sha256.as_deref().map_or("-", |s| &s[..12]),
-            fresh.checkpoint_sha256.as_deref().map_or("-", |s| &s[..12]),
+            g.checkpoint_sha256
+                .as_deref()
+                .map_or("-".into(), short_hash),
+            fresh
+                .checkpoint_sha256
+                .as_deref()
+                .map_or("-".into(), short_hash),
             fresh.checkpoint.as_deref().unwrap_or("-")
         ));
     }

@@ -217,7 +217,7 @@ impl Collector {
                 let reward = (st.reward * cfg.reward_scale) as f32;
                 if !reward.is_finite() && st.reward.is_finite() {
                     crate::bail_input!(
-                        "config key 'reward_scale' = {:e} puts env {e}'s reward of {} beyond \
+                        "config key 'reward_scale' = {:e} puts a reward of {} beyond \
                          f32's range; expected a scale that keeps rewards within ±{:.1e}",
                         cfg.reward_scale,
                         st.reward,

@@ -8,6 +8,83 @@ use gruppo::urdf::{convert_str, UrdfOptions};
 
 const CASES: u32 = 10_000;
 
+/// The JSON pointer of every leaf and array in `v`, for mutating files gruppo reads back
+/// (checkpoint states, goldens).
+pub fn json_pointers(v: &serde_json::Value) -> Vec<String> {
+    fn walk(v: &serde_json::Value, at: String, out: &mut Vec<String>) {
+        match v {
+            serde_json::Value::Object(m) => {
+                for (k, x) in m {
+                    walk(x, format!("{at}/{k}"), out)
+                }
+            }
+            serde_json::Value::Array(a) => {
+                out.push(at.clone());
+                for (i, x) in a.iter().enumerate() {
+                    walk(x, format!("{at}/{i}"), out)
+                }
+            }
+            _ => out.push(at),
+        }
+    }
+    let mut out = Vec::new();
+    walk(v, String::new(), &mut out);
+    out
+}
+
+/// Numbers a hand-edited or corrupted JSON file may hold: signs, zero, f64's and the integer
+/// types' extremes, a fraction where a count goes.
+const NUMBER_EXTREMES: [&str; 10] = [
+    "-1",
+    "0",
+    "1e308",
+    "-1e308",
+    "1e-308",
+    "18446744073709551615",
+    "-9223372036854775808",
+    "0.5",
+    "3",
+    "1e20",
+];
+
+/// Strings too short for a hash, empty, not ASCII, or a path to nowhere.
+const STRING_EXTREMES: [&str; 4] = ["\"\"", "\"x\"", "\"aéééééé\"", "\"../../nonexistent\""];
+
+/// Values of the other kinds: empty and one-element arrays, a flag, `null`, an empty object.
+const OTHER_EXTREMES: [&str; 5] = ["[]", "[0]", "true", "null", "{}"];
+
+fn pick(from: &[&str], rng: &mut impl rand::Rng) -> serde_json::Value {
+    serde_json::from_str(from[rng.random_range(0..from.len())]).unwrap()
+}
+
+/// Replaces the value at pointer `at` in `v` (if it is still there) with any of the extremes
+/// above, whatever its kind.
+pub fn replace_with_extreme(v: &mut serde_json::Value, at: &str, rng: &mut impl rand::Rng) {
+    if let Some(slot) = v.pointer_mut(at) {
+        let all = [&NUMBER_EXTREMES[..], &STRING_EXTREMES, &OTHER_EXTREMES].concat();
+        *slot = pick(&all, rng);
+    }
+}
+
+/// Replaces the value at pointer `at` in `v` (if it is still there) with an extreme of the
+/// same JSON kind (a number by a number, a string by a string, `null` by a string), so that
+/// the file still parses and what reads it next is reached.
+pub fn replace_keeping_kind(v: &mut serde_json::Value, at: &str, rng: &mut impl rand::Rng) {
+    use serde_json::Value;
+    let Some(slot) = v.pointer_mut(at) else {
+        return;
+    };
+    let choices: &[&str] = match slot {
+        Value::Number(_) => &NUMBER_EXTREMES,
+        Value::String(_) | Value::Null => &STRING_EXTREMES,
+        Value::Bool(true) => &["false"],
+        Value::Bool(false) => &["true"],
+        Value::Array(_) => &["[]", "[0]"],
+        Value::Object(_) => &["{}"],
+    };
+    *slot = pick(choices, rng);
+}
+
 /// A valid robot to mutate. The leg has mass: a massless leg on a moving joint is refused
 /// (since session 17), and then no case converted at all.
 const SEED_URDF: &str = r#"<robot name="r">

@@ -160,21 +160,23 @@ fn a_golden_of_another_format_or_with_a_changed_task_is_refused() {
     let mut g = golden.clone();
     g.episodes[0].clear();
     assert!(refused(&g).contains("g.json: episode 0 holds no steps"));
-    // One whose episode ends before the re-run's (its last step cut) diverges in length.
+    // Every episode holds `steps` steps, which is what a check re-runs: one with its last
+    // step cut (or a `steps` edited to a billion) is refused before anything runs.
     let mut g = golden;
     let n = g.episodes[0].len();
     g.episodes[0].pop();
-    write_golden(&path, &g).unwrap();
-    let d = check_golden(&path, None)
-        .unwrap()
-        .comparison
+    assert!(refused(&g).contains(&format!(
+        "g.json: key 'steps' is {n} but episode 0 holds {} steps",
+        n - 1
+    )));
+    // Trajectories of other lengths diverge in length, whichever is the shorter.
+    let full = gruppo::regress::read_golden(&dir().join("cartpole-random.json")).unwrap();
+    let tol = gruppo::regress::Tolerance::PHYSICS;
+    let d = gruppo::regress::compare(&g.episodes, &full.episodes, tol, tol)
         .first
         .expect("diverges");
     assert_eq!((d.field.as_str(), d.step), ("length", n - 1));
     assert_eq!((d.expected, d.got), ((n - 1).to_string(), n.to_string()));
-    // And one that ends sooner than the golden, the other way round.
-    let full = gruppo::regress::read_golden(&dir().join("cartpole-random.json")).unwrap();
-    let tol = gruppo::regress::Tolerance::PHYSICS;
     let c = gruppo::regress::compare(&full.episodes, &g.episodes, tol, tol);
     let d = c.first.expect("diverges");
     assert_eq!(
@@ -214,5 +216,93 @@ fn a_golden_from_other_versions_names_them_as_causes() {
         ),
     ] {
         assert!(causes.contains(&want), "{want:?} not in {causes:?}");
+    }
+}
+
+/// 1,000 goldens (a random-action one and a trained policy's) with 1–3 values replaced by
+/// extremes, wrong types or odd strings, or a line of their stored config changed: a check
+/// is a pass, a divergence or a one-line error, never a panic.
+#[test]
+fn corrupted_goldens_never_panic_on_check() {
+    use rand::{Rng, SeedableRng};
+    let scratch = super::cli::tempdir("golden-fuzz");
+    copy_dir(
+        &dir().join("cartpole-policy"),
+        &scratch.join("cartpole-policy"),
+    );
+    let bases: Vec<serde_json::Value> = ["cartpole-random.json", "cartpole-policy.json"]
+        .iter()
+        .map(|f| serde_json::from_slice(&std::fs::read(dir().join(f)).unwrap()).unwrap())
+        .collect();
+    // Top-level keys are drawn as often as the thousands of trajectory values together.
+    let pointers: Vec<(Vec<String>, Vec<String>)> = bases
+        .iter()
+        .map(|b| {
+            let all = super::fuzz::json_pointers(b);
+            let top = all.iter().filter(|p| p.matches('/').count() == 1).cloned();
+            (top.collect(), all)
+        })
+        .collect();
+    let config_values = ["0", "-1", "1e300", "nan", "inf", "\"x\"", "[]", "true"];
+    let file = scratch.join("g.json");
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+    let mut outcomes = [0usize; 3];
+    for case in 0..1000 {
+        let b = case % 2;
+        let mut g = bases[b].clone();
+        for _ in 0..rng.random_range(1..4) {
+            let (top, all) = &pointers[b];
+            if rng.random_bool(0.25) {
+                let config = g["config"].as_str().unwrap_or("").to_string();
+                let lines: Vec<&str> = config.lines().collect();
+                let i = rng.random_range(0..lines.len().max(1));
+                let value = config_values[rng.random_range(0..config_values.len())];
+                let edited: Vec<String> = lines
+                    .iter()
+                    .enumerate()
+                    .map(|(j, l)| match l.split_once(" = ") {
+                        Some((k, _)) if j == i => format!("{k} = {value}"),
+                        _ => l.to_string(),
+                    })
+                    .collect();
+                g["config"] = edited.join("\n").into();
+            } else {
+                let set = if rng.random_bool(0.5) { top } else { all };
+                let at = &set[rng.random_range(0..set.len())];
+                if rng.random_bool(0.75) {
+                    super::fuzz::replace_keeping_kind(&mut g, at, &mut rng);
+                } else {
+                    super::fuzz::replace_with_extreme(&mut g, at, &mut rng);
+                }
+            }
+        }
+        std::fs::write(&file, g.to_string()).unwrap();
+        match check_golden(&file, None) {
+            Ok(r) => outcomes[usize::from(r.comparison.first.is_some())] += 1,
+            Err(e) => {
+                let msg = format!("{e:#}");
+                assert!(
+                    !msg.contains('\n'),
+                    "case {case}: a multi-line error: {msg}"
+                );
+                outcomes[2] += 1;
+            }
+        }
+    }
+    // [passes, divergences, errors]: about 1 in 5 re-run (67 passes and 159 divergences at
+    // this seed); far fewer would mean the unmutated goldens themselves no longer check.
+    assert!(outcomes[0] + outcomes[1] >= 100, "{outcomes:?}");
+}
+
+fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let dest = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &dest);
+        } else {
+            std::fs::copy(e.path(), dest).unwrap();
+        }
     }
 }

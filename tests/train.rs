@@ -319,9 +319,7 @@ fn a_reward_scale_beyond_f32_is_named_where_it_breaks_training() {
         t.iterate().expect_err("rewards of 1e300 are not f32")
     );
     assert!(
-        e.starts_with(
-            "config key 'reward_scale' = 1e300 puts env 0's reward of 1 beyond f32's range"
-        ),
+        e.starts_with("config key 'reward_scale' = 1e300 puts a reward of 1 beyond f32's range"),
         "{e}"
     );
     // The rewards fit, but the returns' squared error in the value loss does not.
@@ -517,50 +515,14 @@ fn corrupted_checkpoint_states_never_panic_on_resume() {
     let state_file = ckpt.join("state.json");
     let good: serde_json::Value =
         serde_json::from_slice(&std::fs::read(&state_file).unwrap()).unwrap();
-    fn pointers(v: &serde_json::Value, at: String, out: &mut Vec<String>) {
-        match v {
-            serde_json::Value::Object(m) => {
-                for (k, x) in m {
-                    pointers(x, format!("{at}/{k}"), out)
-                }
-            }
-            serde_json::Value::Array(a) => {
-                out.push(at.clone());
-                for (i, x) in a.iter().enumerate() {
-                    pointers(x, format!("{at}/{i}"), out)
-                }
-            }
-            _ => out.push(at),
-        }
-    }
-    let mut paths = Vec::new();
-    pointers(&good, String::new(), &mut paths);
-    let values = [
-        "-1",
-        "0",
-        "1e308",
-        "-1e308",
-        "1e-308",
-        "18446744073709551615",
-        "-9223372036854775808",
-        "0.5",
-        "3",
-        "1e20",
-        "[]",
-        "[0]",
-        "true",
-        "\"x\"",
-        "null",
-    ];
+    let paths = super::fuzz::json_pointers(&good);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
     let mut resumed = 0;
     for _ in 0..1000 {
         let mut bad = good.clone();
         for _ in 0..rng.random_range(1..4) {
             let at = &paths[rng.random_range(0..paths.len())];
-            if let Some(slot) = bad.pointer_mut(at) {
-                *slot = serde_json::from_str(values[rng.random_range(0..values.len())]).unwrap();
-            }
+            super::fuzz::replace_with_extreme(&mut bad, at, &mut rng);
         }
         std::fs::write(&state_file, bad.to_string()).unwrap();
         if let Ok(mut r) = Trainer::resume(cfg.clone(), None, &ckpt) {
