@@ -1,12 +1,41 @@
 //! Hostile input: generated URDF, config and MJCF-world texts must give errors, never panics
 //! or aborts.
-//! 10,000 cases each; the counts are recorded in docs/RELIABILITY.md.
+//! 10,000 cases each; the counts are recorded in docs/RELIABILITY.md. Deeper runs need no
+//! edit: `GRUPPO_FUZZ_SEED=N GRUPPO_FUZZ_SCALE=K make test` runs every generated-input target
+//! (these, the checkpoint states' and the goldens') on another seed with K times the cases.
 use proptest::prelude::*;
 
 use gruppo::config::ConfigBuilder;
 use gruppo::urdf::{convert_str, UrdfOptions};
 
 const CASES: u32 = 10_000;
+
+/// `default`, or the seed in `GRUPPO_FUZZ_SEED` (mixed with `default`, so that each target
+/// still gets its own stream).
+pub fn fuzz_seed(default: u64) -> u64 {
+    match std::env::var("GRUPPO_FUZZ_SEED") {
+        Ok(s) => {
+            default
+                ^ s.trim()
+                    .parse::<u64>()
+                    .expect("GRUPPO_FUZZ_SEED: expected a u64")
+        }
+        Err(_) => default,
+    }
+}
+
+/// `cases` times `GRUPPO_FUZZ_SCALE` (default 1).
+pub fn fuzz_cases(cases: u32) -> u32 {
+    match std::env::var("GRUPPO_FUZZ_SCALE") {
+        Ok(s) => {
+            cases
+                * s.trim()
+                    .parse::<u32>()
+                    .expect("GRUPPO_FUZZ_SCALE: expected a u32")
+        }
+        Err(_) => cases,
+    }
+}
 
 /// The JSON pointer of every leaf and array in `v`, for mutating files gruppo reads back
 /// (checkpoint states, goldens).
@@ -221,9 +250,9 @@ fn mutate_with(seed: &str, fragments: &[&str], ops: &[(usize, usize, bool)]) -> 
 proptest! {
     // A fixed seed keeps the suite deterministic: the same 10,000 cases every run.
     #![proptest_config(ProptestConfig {
-        cases: CASES,
+        cases: fuzz_cases(CASES),
         failure_persistence: None,
-        rng_seed: proptest::test_runner::RngSeed::Fixed(0x6772_7570),
+        rng_seed: proptest::test_runner::RngSeed::Fixed(fuzz_seed(0x6772_7570)),
         ..ProptestConfig::default()
     })]
 

@@ -245,9 +245,10 @@ fn corrupted_goldens_never_panic_on_check() {
         .collect();
     let config_values = ["0", "-1", "1e300", "nan", "inf", "\"x\"", "[]", "true"];
     let file = scratch.join("g.json");
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(super::fuzz::fuzz_seed(2));
     let mut outcomes = [0usize; 3];
-    for case in 0..1000 {
+    let cases = super::fuzz::fuzz_cases(1000) as usize;
+    for case in 0..cases {
         let b = case % 2;
         let mut g = bases[b].clone();
         for _ in 0..rng.random_range(1..4) {
@@ -291,7 +292,7 @@ fn corrupted_goldens_never_panic_on_check() {
     }
     // [passes, divergences, errors]: about 1 in 5 re-run (67 passes and 159 divergences at
     // this seed); far fewer would mean the unmutated goldens themselves no longer check.
-    assert!(outcomes[0] + outcomes[1] >= 100, "{outcomes:?}");
+    assert!((outcomes[0] + outcomes[1]) * 10 >= cases, "{outcomes:?}");
 }
 
 fn copy_dir(from: &std::path::Path, to: &std::path::Path) {

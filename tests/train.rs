@@ -516,9 +516,10 @@ fn corrupted_checkpoint_states_never_panic_on_resume() {
     let good: serde_json::Value =
         serde_json::from_slice(&std::fs::read(&state_file).unwrap()).unwrap();
     let paths = super::fuzz::json_pointers(&good);
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(super::fuzz::fuzz_seed(1));
     let mut resumed = 0;
-    for _ in 0..1000 {
+    let cases = super::fuzz::fuzz_cases(1000);
+    for _ in 0..cases {
         let mut bad = good.clone();
         for _ in 0..rng.random_range(1..4) {
             let at = &paths[rng.random_range(0..paths.len())];
@@ -532,5 +533,5 @@ fn corrupted_checkpoint_states_never_panic_on_resume() {
     }
     // About 1 in 5 resume (a replaced recurrent state or observation, say); far fewer would
     // mean the unmutated checkpoint itself no longer resumes.
-    assert!(resumed >= 100, "only {resumed} of 1000 resumed");
+    assert!(resumed * 10 >= cases, "only {resumed} of {cases} resumed");
 }
