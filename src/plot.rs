@@ -61,9 +61,17 @@ fn read_curves(run: &Path, label: &str) -> Result<Curves> {
                 )))
             }
         };
-        let step = row["global_step"]
-            .as_f64()
-            .ok_or_else(|| input_error(format!("{}:{}: no global_step", file.display(), i + 1)))?;
+        let step = row["global_step"].as_f64().ok_or_else(|| {
+            let got = match &row["global_step"] {
+                serde_json::Value::Null => "missing".to_string(),
+                other => other.to_string(),
+            };
+            input_error(format!(
+                "{}:{}: key 'global_step' is {got}; expected a number",
+                file.display(),
+                i + 1
+            ))
+        })?;
         for (p, (key, _)) in panels.iter_mut().zip(PANELS) {
             // Fields are null where nothing was measured (no episode finished).
             if let Some(v) = row[key].as_f64().filter(|v| v.is_finite()) {

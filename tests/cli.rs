@@ -1009,6 +1009,18 @@ fn plot_draws_a_png_from_a_small_metrics_file() {
         ],
         "metrics.jsonl:2: not a JSON object",
     );
+    for (line, want) in [
+        ("{\"global_step\": \"x\"}", "is \"x\"; expected a number"),
+        ("{\"iteration\": 1}", "is missing; expected a number"),
+    ] {
+        std::fs::write(run.join("metrics.jsonl"), format!("{line}\n")).unwrap();
+        let (code, _, err) = plot_to(&["-o", out.to_str().unwrap(), "--force"]);
+        assert_eq!(code, 2, "{err}");
+        assert!(
+            err.contains(&format!("metrics.jsonl:1: key 'global_step' {want}")),
+            "{err}"
+        );
+    }
     assert_input_error(
         &["plot", "--run", dir.join("nope").to_str().unwrap()],
         "cannot read",
