@@ -222,10 +222,12 @@ enum RegressAction {
         #[arg(long)]
         force: bool,
     },
-    /// Re-run a golden's inputs and compare (exit 0 match, 1 divergence).
+    /// Re-run each golden's inputs and compare (exit 0 all match, 1 a divergence, 2 a golden
+    /// that cannot be checked).
     Check {
-        /// Golden file.
-        golden: PathBuf,
+        /// Golden files, checked in turn.
+        #[arg(required = true)]
+        golden: Vec<PathBuf>,
         /// Relative tolerance (default 0).
         #[arg(long, allow_hyphen_values = true)]
         rtol: Option<f64>,
@@ -1384,9 +1386,7 @@ fn rollout(a: RolloutArgs) -> Result<i32> {
 }
 
 fn regress(action: RegressAction) -> Result<i32> {
-    use crate::regress::{
-        check_golden, record_golden, write_golden, GoldenInputs, GoldenPolicy, Tolerance,
-    };
+    use crate::regress::{record_golden, write_golden, GoldenInputs, GoldenPolicy, Tolerance};
     match action {
         RegressAction::Record {
             run,
@@ -1459,31 +1459,59 @@ fn regress(action: RegressAction) -> Result<i32> {
                 atol: atol.unwrap_or(0.0),
                 rtol: rtol.unwrap_or(0.0),
             });
-            let report = check_golden(&golden, tol)?;
-            let c = &report.comparison;
-            if bless {
-                write_golden(&golden, &report.fresh)?;
-                eprintln!(
-                    "blessed {}: rewrote it from the current run ({} steps)",
-                    golden.display(),
-                    c.total
-                );
-                return Ok(0);
+            if let [one] = &golden[..] {
+                return check_one(one, tol, bless);
             }
-            match &c.first {
-                None => {
-                    println!("regress: {}: all {} steps match", golden.display(), c.total);
-                    Ok(0)
-                }
-                Some(d) => {
-                    println!("regress: {}: first divergence at {d}", golden.display());
-                    for cause in &report.causes {
-                        println!("regress: cause: {cause}");
-                    }
-                    println!("regress: {} of {} steps matched", c.matched, c.total);
-                    Ok(1)
-                }
+            // Every golden is checked even after one fails, as a test runner does; the exit
+            // code is the worst of theirs.
+            let (mut worst, mut counts) = (0, [0usize; 3]);
+            for g in &golden {
+                let code = check_one(g, tol, bless).unwrap_or_else(|e| {
+                    eprintln!("error: {e:#}");
+                    crate::error::exit_code(&e).max(2)
+                });
+                counts[code.clamp(0, 2) as usize] += 1;
+                worst = worst.max(code);
             }
+            println!(
+                "regress: {} goldens: {} match{}, {} diverge, {} could not be checked",
+                golden.len(),
+                counts[0],
+                if bless { " or were blessed" } else { "" },
+                counts[1],
+                counts[2]
+            );
+            Ok(worst)
+        }
+    }
+}
+
+/// `regress check` of one golden: 0 if it matches (or was blessed), 1 if it diverges.
+fn check_one(golden: &Path, tol: Option<crate::regress::Tolerance>, bless: bool) -> Result<i32> {
+    use crate::regress::{check_golden, write_golden};
+    let report = check_golden(golden, tol)?;
+    let c = &report.comparison;
+    if bless {
+        write_golden(golden, &report.fresh)?;
+        eprintln!(
+            "blessed {}: rewrote it from the current run ({} steps)",
+            golden.display(),
+            c.total
+        );
+        return Ok(0);
+    }
+    match &c.first {
+        None => {
+            println!("regress: {}: all {} steps match", golden.display(), c.total);
+            Ok(0)
+        }
+        Some(d) => {
+            println!("regress: {}: first divergence at {d}", golden.display());
+            for cause in &report.causes {
+                println!("regress: cause: {cause}");
+            }
+            println!("regress: {} of {} steps matched", c.matched, c.total);
+            Ok(1)
         }
     }
 }

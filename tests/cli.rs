@@ -439,6 +439,33 @@ fn regress_check_passes_then_names_a_swapped_checkpoint() {
     );
     assert!(out.contains("the checkpoint changed"), "{out}");
     assert!(out.contains("of 60 steps matched"), "{out}");
+    // Several goldens are all checked, whatever one of them gives; the exit code is the worst.
+    let zero = crate::repo("tests/golden/cartpole-zero.json");
+    let random = crate::repo("tests/golden/cartpole-random.json");
+    let (code, out, err) = gruppo(&["regress", "check", zero, g, random]);
+    assert_eq!(code, 1, "{out}{err}");
+    assert!(
+        out.contains("cartpole-zero.json: all 200 steps match"),
+        "{out}"
+    );
+    assert!(out.contains("g.json: first divergence"), "{out}");
+    assert!(
+        out.contains("cartpole-random.json: all 200 steps match"),
+        "{out}"
+    );
+    assert!(
+        out.ends_with("regress: 3 goldens: 2 match, 1 diverge, 0 could not be checked\n"),
+        "{out}"
+    );
+    let missing = dir.join("missing.json");
+    let (code, out, err) = gruppo(&["regress", "check", missing.to_str().unwrap(), zero, g]);
+    assert_eq!(code, 2, "{out}{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.contains("missing.json: cannot read golden"), "{err}");
+    assert!(
+        out.ends_with("regress: 3 goldens: 1 match, 1 diverge, 1 could not be checked\n"),
+        "{out}"
+    );
     let (code, _, err) = gruppo(&["regress", "check", g, "--bless"]);
     assert_eq!(code, 0);
     assert!(err.contains("blessed"), "{err}");
