@@ -237,6 +237,9 @@ enum RegressAction {
         /// Rewrite the golden with the re-run.
         #[arg(long)]
         bless: bool,
+        /// Print one JSON line per golden (`status`: match, diverge, blessed or error).
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -1447,6 +1450,7 @@ fn regress(action: RegressAction) -> Result<i32> {
             rtol,
             atol,
             bless,
+            json,
         } => {
             for (flag, v) in [("--rtol", rtol), ("--atol", atol)] {
                 if let Some(v) = v.filter(|v| !(v.is_finite() && *v >= 0.0)) {
@@ -1459,35 +1463,58 @@ fn regress(action: RegressAction) -> Result<i32> {
                 atol: atol.unwrap_or(0.0),
                 rtol: rtol.unwrap_or(0.0),
             });
-            if let [one] = &golden[..] {
-                return check_one(one, tol, bless);
-            }
             // Every golden is checked even after one fails, as a test runner does; the exit
             // code is the worst of theirs.
+            let single = golden.len() == 1;
             let (mut worst, mut counts) = (0, [0usize; 3]);
             for g in &golden {
-                let code = check_one(g, tol, bless).unwrap_or_else(|e| {
-                    eprintln!("error: {e:#}");
-                    crate::error::exit_code(&e).max(2)
-                });
+                let code = match check_one(g, tol, bless, json) {
+                    Ok(code) => code,
+                    Err(e) if single && !json => return Err(e),
+                    Err(e) => {
+                        eprintln!("error: {e:#}");
+                        if json {
+                            let line = serde_json::json!({
+                                "golden": g.display().to_string(),
+                                "status": "error",
+                                "error": format!("{e:#}"),
+                            });
+                            println!("{line}");
+                        }
+                        let code = crate::error::exit_code(&e);
+                        if single {
+                            code
+                        } else {
+                            code.max(2)
+                        }
+                    }
+                };
                 counts[code.clamp(0, 2) as usize] += 1;
                 worst = worst.max(code);
             }
-            println!(
-                "regress: {} goldens: {} match{}, {} diverge, {} could not be checked",
-                golden.len(),
-                counts[0],
-                if bless { " or were blessed" } else { "" },
-                counts[1],
-                counts[2]
-            );
+            if !single && !json {
+                println!(
+                    "regress: {} goldens: {} match{}, {} diverge, {} could not be checked",
+                    golden.len(),
+                    counts[0],
+                    if bless { " or were blessed" } else { "" },
+                    counts[1],
+                    counts[2]
+                );
+            }
             Ok(worst)
         }
     }
 }
 
-/// `regress check` of one golden: 0 if it matches (or was blessed), 1 if it diverges.
-fn check_one(golden: &Path, tol: Option<crate::regress::Tolerance>, bless: bool) -> Result<i32> {
+/// `regress check` of one golden, printed as text or as one JSON line: 0 if it matches (or
+/// was blessed), 1 if it diverges.
+fn check_one(
+    golden: &Path,
+    tol: Option<crate::regress::Tolerance>,
+    bless: bool,
+    json: bool,
+) -> Result<i32> {
     use crate::regress::{check_golden, write_golden};
     let report = check_golden(golden, tol)?;
     let c = &report.comparison;
@@ -1498,20 +1525,33 @@ fn check_one(golden: &Path, tol: Option<crate::regress::Tolerance>, bless: bool)
             golden.display(),
             c.total
         );
-        return Ok(0);
     }
-    match &c.first {
-        None => {
-            println!("regress: {}: all {} steps match", golden.display(), c.total);
-            Ok(0)
-        }
-        Some(d) => {
-            println!("regress: {}: first divergence at {d}", golden.display());
-            for cause in &report.causes {
-                println!("regress: cause: {cause}");
+    let status = match (&c.first, bless) {
+        (_, true) => "blessed",
+        (None, false) => "match",
+        (Some(_), false) => "diverge",
+    };
+    if json {
+        let line = serde_json::json!({
+            "golden": golden.display().to_string(),
+            "status": status,
+            "matched": c.matched,
+            "total": c.total,
+            "first_divergence": c.first,
+            "causes": report.causes,
+        });
+        println!("{line}");
+    } else if !bless {
+        match &c.first {
+            None => println!("regress: {}: all {} steps match", golden.display(), c.total),
+            Some(d) => {
+                println!("regress: {}: first divergence at {d}", golden.display());
+                for cause in &report.causes {
+                    println!("regress: cause: {cause}");
+                }
+                println!("regress: {} of {} steps matched", c.matched, c.total);
             }
-            println!("regress: {} of {} steps matched", c.matched, c.total);
-            Ok(1)
         }
     }
+    Ok(i32::from(status == "diverge"))
 }

@@ -332,7 +332,7 @@ impl Tolerance {
 }
 
 /// The first place where a re-run differs from a golden.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Divergence {
     /// Episode index.
     pub episode: usize,

@@ -466,6 +466,32 @@ fn regress_check_passes_then_names_a_swapped_checkpoint() {
         out.ends_with("regress: 3 goldens: 1 match, 1 diverge, 1 could not be checked\n"),
         "{out}"
     );
+    // With --json, one line per golden, errors included.
+    let (code, out, _) = gruppo(&["regress", "check", zero, g, "--json"]);
+    assert_eq!(code, 1, "{out}");
+    let lines: Vec<serde_json::Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 2, "{out}");
+    assert_eq!(
+        (&lines[0]["status"], &lines[0]["total"]),
+        (&"match".into(), &200.into())
+    );
+    assert_eq!(lines[1]["status"], "diverge");
+    assert_eq!(lines[1]["first_divergence"]["field"], "action");
+    assert!(lines[1]["causes"][0]
+        .as_str()
+        .unwrap()
+        .contains("the checkpoint changed"));
+    let (code, out, _) = gruppo(&["regress", "check", missing.to_str().unwrap(), "--json"]);
+    assert_eq!(code, 2, "{out}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["status"], "error");
+    assert!(
+        v["error"].as_str().unwrap().contains("cannot read golden"),
+        "{v}"
+    );
     let (code, _, err) = gruppo(&["regress", "check", g, "--bless"]);
     assert_eq!(code, 0);
     assert!(err.contains("blessed"), "{err}");
