@@ -11,7 +11,9 @@
 //!   drawn only (no contacts, no mass);
 //! - `package://NAME/...` resolves against `--package-path NAME=DIR`, then any ancestor folder
 //!   of the URDF named NAME, then the URDF's folder and its parent; relative paths resolve
-//!   against the URDF's folder;
+//!   against the URDF's folder; the MJCF names each mesh by absolute path, or, with
+//!   `mesh_paths_from` (what `gruppo convert` writes), by its path from the output's folder
+//!   where the two share a folder below the root;
 //! - a floating base (the root link) gets a free joint, placed so the robot starts just above
 //!   a floor plane that is added;
 //! - every non-fixed joint gets an actuator: by default a motor with `gear` = the URDF effort
