@@ -1,8 +1,15 @@
 //! The binary's contract: one-line errors with exit code 2 for bad input, and no panics.
+use std::path::Path;
 use std::process::Command;
 
 pub fn gruppo(args: &[&str]) -> (i32, String, String) {
+    gruppo_in(Path::new("."), args)
+}
+
+/// [`gruppo`], run from the folder `dir` (relative paths in `args` resolve there).
+pub fn gruppo_in(dir: &Path, args: &[&str]) -> (i32, String, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_gruppo"))
+        .current_dir(dir)
         .args(args)
         .output()
         .expect("run gruppo");
@@ -736,17 +743,12 @@ fn a_converted_mjcf_moves_with_its_package() {
     // The package, MJCF included, moves elsewhere, and the MJCF loads from any folder.
     std::fs::rename(dir.join("a"), dir.join("b")).unwrap();
     let moved = dir.join("b/quadruped/mjcf/q.xml");
-    let run = Command::new(env!("CARGO_BIN_EXE_gruppo"))
-        .args(["inspect", moved.to_str().unwrap(), "--json"])
-        .current_dir("/")
-        .output()
-        .unwrap();
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
+    let (code, json, err) = gruppo_in(
+        Path::new("/"),
+        &["inspect", moved.to_str().unwrap(), "--json"],
     );
-    let v: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
     assert_eq!(v["nu"], 12);
     // --absolute-mesh-paths names the mesh where it is now.
     let urdf = dir.join("b/quadruped/quadruped.urdf");
@@ -1180,19 +1182,14 @@ fn a_run_keeps_its_model_from_any_folder_and_on_resume_and_names_it_once_moved()
     let dir = tempdir("model-path");
     std::fs::copy(crate::repo("models/cartpole.xml"), dir.join("cp.xml")).unwrap();
     // Trained with a relative --model path, from the model's folder.
-    let out = Command::new(env!("CARGO_BIN_EXE_gruppo"))
-        .current_dir(&dir)
-        .args([
-            "train", "--task", "cartpole", "--model", "cp.xml", "-o", "run",
-        ])
-        .args(["--steps", "512", "--no-rrd"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let (code, _, err) = gruppo_in(
+        &dir,
+        &[
+            "train", "--task", "cartpole", "--model", "cp.xml", "-o", "run", "--steps", "512",
+            "--no-rrd",
+        ],
     );
+    assert_eq!(code, 0, "{err}");
     let run = dir.join("run");
     let r = run.to_str().unwrap();
     let (code, _, err) = gruppo(&["eval", "--run", r, "--episodes", "1"]);
