@@ -16,6 +16,12 @@
 //!   where the two share a folder below the root;
 //! - a floating base (the root link) gets a free joint, placed so the robot starts just above
 //!   a floor plane that is added;
+//! - a joint whose range excludes 0 (a knee that cannot straighten) starts at the end of its
+//!   range nearest 0, and a `<mimic>` follower where its coupling puts it: a keyframe `home`
+//!   holds that pose, with the base placed so the robot again starts just above the floor,
+//!   and the quadruped task resets to it. At the zero pose the limit would throw the joint
+//!   back into its range on the first step. A robot whose every range holds 0 gets no
+//!   keyframe;
 //! - every non-fixed joint gets an actuator: by default a motor with `gear` = the URDF effort
 //!   limit and ctrlrange ±1 (so actions are normalized torques), or a position servo;
 //! - except a `<mimic>` joint, which is coupled to its leader by a MuJoCo `<joint>` equality
@@ -30,7 +36,8 @@
 //! What it ignores, with one summary line: `<gazebo>`, `<transmission>`,
 //! `<safety_controller>` and `<calibration>`; joint velocity limits (MuJoCo actuators have
 //! none); material textures. Visual meshes in formats MuJoCo cannot load (anything but STL,
-//! OBJ and MSH, e.g. `.dae`) are skipped with one warning naming the file.
+//! OBJ and MSH, e.g. `.dae`) are skipped, with one warning line naming each file and its
+//! links.
 use std::collections::HashMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -423,15 +430,46 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         notes: &mut notes,
         actuators: Vec::new(),
         couplings: Vec::new(),
-        min_z: f64::INFINITY,
+        min_z: [f64::INFINITY; 2],
+        start: Vec::new(),
+        moved: Vec::new(),
+        skipped: Vec::new(),
     };
     let mut body = String::new();
-    conv.link(root, Isometry3::identity(), None, 2, &mut body)?;
-    let base_z = if conv.min_z.is_finite() {
-        0.01 - conv.min_z
-    } else {
-        0.0
-    };
+    let zero = Isometry3::identity();
+    conv.link(root, [zero, zero], None, 2, &mut body)?;
+    let [base_z, start_z] = conv
+        .min_z
+        .map(|z| if z.is_finite() { 0.01 - z } else { 0.0 });
+    if !conv.skipped.is_empty() {
+        let note = skipped_meshes_note(source, &conv.skipped);
+        conv.notes.push(note);
+    }
+    let keyframe = (!conv.moved.is_empty()).then(|| {
+        let joints: Vec<String> = conv.start.iter().map(|q| q.to_string()).collect();
+        format!(
+            "  <keyframe>\n    <key name=\"home\" qpos=\"0 0 {start_z:.4} 1 0 0 0 {}\"/>\n  </keyframe>",
+            joints.join(" ")
+        )
+    });
+    if !conv.moved.is_empty() {
+        let moved: Vec<String> = conv
+            .moved
+            .iter()
+            .map(|(name, q)| format!("{name} = {q}"))
+            .collect();
+        let joints = if moved.len() == 1 {
+            "joint starts"
+        } else {
+            "joints start"
+        };
+        conv.notes.push(format!(
+            "{source}: {} {joints} off 0, at keyframe 'home' (0 is outside the range, or \
+             the joint followed moves it): {}",
+            moved.len(),
+            moved.join(", ")
+        ));
+    }
     let actuators = std::mem::take(&mut conv.actuators);
     let couplings = std::mem::take(&mut conv.couplings);
     let assets = std::mem::take(&mut conv.assets);
@@ -486,6 +524,9 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         writeln!(x, "  </equality>")?;
     }
     writeln!(x, "  <sensor>\n    <framequat name=\"imu_quat\" objtype=\"site\" objname=\"imu\"/>\n    <gyro name=\"imu_gyro\" site=\"imu\"/>\n    <accelerometer name=\"imu_accel\" site=\"imu\"/>\n  </sensor>")?;
+    if let Some(k) = keyframe {
+        writeln!(x, "{k}")?;
+    }
     writeln!(x, "</mujoco>")?;
     Ok(Conversion {
         mjcf: x,
@@ -509,8 +550,41 @@ struct Emitter<'a> {
     actuators: Vec<String>,
     /// `<joint>` equality constraints, one per mimic joint.
     couplings: Vec<String>,
-    /// Lowest point of the collision geometry at the zero pose (bounding spheres).
-    min_z: f64,
+    /// Lowest point of the collision geometry (bounding spheres) at the zero pose and at the
+    /// start pose.
+    min_z: [f64; 2],
+    /// The start value of every converted joint's qpos, in the order MuJoCo lays them out.
+    start: Vec<f64>,
+    /// The joints whose start value is not 0, with it.
+    moved: Vec<(String, f64)>,
+    /// (file, link) of each visual mesh left out for its format.
+    skipped: Vec<(String, String)>,
+}
+
+/// One line for every visual mesh skipped for its format, each file named once with its
+/// links: a ROS robot's `.dae` visuals would otherwise print a warning per link.
+fn skipped_meshes_note(source: &str, skipped: &[(String, String)]) -> String {
+    let mut files: Vec<(&str, Vec<String>)> = Vec::new();
+    for (file, link) in skipped {
+        let link = format!("'{link}'");
+        match files.iter_mut().find(|(f, _)| f == file) {
+            Some((_, links)) => links.push(link),
+            None => files.push((file, vec![link])),
+        }
+    }
+    let listed: Vec<String> = files
+        .iter()
+        .map(|(file, links)| {
+            let of = if links.len() == 1 { "link" } else { "links" };
+            format!("'{file}' ({of} {})", links.join(", "))
+        })
+        .collect();
+    let n = skipped.len();
+    format!(
+        "warning: {source}: skipped {n} visual {} (MuJoCo loads STL, OBJ and MSH): {}",
+        if n == 1 { "mesh" } else { "meshes" },
+        listed.join(", ")
+    )
 }
 
 /// The text with every `<!-- ... -->` comment removed.
@@ -538,6 +612,23 @@ fn pose(p: &urdf_rs::Pose) -> Isometry3<f64> {
         Translation3::new(x, y, z),
         UnitQuaternion::from_euler_angles(r, pi, yaw),
     )
+}
+
+/// The motion of joint `j` at value `q`, in its child's frame.
+fn motion(j: &urdf_rs::Joint, q: f64) -> Isometry3<f64> {
+    use urdf_rs::JointType as T;
+    let axis = nalgebra::Unit::new_normalize(Vector3::from(j.axis.xyz.0));
+    match j.joint_type {
+        T::Revolute | T::Continuous => Isometry3::from_parts(
+            Translation3::identity(),
+            UnitQuaternion::from_axis_angle(&axis, q),
+        ),
+        T::Prismatic => Isometry3::from_parts(
+            Translation3::from(axis.into_inner() * q),
+            UnitQuaternion::identity(),
+        ),
+        _ => Isometry3::identity(),
+    }
 }
 
 fn pos_quat(iso: &Isometry3<f64>) -> String {
@@ -658,11 +749,8 @@ impl Emitter<'_> {
                     .unwrap_or_default();
                 if !["stl", "obj", "msh"].contains(&ext.as_str()) {
                     if visual {
-                        self.notes.push(format!(
-                            "warning: {}: link '{link}': skipped visual mesh '{}' (MuJoCo loads STL, OBJ and MSH)",
-                            self.source,
-                            path.display()
-                        ));
+                        self.skipped
+                            .push((path.display().to_string(), link.to_string()));
                         return Ok(None);
                     }
                     return Err(self.err(format!(
@@ -707,6 +795,46 @@ impl Emitter<'_> {
                 (format!("type=\"mesh\" mesh=\"{name}\""), 0.0)
             }
         }))
+    }
+
+    /// Where joint `j` starts: 0 where its range holds 0, else the end of its range nearest 0,
+    /// since a joint outside its range is thrown back by the limit on the first step; a
+    /// `<mimic>` follower starts where its coupling puts it.
+    fn start_value(&self, j: &urdf_rs::Joint) -> f64 {
+        fn own(j: &urdf_rs::Joint) -> f64 {
+            use urdf_rs::JointType as T;
+            let (lo, hi) = (j.limit.lower, j.limit.upper);
+            match j.joint_type {
+                T::Revolute | T::Prismatic if hi > lo => 0.0_f64.clamp(lo, hi),
+                _ => 0.0,
+            }
+        }
+        let Some(m) = &j.mimic else {
+            return own(j);
+        };
+        let leader = self.robot.joints.iter().find(|l| l.name == m.joint);
+        m.offset.unwrap_or(0.0) + m.multiplier.unwrap_or(1.0) * leader.map_or(0.0, own)
+    }
+
+    /// Appends joint `j`'s start qpos values, in the layout of the elements
+    /// [`Self::joint_elements`] wrote for it; `child` is its body's start pose.
+    fn push_start(&mut self, j: &urdf_rs::Joint, child: Isometry3<f64>) {
+        use urdf_rs::JointType as T;
+        match j.joint_type {
+            T::Fixed | T::Spherical => {}
+            T::Floating => {
+                let (t, q) = (child.translation.vector, child.rotation.quaternion());
+                self.start.extend([t.x, t.y, t.z, q.w, q.i, q.j, q.k]);
+            }
+            T::Planar => self.start.extend([0.0; 3]),
+            T::Revolute | T::Continuous | T::Prismatic => {
+                let q = self.start_value(j);
+                if q != 0.0 {
+                    self.moved.push((j.name.clone(), q));
+                }
+                self.start.push(q);
+            }
+        }
     }
 
     fn joint_elements(&mut self, j: &urdf_rs::Joint, indent: &str, out: &mut String) -> Result<()> {
@@ -775,11 +903,11 @@ impl Emitter<'_> {
     }
 
     /// Emits link `l` as a body at `local` (its pose in the parent body), recursing into its
-    /// children; `world` is its pose at the zero configuration.
+    /// children; `world` is its pose at the zero configuration and at the start one.
     fn link(
         &mut self,
         l: usize,
-        world: Isometry3<f64>,
+        world: [Isometry3<f64>; 2],
         joint: Option<usize>,
         depth: usize,
         out: &mut String,
@@ -817,6 +945,7 @@ impl Emitter<'_> {
                 )));
             }
             self.joint_elements(j, &inner, out)?;
+            self.push_start(j, world[1]);
         }
         let inertial = &link.inertial;
         if inertial.mass.value > 0.0 {
@@ -847,8 +976,9 @@ impl Emitter<'_> {
         for (k, c) in link.collision.iter().enumerate() {
             if let Some((g, radius)) = self.geometry(&link.name, &c.geometry, false)? {
                 let at = pose(&c.origin);
-                let z = (world * at).translation.vector.z;
-                self.min_z = self.min_z.min(z - radius);
+                for (low, w) in self.min_z.iter_mut().zip(world) {
+                    *low = low.min((w * at).translation.vector.z - radius);
+                }
                 let name = c
                     .name
                     .clone()
@@ -891,7 +1021,12 @@ impl Emitter<'_> {
         }
         for &j in &self.children[l] {
             let c = self.link_ix[robot.joints[j].child.link.as_str()];
-            let child_world = world * pose(&robot.joints[j].origin);
+            let joint = &robot.joints[j];
+            let origin = pose(&joint.origin);
+            let child_world = [
+                world[0] * origin,
+                world[1] * origin * motion(joint, self.start_value(joint)),
+            ];
             self.link(c, child_world, Some(j), depth + 1, out)?;
         }
         writeln!(out, "{ind}</body>")?;

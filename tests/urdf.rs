@@ -194,9 +194,12 @@ fn meshes_resolve_package_paths_and_skip_unloadable_visuals() {
     let c = convert_str(&text, elsewhere, "pkg.urdf", &opts).unwrap();
     assert!(c.mjcf.contains("part.stl"), "{}", c.mjcf);
     assert!(
-        c.notes
-            .iter()
-            .any(|n| n.contains("skipped visual mesh") && n.contains("part.dae")),
+        c.notes.iter().any(|n| n
+            == &format!(
+                "warning: pkg.urdf: skipped 1 visual mesh (MuJoCo loads STL, OBJ and MSH): \
+                     '{}' (link 'm')",
+                pkg.join("meshes/part.dae").display()
+            )),
         "{:?}",
         c.notes
     );
@@ -320,7 +323,12 @@ fn a_mimic_joint_follows_its_leader_and_has_no_actuator() {
 
     // Held in the air (no gravity, a fixed base), the follower tracks -left + 0.01 while the
     // motor drives the leader across its range.
-    let mjcf = c.mjcf.replace(r#"<freejoint name="root"/>"#, "").replace(
+    // The follower starts where its offset puts it.
+    let key = c.mjcf.split("<key name=\"home\" qpos=\"").nth(1).unwrap();
+    assert!(key.starts_with("0 0 "), "{key}");
+    assert!(key.contains(" 0 0.01\"/>"), "{key}");
+    let mjcf = c.mjcf.split("  <keyframe>").next().unwrap().to_string() + "</mujoco>\n";
+    let mjcf = mjcf.replace(r#"<freejoint name="root"/>"#, "").replace(
         r#"<option timestep="0.002""#,
         r#"<option gravity="0 0 0" timestep="0.002""#,
     );
@@ -371,4 +379,53 @@ fn a_mimic_joint_follows_its_leader_and_has_no_actuator() {
         e.contains("joint 'weld': <mimic> on a joint that is not revolute"),
         "{e}"
     );
+}
+
+#[test]
+fn a_joint_whose_range_excludes_zero_starts_at_its_nearest_end_without_a_kick() {
+    // A knee that cannot straighten, as on Unitree's legs (calf range [-2.7, -0.9]), on a
+    // shin that hangs below it; the slide's range holds 0, so it stays there.
+    let shin = r#"<link name="shin"><inertial><origin xyz="0 0 -0.15"/><mass value="0.5"/>
+      <inertia ixx="0.004" ixy="0" ixz="0" iyy="0.004" iyz="0" izz="0.0001"/></inertial>
+    <collision><origin xyz="0 0 -0.15"/><geometry><cylinder radius="0.02" length="0.3"/></geometry></collision></link>"#;
+    let joints = r#"
+  <joint name="knee" type="revolute"><parent link="base"/><child link="shin"/><origin xyz="0.1 0 -0.1"/>
+    <axis xyz="0 1 0"/><limit lower="-2.7" upper="-0.9" effort="7" velocity="3"/></joint>
+  <joint name="j_slide" type="prismatic"><parent link="base"/><child link="b"/><origin xyz="0 0 0.2"/>
+    <axis xyz="0 0 1"/><limit lower="-0.1" upper="0.1" effort="20" velocity="1"/></joint>
+  <joint name="a_fixed" type="fixed"><parent link="base"/><child link="a"/></joint>
+  <joint name="frame_fixed" type="fixed"><parent link="base"/><child link="sensor_frame"/></joint>"#;
+    let c = convert(&robot(joints, shin)).unwrap();
+    assert!(
+        c.notes.iter().any(|n| n
+            == "inline.urdf: 1 joint starts off 0, at keyframe 'home' (0 is outside the range, \
+                or the joint followed moves it): knee = -0.9"),
+        "{:?}",
+        c.notes
+    );
+    let m = Model::from_xml_str("knee", &c.mjcf).unwrap_or_else(|e| panic!("{e:#}\n{}", c.mjcf));
+    let key = m.key_qpos(0).expect("a keyframe").to_vec();
+    let (knee, knee_dof) = m.joint_addr(m.id(ObjKind::Joint, "knee").unwrap());
+    let slide = m.joint_addr(m.id(ObjKind::Joint, "j_slide").unwrap()).0;
+    assert_eq!(key.len(), m.nq());
+    assert_eq!((key[knee], key[slide]), (-0.9, 0.0));
+    assert_eq!(key[3..7], [1.0, 0.0, 0.0, 0.0]);
+    // The bent shin reaches less far down, so the base starts lower than at the zero pose.
+    assert!(key[2] < m.qpos0()[2] - 0.03, "{} {}", key[2], m.qpos0()[2]);
+
+    // From the keyframe the robot falls as one piece; from the zero pose the limit throws
+    // the knee back into its range.
+    let knee_speed_after_20_ms = |start: &[f64]| {
+        let mut sim = gruppo::sim::Sim::new(&m).unwrap();
+        sim.qpos_mut().copy_from_slice(start);
+        sim.forward();
+        sim.step(10);
+        sim.qvel()[knee_dof].abs()
+    };
+    assert!(knee_speed_after_20_ms(&key) < 0.05);
+    assert!(knee_speed_after_20_ms(m.qpos0()) > 1.0);
+
+    // A robot whose every range holds 0 gets no keyframe, as before.
+    let c = convert(&robot(JOINTS, "")).unwrap();
+    assert!(!c.mjcf.contains("<keyframe>"), "{}", c.mjcf);
 }
