@@ -16,6 +16,12 @@
 //!   where the two share a folder below the root;
 //! - a floating base (the root link) gets a free joint, placed so the robot starts just above
 //!   a floor plane that is added;
+//! - a root link named `world`, with no mass or geometry, is the fixed world frame (ROS's and
+//!   Gazebo's convention): a single floating joint from it makes its child the floating base
+//!   as above, and otherwise the robot hangs from the world by the joints from it (a fixed
+//!   joint fixes the base where its origin puts it);
+//! - the names it adds (the free joint `root`, the geom `floor`) take a suffix where the robot
+//!   uses them, and so do collision and visual names that repeat across links;
 //! - a joint whose range excludes 0 (a knee that cannot straighten) starts at the end of its
 //!   range nearest 0, and a `<mimic>` follower where its coupling puts it: a keyframe `home`
 //!   holds that pose, with the base placed so the robot again starts just above the floor,
@@ -29,7 +35,8 @@
 //! - an IMU site on the base with `framequat`, `gyro` and `accelerometer` sensors
 //!   (`imu_quat`, `imu_gyro`, `imu_accel`).
 //!
-//! What it refuses, naming the joint or link: an inverted joint range, a negative or
+//! What it refuses, naming the joint or link: a link or joint name given twice, a link named
+//! `world` that is not the root or has mass or geometry, an inverted joint range, a negative or
 //! non-finite effort, damping, friction or mass, a zero axis, a spherical joint; and a NaN
 //! or infinity in any pose, inertia, size or scale, naming the element.
 //!
@@ -303,6 +310,20 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         notes.push(format!("{source}: ignored {}", ignored.join(", ")));
     }
 
+    // MuJoCo refuses a repeated name with a message about the converted MJCF's elements.
+    for (kind, names) in [
+        (
+            "link",
+            robot.links.iter().map(|l| &l.name).collect::<Vec<_>>(),
+        ),
+        ("joint", robot.joints.iter().map(|j| &j.name).collect()),
+    ] {
+        let mut seen = std::collections::HashSet::new();
+        if let Some(name) = names.into_iter().find(|n| !seen.insert(*n)) {
+            return Err(err(format!("{kind} '{name}' is defined twice")));
+        }
+    }
+
     // The link tree: each child has one parent, one root, no cycles.
     let link_ix: HashMap<&str, usize> = robot
         .links
@@ -411,6 +432,47 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         )));
     }
 
+    // ROS and Gazebo call the fixed frame `world`: a root link of that name is MuJoCo's world
+    // body, which takes the name, so its child joints hang the robot from the world.
+    let base = match robot.links.iter().position(|l| l.name == "world") {
+        None => Base::Floating(root),
+        Some(w) if w != root => {
+            return Err(err(
+                "link 'world': only the root link may be named 'world' (it is then the fixed \
+                 world frame, whose name MuJoCo's world body takes); rename it"
+                    .into(),
+            ))
+        }
+        Some(w) => {
+            let l = &robot.links[w];
+            if l.inertial.mass.value > 0.0 || !l.collision.is_empty() || !l.visual.is_empty() {
+                return Err(err(
+                    "link 'world': a root link named 'world' is the fixed world frame, so it \
+                     may have no mass or geometry; rename it to make it part of the robot"
+                        .into(),
+                ));
+            }
+            match children[w].as_slice() {
+                [] => return Err(err("the robot has no link but 'world'".into())),
+                [j] if robot.joints[*j].joint_type == urdf_rs::JointType::Floating => {
+                    Base::Floating(link_ix[robot.joints[*j].child.link.as_str()])
+                }
+                _ => Base::Fixed(w),
+            }
+        }
+    };
+    // Names the converter adds, made unique against the robot's own.
+    let free_joint = unique_name("root", |n| joints_by_name.contains_key(n));
+    let geom_names: std::collections::HashSet<&str> = robot
+        .links
+        .iter()
+        .flat_map(|l| {
+            let c = l.collision.iter().filter_map(|c| c.name.as_deref());
+            c.chain(l.visual.iter().filter_map(|v| v.name.as_deref()))
+        })
+        .collect();
+    let floor = unique_name("floor", |n| geom_names.contains(n));
+
     let materials: HashMap<&str, [f64; 4]> = robot
         .materials
         .iter()
@@ -434,10 +496,22 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         start: Vec::new(),
         moved: Vec::new(),
         skipped: Vec::new(),
+        geom_names: std::iter::once(floor.clone()).collect(),
     };
     let mut body = String::new();
     let zero = Isometry3::identity();
-    conv.link(root, [zero, zero], None, 2, &mut body)?;
+    match base {
+        Base::Floating(root) => conv.link(root, [zero, zero], None, 2, &mut body)?,
+        Base::Fixed(world) => {
+            for &j in &children[world] {
+                let joint = &robot.joints[j];
+                let origin = pose(&joint.origin);
+                let at = [origin, origin * motion(joint, conv.start_value(joint))];
+                let c = link_ix[joint.child.link.as_str()];
+                conv.link(c, at, Some(j), 2, &mut body)?;
+            }
+        }
+    }
     let [base_z, start_z] = conv
         .min_z
         .map(|z| if z.is_finite() { 0.01 - z } else { 0.0 });
@@ -446,10 +520,14 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         conv.notes.push(note);
     }
     let keyframe = (!conv.moved.is_empty()).then(|| {
-        let joints: Vec<String> = conv.start.iter().map(|q| q.to_string()).collect();
+        let mut qpos = match base {
+            Base::Floating(_) => vec![format!("0 0 {start_z:.4} 1 0 0 0")],
+            Base::Fixed(_) => Vec::new(),
+        };
+        qpos.extend(conv.start.iter().map(|q| q.to_string()));
         format!(
-            "  <keyframe>\n    <key name=\"home\" qpos=\"0 0 {start_z:.4} 1 0 0 0 {}\"/>\n  </keyframe>",
-            joints.join(" ")
+            "  <keyframe>\n    <key name=\"home\" qpos=\"{}\"/>\n  </keyframe>",
+            qpos.join(" ")
         )
     });
     if !conv.moved.is_empty() {
@@ -474,7 +552,6 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
     let couplings = std::mem::take(&mut conv.couplings);
     let assets = std::mem::take(&mut conv.assets);
     let files = std::mem::take(&mut conv.files);
-    let root_name = &robot.links[root].name;
 
     let mut x = String::new();
     writeln!(x, "<!-- Converted from {source} by gruppo convert. -->")?;
@@ -498,18 +575,23 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
     )?;
     writeln!(
         x,
-        "    <geom name=\"floor\" type=\"plane\" size=\"0 0 0.05\" rgba=\"0.8 0.9 0.8 1\"/>"
+        "    <geom name=\"{}\" type=\"plane\" size=\"0 0 0.05\" rgba=\"0.8 0.9 0.8 1\"/>",
+        xml_escape(&floor)
     )?;
-    // The root body carries the free joint and the IMU.
-    let body = body.replacen(
-        &format!("<body name=\"{}\" pos=\"0 0 0\">", xml_escape(root_name)),
-        &format!(
-            "<body name=\"{}\" pos=\"0 0 {base_z:.4}\">\n      <freejoint name=\"root\"/>\n      <site name=\"imu\" size=\"0.01\"/>",
-            xml_escape(root_name)
-        ),
-        1,
-    );
-    x.push_str(&body);
+    // The base body (the root, or the first body hung from the world) carries the IMU, and a
+    // floating one the free joint.
+    let (open, rest) = body.split_once('\n').unwrap_or((&body, ""));
+    match base {
+        Base::Floating(root) => writeln!(
+            x,
+            "    <body name=\"{}\" pos=\"0 0 {base_z:.4}\">\n      <freejoint name=\"{}\"/>",
+            xml_escape(&robot.links[root].name),
+            xml_escape(&free_joint)
+        )?,
+        Base::Fixed(_) => writeln!(x, "{open}")?,
+    }
+    writeln!(x, "      <site name=\"imu\" size=\"0.01\"/>")?;
+    x.push_str(rest);
     writeln!(x, "  </worldbody>")?;
     writeln!(x, "  <actuator>")?;
     for a in &actuators {
@@ -559,6 +641,32 @@ struct Emitter<'a> {
     moved: Vec<(String, f64)>,
     /// (file, link) of each visual mesh left out for its format.
     skipped: Vec<(String, String)>,
+    /// The geom names given so far.
+    geom_names: std::collections::HashSet<String>,
+}
+
+/// How the robot meets the world.
+#[derive(Clone, Copy)]
+enum Base {
+    /// A free joint on this link.
+    Floating(usize),
+    /// This link is the world frame (a root link named `world`), and the robot hangs from it
+    /// by its child joints.
+    Fixed(usize),
+}
+
+/// `name`, or the first of `name_1`, `name_2`, ... that `taken` does not hold.
+fn unique_name(name: &str, taken: impl Fn(&str) -> bool) -> String {
+    (0..)
+        .map(|k| {
+            if k == 0 {
+                name.to_string()
+            } else {
+                format!("{name}_{k}")
+            }
+        })
+        .find(|n| !taken(n))
+        .expect("an unbounded range")
 }
 
 /// One line for every visual mesh skipped for its format, each file named once with its
@@ -797,6 +905,15 @@ impl Emitter<'_> {
         }))
     }
 
+    /// A name for geom `k` of its kind in `link`: the URDF's, or one made from the link's, and
+    /// made unique, since URDF names collision and visual elements per link.
+    fn geom_name(&mut self, given: Option<&str>, link: &str, kind: &str, k: usize) -> String {
+        let name = given.map_or_else(|| format!("{link}_{kind}_{k}"), str::to_string);
+        let name = unique_name(&name, |n| self.geom_names.contains(n));
+        self.geom_names.insert(name.clone());
+        name
+    }
+
     /// Where joint `j` starts: 0 where its range holds 0, else the end of its range nearest 0,
     /// since a joint outside its range is thrown back by the limit on the first step; a
     /// `<mimic>` follower starts where its coupling puts it.
@@ -979,10 +1096,7 @@ impl Emitter<'_> {
                 for (low, w) in self.min_z.iter_mut().zip(world) {
                     *low = low.min((w * at).translation.vector.z - radius);
                 }
-                let name = c
-                    .name
-                    .clone()
-                    .unwrap_or_else(|| format!("{}_collision_{k}", link.name));
+                let name = self.geom_name(c.name.as_deref(), &link.name, "collision", k);
                 writeln!(
                     out,
                     "{inner}<geom name=\"{}\" {g} {} group=\"3\" rgba=\"0.5 0.5 0.5 0.4\"/>",
@@ -1003,10 +1117,7 @@ impl Emitter<'_> {
                             .or_else(|| self.materials.get(m.name.as_str()).copied())
                     })
                     .unwrap_or([0.7, 0.7, 0.7, 1.0]);
-                let name = v
-                    .name
-                    .clone()
-                    .unwrap_or_else(|| format!("{}_visual_{k}", link.name));
+                let name = self.geom_name(v.name.as_deref(), &link.name, "visual", k);
                 writeln!(
                     out,
                     "{inner}<geom name=\"{}\" {g} {} contype=\"0\" conaffinity=\"0\" density=\"0\" group=\"1\" rgba=\"{} {} {} {}\"/>",

@@ -429,3 +429,91 @@ fn a_joint_whose_range_excludes_zero_starts_at_its_nearest_end_without_a_kick() 
     let c = convert(&robot(JOINTS, "")).unwrap();
     assert!(!c.mjcf.contains("<keyframe>"), "{}", c.mjcf);
 }
+
+#[test]
+fn names_that_mujoco_reserves_or_sees_twice_are_handled() {
+    // ROS's fixed frame: a root link named `world` is MuJoCo's world body. Its fixed joint
+    // hangs the robot from the world where the joint puts it, with no free joint (MuJoCo
+    // refused the converted MJCF: "repeated name 'world' in body").
+    let hung = |ty: &str| {
+        robot(
+            &format!(
+                r#"{JOINTS}<joint name="to_world" type="{ty}"><parent link="world"/><child link="base"/><origin xyz="0 0 0.5"/><axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="3" velocity="1"/></joint>"#
+            ),
+            r#"<link name="world"/>"#,
+        )
+    };
+    let m = compile(&hung("fixed"));
+    assert_eq!(m.names(ObjKind::Joint), ["j_rev", "j_slide"]);
+    assert_eq!(m.names(ObjKind::Actuator), ["j_rev", "j_slide"]);
+    let mut sim = gruppo::sim::Sim::new(&m).unwrap();
+    sim.forward();
+    let base = m.id(ObjKind::Body, "base").unwrap();
+    assert_eq!(sim.xpos()[3 * base + 2], 0.5);
+    assert_eq!(m.sensor("imu_quat").unwrap().1, 4);
+    // A revolute joint from the world turns the robot about it.
+    let m = compile(&hung("revolute"));
+    assert_eq!(m.names(ObjKind::Joint), ["to_world", "j_rev", "j_slide"]);
+    assert_eq!(m.joint_kind(0), JointKind::Hinge);
+    // A floating joint from the world is the usual free base, placed on the floor.
+    let floating = convert(&hung("floating")).unwrap().mjcf;
+    let plain = convert(&robot(JOINTS, "")).unwrap().mjcf;
+    assert_eq!(floating, plain);
+
+    let refused = |text: &str| format!("{:#}", convert(text).expect_err("refused"));
+    let world_with_mass = hung("fixed").replace(
+        r#"<link name="world"/>"#,
+        r#"<link name="world"><inertial><mass value="1"/><inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial></link>"#,
+    );
+    assert!(
+        refused(&world_with_mass).starts_with(
+            "inline.urdf: link 'world': a root link named 'world' is the fixed world frame"
+        ),
+        "{}",
+        refused(&world_with_mass)
+    );
+    let world_inside = robot(&JOINTS.replace("\"sensor_frame\"", "\"world\""), "")
+        .replace(r#"<link name="sensor_frame"/>"#, r#"<link name="world"/>"#);
+    assert!(
+        refused(&world_inside)
+            .starts_with("inline.urdf: link 'world': only the root link may be named 'world'"),
+        "{}",
+        refused(&world_inside)
+    );
+
+    // A joint named `root` keeps its name, and the free joint takes another; a collision
+    // named `floor` keeps its name, and so does the second of two collisions named alike.
+    let named = robot(&JOINTS.replace("\"j_rev\"", "\"root\""), "")
+        .replace(
+            "<collision><geometry><box",
+            r#"<collision name="floor"><geometry><box"#,
+        )
+        .replace(
+            r#"<collision><geometry><cylinder"#,
+            r#"<collision name="part"><geometry><sphere radius="0.01"/></geometry></collision><collision name="part"><geometry><cylinder"#,
+        );
+    let c = convert(&named).unwrap();
+    let m = Model::from_xml_str("named", &c.mjcf).unwrap_or_else(|e| panic!("{e:#}\n{}", c.mjcf));
+    assert_eq!(m.names(ObjKind::Joint), ["root_1", "root", "j_slide"]);
+    assert_eq!(m.names(ObjKind::Actuator), ["root", "j_slide"]);
+    for g in ["floor_1", "floor", "part", "part_1"] {
+        assert!(
+            c.mjcf.contains(&format!("<geom name=\"{g}\"")),
+            "{g}: {}",
+            c.mjcf
+        );
+    }
+
+    // Names the URDF itself repeats are named in the error, not by the MJCF's elements.
+    let twice = robot(JOINTS, r#"<link name="b"/>"#);
+    assert_eq!(refused(&twice), "inline.urdf: link 'b' is defined twice");
+    let twice = robot(
+        &(JOINTS.to_string()
+            + r#"<joint name="j_slide" type="fixed"><parent link="base"/><child link="c"/></joint>"#),
+        r#"<link name="c"/>"#,
+    );
+    assert_eq!(
+        refused(&twice),
+        "inline.urdf: joint 'j_slide' is defined twice"
+    );
+}
