@@ -28,7 +28,7 @@
 //!   and the quadruped task resets to it. At the zero pose the limit would throw the joint
 //!   back into its range on the first step. A robot whose every range holds 0 gets no
 //!   keyframe;
-//! - every non-fixed joint gets an actuator: by default a motor with `gear` = the URDF effort
+//! - every revolute, continuous and prismatic joint gets an actuator: by default a motor with `gear` = the URDF effort
 //!   limit and ctrlrange ±1 (so actions are normalized torques), or a position servo;
 //! - except a `<mimic>` joint, which is coupled to its leader by a MuJoCo `<joint>` equality
 //!   (q = multiplier · q_leader + offset) and has no actuator of its own;
@@ -129,7 +129,7 @@ pub enum ActuatorKind {
 pub struct UrdfOptions {
     /// `NAME=DIR` pairs for `package://NAME/...` paths.
     pub package_paths: Vec<(String, PathBuf)>,
-    /// Actuator for every non-fixed joint.
+    /// Actuator for every revolute, continuous and prismatic joint.
     pub actuator: ActuatorKind,
     /// Effort limit used when the URDF gives none (or 0).
     pub default_effort: f64,
@@ -461,6 +461,18 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
             }
         }
     };
+    // MuJoCo's free joints hang from the world body only.
+    let floating_inside = robot
+        .joints
+        .iter()
+        .find(|j| j.joint_type == urdf_rs::JointType::Floating && j.parent.link != "world");
+    if let Some(j) = floating_inside {
+        return Err(err(format!(
+            "joint '{}': a floating joint must come from the root link 'world' (MuJoCo gives \
+             free joints to top-level bodies only); the root link floats without one",
+            j.name
+        )));
+    }
     // Names the converter adds, made unique against the robot's own.
     let free_joint = unique_name("root", |n| joints_by_name.contains_key(n));
     let geom_names: std::collections::HashSet<&str> = robot

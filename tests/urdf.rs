@@ -481,6 +481,13 @@ fn names_that_mujoco_reserves_or_sees_twice_are_handled() {
         refused(&world_inside)
     );
 
+    let floating_inside = robot(&JOINTS.replace("\"prismatic\"", "\"floating\""), "");
+    assert_eq!(
+        refused(&floating_inside),
+        "inline.urdf: joint 'j_slide': a floating joint must come from the root link 'world' \
+         (MuJoCo gives free joints to top-level bodies only); the root link floats without one"
+    );
+
     // A joint named `root` keeps its name, and the free joint takes another; a collision
     // named `floor` keeps its name, and so does the second of two collisions named alike.
     let named = robot(&JOINTS.replace("\"j_rev\"", "\"root\""), "")
