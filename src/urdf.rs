@@ -41,7 +41,8 @@
 //! or infinity in any pose, inertia, size or scale, naming the element.
 //!
 //! What it ignores, with one summary line: `<gazebo>`, `<transmission>`,
-//! `<safety_controller>` and `<calibration>`; joint velocity limits (MuJoCo actuators have
+//! `<safety_controller>`, `<calibration>` and `<mujoco>` (compiler hints for MuJoCo's own
+//! URDF import, which this conversion sets itself); joint velocity limits (MuJoCo actuators have
 //! none); material textures. Visual meshes in formats MuJoCo cannot load (anything but STL,
 //! OBJ and MSH, e.g. `.dae`) are skipped, with one warning line naming each file and its
 //! links.
@@ -190,7 +191,13 @@ const JOINT_TYPES: [&str; 7] = [
     "planar",
     "spherical",
 ];
-const IGNORED: [&str; 4] = ["gazebo", "transmission", "safety_controller", "calibration"];
+const IGNORED: [&str; 5] = [
+    "gazebo",
+    "transmission",
+    "safety_controller",
+    "calibration",
+    "mujoco",
+];
 
 /// Converts a URDF file.
 pub fn convert_file(path: &Path, opts: &UrdfOptions) -> Result<Conversion> {

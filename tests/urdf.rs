@@ -78,6 +78,19 @@ fn mjcf_keeps_axes_ranges_gears_and_rotated_inertia() {
     );
     // The base starts with its lowest collision point just above the floor.
     assert!(x.contains(r#"<body name="base" pos="0 0 "#));
+    // MuJoCo's own URDF import reads compiler hints from `<mujoco>`; this conversion sets
+    // its own, and says so.
+    let hinted = robot(
+        JOINTS,
+        r#"<mujoco><compiler meshdir="../meshes"/></mujoco>"#,
+    );
+    let c = convert(&hinted).unwrap();
+    assert!(
+        c.notes
+            .contains(&"inline.urdf: ignored 1 <gazebo>, 1 <mujoco>".to_string()),
+        "{:?}",
+        c.notes
+    );
 }
 
 #[test]
