@@ -259,6 +259,9 @@ struct ConvertArgs {
     /// Stiffness of position actuators.
     #[arg(long, default_value_t = 50.0, allow_hyphen_values = true)]
     kp: f64,
+    /// Damping of position actuators, on the joint's velocity (0: none).
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    kv: f64,
     /// Name mesh files by absolute path (by default those that share a folder below the root
     /// with the output are named by their path from its folder, so both can move together).
     #[arg(long)]
@@ -286,10 +289,16 @@ fn convert(a: ConvertArgs) -> Result<i32> {
             a.kp
         )));
     }
+    if !(a.kv.is_finite() && a.kv >= 0.0) {
+        return Err(input_error(format!(
+            "--kv {}: expected a finite damping >= 0",
+            a.kv
+        )));
+    }
     let opts = crate::urdf::UrdfOptions {
         package_paths: package_paths(&a.package_path)?,
         actuator: if a.actuator == "position" {
-            crate::urdf::ActuatorKind::Position { kp: a.kp }
+            crate::urdf::ActuatorKind::Position { kp: a.kp, kv: a.kv }
         } else {
             crate::urdf::ActuatorKind::Motor
         },

@@ -29,7 +29,8 @@
 //!   back into its range on the first step. A robot whose every range holds 0 gets no
 //!   keyframe;
 //! - every revolute, continuous and prismatic joint gets an actuator: by default a motor with `gear` = the URDF effort
-//!   limit and ctrlrange ±1 (so actions are normalized torques), or a position servo;
+//!   limit and ctrlrange ±1 (so actions are normalized torques), or a position servo (a PD
+//!   controller: stiffness `kp`, and damping `kv` on the joint's velocity where it is > 0);
 //! - except a `<mimic>` joint, which is coupled to its leader by a MuJoCo `<joint>` equality
 //!   (q = multiplier · q_leader + offset) and has no actuator of its own;
 //! - an IMU site on the base with `framequat`, `gyro` and `accelerometer` sensors
@@ -117,11 +118,13 @@ fn bad_mimic(j: &urdf_rs::Joint, joints: &HashMap<&str, &urdf_rs::Joint>) -> Opt
 pub enum ActuatorKind {
     /// Torque motor, `gear` = effort limit, ctrlrange ±1.
     Motor,
-    /// Position servo with this stiffness; ctrlrange = the joint range, force limited to the
-    /// effort limit.
+    /// Position servo (a PD controller) with this stiffness and damping; ctrlrange = the joint
+    /// range, force limited to the effort limit.
     Position {
         /// Proportional gain.
         kp: f64,
+        /// Derivative gain on the joint's velocity (0: none).
+        kv: f64,
     },
 }
 
@@ -1028,10 +1031,11 @@ impl Emitter<'_> {
             ActuatorKind::Motor => format!(
                 "<motor name=\"{name}\" joint=\"{name}\" gear=\"{effort}\" ctrlrange=\"-1 1\"/>"
             ),
-            ActuatorKind::Position { kp } => {
+            ActuatorKind::Position { kp, kv } => {
                 let ctrl = if hi > lo { format!("{lo} {hi}") } else { "-3.1416 3.1416".into() };
+                let kv = if kv > 0.0 { format!(" kv=\"{kv}\"") } else { String::new() };
                 format!(
-                    "<position name=\"{name}\" joint=\"{name}\" kp=\"{kp}\" ctrlrange=\"{ctrl}\" forcerange=\"-{effort} {effort}\"/>"
+                    "<position name=\"{name}\" joint=\"{name}\" kp=\"{kp}\"{kv} ctrlrange=\"{ctrl}\" forcerange=\"-{effort} {effort}\"/>"
                 )
             }
         });

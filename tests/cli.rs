@@ -192,6 +192,16 @@ fn bad_inputs_get_one_line_errors_and_exit_2() {
             "--kp -5: expected a finite stiffness > 0",
         ),
         (
+            &convert,
+            ["--kv", "-0.5"],
+            "--kv -0.5: expected a finite damping >= 0",
+        ),
+        (
+            &convert,
+            ["--kv", "inf"],
+            "--kv inf: expected a finite damping >= 0",
+        ),
+        (
             &check,
             ["--atol", "nan"],
             "--atol NaN: expected a finite tolerance >= 0",

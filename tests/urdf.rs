@@ -537,3 +537,51 @@ fn names_that_mujoco_reserves_or_sees_twice_are_handled() {
         "inline.urdf: joint 'j_slide' is defined twice"
     );
 }
+
+#[test]
+fn position_servos_take_a_damping_gain() {
+    // One hinge of a robot fixed in the air, stepped toward the top of its range: the servo's
+    // damping (`--kv`) takes out the overshoot that stiffness alone leaves. Contacts are off,
+    // since a base fixed to the world collides with its children's geoms.
+    let servo = |kv: f64| {
+        let opts = UrdfOptions {
+            actuator: gruppo::urdf::ActuatorKind::Position { kp: 5.0, kv },
+            ..Default::default()
+        };
+        let c = convert_str(
+            &robot(JOINTS, ""),
+            std::path::Path::new("."),
+            "s.urdf",
+            &opts,
+        )
+        .unwrap();
+        let mjcf = c
+            .mjcf
+            .replace(r#"<freejoint name="root"/>"#, "")
+            .replace(
+                r#"<option timestep="0.002" integrator="implicitfast"/>"#,
+                r#"<option gravity="0 0 0" timestep="0.002" integrator="implicitfast"><flag contact="disable"/></option>"#,
+            );
+        (
+            c.mjcf.contains(&format!(r#"kp="5" kv="{kv}""#)),
+            Model::from_xml_str("s", &mjcf).unwrap(),
+        )
+    };
+    let overshoot = |m: &Model| {
+        let q = m.joint_addr(m.id(ObjKind::Joint, "j_rev").unwrap()).0;
+        let mut sim = gruppo::sim::Sim::new(m).unwrap();
+        sim.ctrl_mut()[0] = 0.5;
+        (0..1000)
+            .map(|_| {
+                sim.step(1);
+                sim.qpos()[q] - 0.5
+            })
+            .fold(f64::MIN, f64::max)
+    };
+    let (written, damped) = servo(0.5);
+    assert!(written);
+    let (written, undamped) = servo(0.0);
+    assert!(!written, "no kv attribute without damping");
+    let (with, without) = (overshoot(&damped), overshoot(&undamped));
+    assert!(without > 0.1 && with < 0.5 * without, "{with} {without}");
+}

@@ -103,7 +103,10 @@ pub(super) fn all(params: Option<TaskParams>) -> Vec<Arc<dyn Task>> {
 pub(super) fn default_model(task: &str) -> Option<Result<Model>> {
     task.starts_with("quadruped").then(|| {
         let opts = UrdfOptions {
-            actuator: ActuatorKind::Position { kp: BUILTIN_KP },
+            actuator: ActuatorKind::Position {
+                kp: BUILTIN_KP,
+                kv: 0.0,
+            },
             show_notes: false,
             embedded: URDF_FILES,
             ..Default::default()
