@@ -147,10 +147,13 @@ impl Model {
             };
             return Err(input_error(format!("{}: {why}", path.display())));
         }
-        if path
+        let urdf_named = path
             .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("urdf"))
-        {
+            .is_some_and(|e| e.eq_ignore_ascii_case("urdf"));
+        // A URDF by another name (`robot.xacro`, `robot.xml`) is converted too.
+        let urdf_inside =
+            || std::fs::read_to_string(path).is_ok_and(|text| crate::urdf::is_urdf(&text));
+        if urdf_named || urdf_inside() {
             let conv = crate::urdf::convert_file(path, urdf)?;
             let mut m = Self::from_conversion(&path.display().to_string(), &conv, urdf)?;
             m.sha256 = sha256_hex(&std::fs::read(path).unwrap_or_default());

@@ -215,6 +215,28 @@ pub fn convert_file(path: &Path, opts: &UrdfOptions) -> Result<Conversion> {
     convert_str(&text, &dir, &path.display().to_string(), opts)
 }
 
+/// Whether XML text is a URDF: its root element is `<robot>` (MuJoCo's loader would import
+/// it bare, without actuators, floor or free base).
+pub fn is_urdf(text: &str) -> bool {
+    let mut rest = strip_comments(text.trim_start_matches('\u{feff}'));
+    loop {
+        let t = rest.trim_start();
+        // The XML declaration and other processing instructions, and a DOCTYPE.
+        if t.starts_with("<?") || t.starts_with("<!") {
+            match t.find('>') {
+                Some(end) => rest = t[end + 1..].to_string(),
+                None => return false,
+            }
+            continue;
+        }
+        let name = t.strip_prefix('<').unwrap_or("");
+        let end = name
+            .find(|c: char| c.is_whitespace() || c == '>' || c == '/')
+            .unwrap_or(name.len());
+        return &name[..end] == "robot";
+    }
+}
+
 /// Attribute value of `name` inside one XML start tag.
 fn attr<'a>(tag: &'a str, name: &str) -> Option<&'a str> {
     for quote in ['"', '\''] {
@@ -283,6 +305,12 @@ fn non_finite_number(text: &str) -> Option<String> {
 pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> Result<Conversion> {
     let err = |msg: String| input_error(format!("{source}: {msg}"));
     let text = &strip_comments(text);
+    if text.contains("xmlns:xacro") || text.contains("<xacro:") {
+        return Err(err(format!(
+            "a xacro file (it uses xacro macros), not plain URDF; expand it first, e.g. \
+             `xacro {source} > robot.urdf`"
+        )));
+    }
     if let Some(why) = non_finite_number(text) {
         return Err(err(why));
     }

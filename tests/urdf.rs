@@ -585,3 +585,46 @@ fn position_servos_take_a_damping_gain() {
     let (with, without) = (overshoot(&damped), overshoot(&undamped));
     assert!(without > 0.1 && with < 0.5 * without, "{with} {without}");
 }
+
+#[test]
+fn a_urdf_by_another_name_is_converted_and_a_xacro_file_is_refused() {
+    let dir = super::cli::tempdir("urdf-names");
+    // MuJoCo's loader reads a `<robot>` file itself, bare: no actuators, floor or free base.
+    let text = format!(
+        "<?xml version=\"1.0\"?>\n<!-- exported -->\n{}",
+        robot(JOINTS, "")
+    );
+    for name in ["robot.xml", "robot.urdf.xacro"] {
+        let path = dir.join(name);
+        std::fs::write(&path, &text).unwrap();
+        let m = gruppo::sim::Model::load(&path).unwrap();
+        assert_eq!(
+            m.names(ObjKind::Joint),
+            ["root", "j_rev", "j_slide"],
+            "{name}"
+        );
+        assert_eq!(m.nu(), 2, "{name}");
+    }
+    let xacro = dir.join("robot.xacro");
+    std::fs::write(
+        &xacro,
+        text.replace(
+            "<robot name=\"r\">",
+            "<robot name=\"r\" xmlns:xacro=\"http://www.ros.org/wiki/xacro\">",
+        ),
+    )
+    .unwrap();
+    let e = format!("{:#}", gruppo::sim::Model::load(&xacro).err().unwrap());
+    assert_eq!(
+        e,
+        format!(
+            "{0}: a xacro file (it uses xacro macros), not plain URDF; expand it first, e.g. \
+             `xacro {0} > robot.urdf`",
+            xacro.display()
+        )
+    );
+    // MJCF still loads as MJCF.
+    let m =
+        gruppo::sim::Model::load(std::path::Path::new(crate::repo("models/cartpole.xml"))).unwrap();
+    assert_eq!(m.nu(), 1);
+}
