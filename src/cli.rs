@@ -266,6 +266,10 @@ struct ConvertArgs {
     /// with the output are named by their path from its folder, so both can move together).
     #[arg(long)]
     absolute_mesh_paths: bool,
+    /// Let MuJoCo replace a link inertia that no rigid body has (one principal moment above
+    /// the sum of the other two) by the mean of its moments.
+    #[arg(long)]
+    balance_inertia: bool,
     /// Replace an existing output file.
     #[arg(long)]
     force: bool,
@@ -302,6 +306,7 @@ fn convert(a: ConvertArgs) -> Result<i32> {
         } else {
             crate::urdf::ActuatorKind::Motor
         },
+        balance_inertia: a.balance_inertia,
         ..Default::default()
     };
     let same = |p: &Path| fs::canonicalize(p).ok();

@@ -381,6 +381,10 @@ impl Model {
     pub fn body_mass(&self) -> &[f64] {
         self.inner.body_mass()
     }
+    /// Principal moments of inertia of each body, world first.
+    pub fn body_inertia(&self) -> &[[f64; 3]] {
+        self.inner.body_inertia()
+    }
     /// Default joint configuration `qpos0`.
     pub fn qpos0(&self) -> &[f64] {
         self.inner.qpos0()

@@ -36,7 +36,9 @@
 //! - an IMU site on the base with `framequat`, `gyro` and `accelerometer` sensors
 //!   (`imu_quat`, `imu_gyro`, `imu_accel`).
 //!
-//! What it refuses, naming the joint or link: a link or joint name given twice, a link named
+//! What it refuses, naming the joint or link: a link or joint name given twice, an inertia
+//! whose principal moments are not all positive or break A + B >= C (the latter is let
+//! through with `balance_inertia`, for MuJoCo to set them to their mean), a link named
 //! `world` that is not the root or has mass or geometry, an inverted joint range, a negative or
 //! non-finite effort, damping, friction or mass, a zero axis, a spherical joint; and a NaN
 //! or infinity in any pose, inertia, size or scale, naming the element.
@@ -82,6 +84,39 @@ fn bad_joint_numbers(j: &urdf_rs::Joint) -> Option<String> {
         .into_iter()
         .find(|&(_, v)| !(v.is_finite() && v >= 0.0))
         .map(|(key, v)| format!("dynamics {key} = {v}, expected a finite value >= 0"))
+}
+
+/// Why a link's `<inertia>` describes no rigid body, if it does not: MuJoCo refuses a tensor
+/// whose principal moments are not all positive, or one of which exceeds the sum of the other
+/// two (unless `balanced`, when it takes their mean). A massless link's tensor is not used.
+/// Moments within 1e-9 of the boundary are left for MuJoCo's own check.
+fn unphysical_inertia(link: &urdf_rs::Link, balanced: bool) -> Option<String> {
+    if link.inertial.mass.value <= 0.0 {
+        return None;
+    }
+    let i = &link.inertial.inertia;
+    let tensor = nalgebra::Matrix3::new(
+        i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz,
+    );
+    let mut m: Vec<f64> = tensor.symmetric_eigenvalues().iter().copied().collect();
+    m.sort_by(f64::total_cmp);
+    let scale = m[2].abs().max(f64::MIN_POSITIVE);
+    // Four significant digits, printed as plainly as Rust prints the rounded value.
+    let sig4 = |x: f64| format!("{:.3e}", x).parse::<f64>().unwrap_or(x).to_string();
+    let moments = format!("{}, {}, {}", sig4(m[0]), sig4(m[1]), sig4(m[2]));
+    if m[0] < -1e-9 * scale || m[2] <= 0.0 {
+        return Some(format!(
+            "<inertia> has principal moments {moments}; expected all of them positive"
+        ));
+    }
+    if !balanced && m[0] + m[1] < m[2] * (1.0 - 1e-9) {
+        return Some(format!(
+            "<inertia> has principal moments {moments}, and no rigid body has one above the \
+             sum of the other two; correct it in the URDF, or convert with --balance-inertia \
+             (MuJoCo then gives the link the mean of the three)"
+        ));
+    }
+    None
 }
 
 /// What is wrong with a joint's `<mimic>`, if anything: it must follow another 1-DoF joint,
@@ -149,6 +184,9 @@ pub struct UrdfOptions {
     /// can move together (a package in a repository, say). `None` names them by absolute
     /// path, which is what a model compiled in memory needs.
     pub mesh_paths_from: Option<PathBuf>,
+    /// Let MuJoCo replace an inertia that no rigid body has (principal moments breaking
+    /// A + B >= C, as CAD exports' rounding leaves them) by the mean of its moments.
+    pub balance_inertia: bool,
 }
 
 impl Default for UrdfOptions {
@@ -160,6 +198,7 @@ impl Default for UrdfOptions {
             show_notes: true,
             embedded: &[],
             mesh_paths_from: None,
+            balance_inertia: false,
         }
     }
 }
@@ -419,6 +458,9 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
                 link.name
             )));
         }
+        if let Some(why) = unphysical_inertia(link, opts.balance_inertia) {
+            return Err(err(format!("link '{}': {why}", link.name)));
+        }
     }
     let roots: Vec<usize> = (0..robot.links.len())
         .filter(|&i| parent_joint[i].is_none())
@@ -608,7 +650,12 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
     writeln!(x, "<mujoco model=\"{}\">", xml_escape(&robot.name))?;
     writeln!(
         x,
-        "  <compiler angle=\"radian\" autolimits=\"true\" inertiafromgeom=\"auto\"/>"
+        "  <compiler angle=\"radian\" autolimits=\"true\" inertiafromgeom=\"auto\"{}/>",
+        if opts.balance_inertia {
+            " balanceinertia=\"true\""
+        } else {
+            ""
+        }
     )?;
     writeln!(
         x,

@@ -628,3 +628,52 @@ fn a_urdf_by_another_name_is_converted_and_a_xacro_file_is_refused() {
         gruppo::sim::Model::load(std::path::Path::new(crate::repo("models/cartpole.xml"))).unwrap();
     assert_eq!(m.nu(), 1);
 }
+
+#[test]
+fn an_inertia_no_rigid_body_has_is_named_or_balanced() {
+    // Principal moments 0.1, 0.1, 0.5: MuJoCo refused it naming a body of the converted
+    // MJCF and its own `balanceinertia`, which the user cannot set.
+    let unphysical = robot(JOINTS, "").replace(
+        r#"<link name="a"><inertial><mass value="1"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/>"#,
+        r#"<link name="a"><inertial><mass value="1"/><inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.5"/>"#,
+    );
+    assert_ne!(unphysical, robot(JOINTS, ""));
+    let e = format!("{:#}", convert(&unphysical).expect_err("refused"));
+    assert_eq!(
+        e,
+        "inline.urdf: link 'a': <inertia> has principal moments 0.1, 0.1, 0.5, and no rigid \
+         body has one above the sum of the other two; correct it in the URDF, or convert with \
+         --balance-inertia (MuJoCo then gives the link the mean of the three)"
+    );
+    let opts = UrdfOptions {
+        balance_inertia: true,
+        ..Default::default()
+    };
+    let c = convert_str(&unphysical, std::path::Path::new("."), "inline.urdf", &opts).unwrap();
+    let m = Model::from_xml_str("balanced", &c.mjcf).unwrap();
+    let a = m.id(ObjKind::Body, "a").unwrap();
+    for moment in m.body_inertia()[a] {
+        assert!(
+            (moment - 0.7 / 3.0).abs() < 1e-9,
+            "{:?}",
+            m.body_inertia()[a]
+        );
+    }
+    // A tensor that is not positive definite cannot be balanced, and a massless link's
+    // tensor is not used.
+    let negative = unphysical.replace(
+        r#"ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.5""#,
+        r#"ixx="0.1" ixy="0.3" ixz="0" iyy="0.1" iyz="0" izz="0.5""#,
+    );
+    let e = format!(
+        "{:#}",
+        convert_str(&negative, std::path::Path::new("."), "inline.urdf", &opts)
+            .expect_err("refused")
+    );
+    assert!(e.contains("link 'a': <inertia> has principal moments -0.2, 0.4, 0.5; expected all of them positive"), "{e}");
+    let massless = negative.replace(
+        r#"<link name="a"><inertial><mass value="1"/>"#,
+        r#"<link name="a"><inertial><mass value="0"/>"#,
+    );
+    assert!(convert(&massless).is_ok());
+}
