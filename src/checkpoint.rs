@@ -78,10 +78,13 @@ fn by_step(run: &Path) -> std::io::Result<Vec<(u64, PathBuf)>> {
 }
 
 /// The checkpoint `--checkpoint C` names: the folder C, or else the run's checkpoint of
-/// that name (`step_N`), as users type it.
+/// that name (`step_N`, or `latest`, the file that names the newest), as users type it.
 pub fn resolve(run: &Path, c: &Path) -> Result<PathBuf> {
     if c.is_dir() {
         return Ok(c.to_path_buf());
+    }
+    if c == Path::new("latest") {
+        return latest(run);
     }
     let in_run = checkpoints_dir(run).join(c);
     if c.components().count() == 1 && in_run.is_dir() {
@@ -98,8 +101,8 @@ pub fn resolve(run: &Path, c: &Path) -> Result<PathBuf> {
         [first, .., last] => format!("{} of them, {first} to {last}", names.len()),
     };
     Err(input_error(format!(
-        "{}: no such checkpoint; expected a checkpoint folder or the name of one in {} \
-         (it has: {have})",
+        "{}: no such checkpoint; expected a checkpoint folder, or the name of one in {} \
+         (it has: {have}; latest names the newest)",
         c.display(),
         checkpoints_dir(run).display()
     )))

@@ -1211,15 +1211,20 @@ fn a_run_keeps_its_model_from_any_folder_and_on_resume_and_names_it_once_moved()
     let gone = run.join("checkpoints/step_9");
     assert_input_error(
         &["eval", "--run", r, "--checkpoint", gone.to_str().unwrap()],
-        "step_9: no such checkpoint; expected a checkpoint folder or the name of one in",
+        "step_9: no such checkpoint; expected a checkpoint folder, or the name of one in",
     );
     // A checkpoint's name, as in the run, is enough; a wrong one is told what there is.
     let (code, _, err) = gruppo(&["eval", "--run", r, "--checkpoint", "step_512"]);
     assert_eq!(code, 0, "{err}");
     assert_input_error(
         &["eval", "--run", r, "--checkpoint", "step_9"],
-        "run/checkpoints (it has: step_512)",
+        "run/checkpoints (it has: step_512; latest names the newest)",
     );
+    // `latest`, which the run's checkpoint folder lists beside them, names the newest.
+    let (code, out, err) = gruppo(&["eval", "--run", r, "--checkpoint", "latest", "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let (_, newest, _) = gruppo(&["eval", "--run", r, "--checkpoint", "step_512", "--json"]);
+    assert_eq!(out, newest);
     // A resumed run keeps training on that model, and records it again.
     let (code, _, err) = gruppo(&["train", "--resume", "-o", r, "--steps", "1024", "--no-rrd"]);
     assert_eq!(code, 0, "{err}");
