@@ -334,7 +334,7 @@ fn convert(a: ConvertArgs) -> Result<i32> {
     }
     // Compile it once so that a broken result is reported here, not at training time. It
     // compiles in memory, so with the absolute mesh paths; the file differs only in them.
-    Model::from_xml_str(&a.urdf.display().to_string(), &conv.mjcf)?;
+    Model::compile_conversion(&a.urdf.display().to_string(), &conv)?;
     let mjcf = if a.absolute_mesh_paths {
         conv.mjcf
     } else {

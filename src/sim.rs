@@ -194,9 +194,15 @@ impl Model {
         for note in conv.notes.iter().filter(|_| urdf.show_notes) {
             eprintln!("{note}");
         }
+        Self::compile_conversion(name, conv)
+    }
+
+    /// Compiles a converted URDF; `name` (the URDF's) labels MuJoCo's errors, which name no
+    /// line, since the user never sees the converted MJCF's.
+    pub fn compile_conversion(name: &str, conv: &crate::urdf::Conversion) -> Result<Self> {
         Self::compile(name, &conv.mjcf, &conv.files).map_err(|e| {
-            // MuJoCo's "Element name 'L', id N, line K" counts lines of the converted MJCF,
-            // which the user never sees (`convert` checks it before writing): drop the line.
+            // MuJoCo's "Element name 'L', id N, line K" counts lines of the converted MJCF
+            // (which `convert` compiles before writing it): drop the line.
             match e.downcast_ref::<InputError>() {
                 Some(InputError(msg)) => match msg.rfind(", line ") {
                     Some(at) if msg[at + 7..].bytes().all(|b| b.is_ascii_digit()) => {

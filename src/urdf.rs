@@ -8,7 +8,9 @@
 //!   → free joint, planar → two slides and a hinge; axes, limits, `<dynamics>` damping and
 //!   friction (as `frictionloss`) are kept;
 //! - collision geometry (box, cylinder, sphere, capsule, mesh) collides; visual geometry is
-//!   drawn only (no contacts, no mass);
+//!   drawn only (no contacts, no mass), and its mesh assets take MuJoCo's shell inertia, so
+//!   that a flat or open visual mesh (a decal) loads; mesh assets are named by their file, so
+//!   MuJoCo's messages about one name it, and a mesh scale with a 0 is refused;
 //! - `package://NAME/...` resolves against `--package-path NAME=DIR`, then any ancestor folder
 //!   of the URDF named NAME, then the URDF's folder and its parent; relative paths resolve
 //!   against the URDF's folder; the MJCF names each mesh by absolute path, or, with
@@ -963,6 +965,19 @@ impl Emitter<'_> {
                         path.display()
                     )));
                 }
+                let s = scale.as_ref().map_or([1.0; 3], |s| s.0);
+                if s.contains(&0.0) {
+                    return Err(self.err(format!(
+                        "link '{link}': mesh '{}' has scale {} {} {}; expected no factor of 0",
+                        path.display(),
+                        s[0],
+                        s[1],
+                        s[2]
+                    )));
+                }
+                let file_name = path
+                    .file_name()
+                    .map_or_else(|| "mesh".to_string(), |f| f.to_string_lossy().into_owned());
                 let asset_file = match file {
                     MeshFile::Disk(_) => {
                         let abs = std::fs::canonicalize(&path).unwrap_or(path);
@@ -978,26 +993,39 @@ impl Emitter<'_> {
                         path
                     }
                 };
-                let s = scale.as_ref().map_or([1.0; 3], |s| s.0);
-                // One asset per (file, scale): MuJoCo scales meshes per asset.
-                let key = format!("{} {} {} {}", asset_file.display(), s[0], s[1], s[2]);
+                // One asset per (file, scale, use): MuJoCo scales meshes per asset, and
+                // computes each asset's inertia. A visual mesh carries no mass, so its asset
+                // takes the shell inertia, which open and flat meshes (a decal, a one-sided
+                // surface) also have; their volume refused the whole robot.
+                let key = format!(
+                    "{} {} {} {} {visual}",
+                    asset_file.display(),
+                    s[0],
+                    s[1],
+                    s[2]
+                );
                 let name = match self.mesh_names.get(&key) {
                     Some(n) => n.clone(),
                     None => {
-                        let n = format!("mesh_{}", self.mesh_names.len());
+                        // Named by its file, so that MuJoCo's messages about it say which.
+                        let n = unique_name(&file_name, |n| {
+                            self.mesh_names.values().any(|taken| taken == n)
+                        });
                         let _ = writeln!(
                             self.assets,
-                            "    <mesh name=\"{n}\" file=\"{}\" scale=\"{} {} {}\"/>",
+                            "    <mesh name=\"{}\" file=\"{}\" scale=\"{} {} {}\"{}/>",
+                            xml_escape(&n),
                             xml_escape(&asset_file.display().to_string()),
                             s[0],
                             s[1],
-                            s[2]
+                            s[2],
+                            if visual { " inertia=\"shell\"" } else { "" }
                         );
                         self.mesh_names.insert(key, n.clone());
                         n
                     }
                 };
-                (format!("type=\"mesh\" mesh=\"{name}\""), 0.0)
+                (format!("type=\"mesh\" mesh=\"{}\"", xml_escape(&name)), 0.0)
             }
         }))
     }

@@ -677,3 +677,71 @@ fn an_inertia_no_rigid_body_has_is_named_or_balanced() {
     );
     assert!(convert(&massless).is_ok());
 }
+
+#[test]
+fn a_flat_visual_mesh_loads_and_mesh_errors_name_the_file() {
+    let dir = super::cli::tempdir("urdf-flat-mesh");
+    // A binary STL of two triangles in one plane: a decal, with no volume.
+    let mut stl = vec![0u8; 80];
+    let tris = [
+        [[0.0f32, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0]],
+        [[0.1, 0.0, 0.0], [0.1, 0.1, 0.0], [0.0, 0.1, 0.0]],
+    ];
+    stl.extend((tris.len() as u32).to_le_bytes());
+    for t in tris {
+        for v in std::iter::once([0.0, 0.0, 1.0]).chain(t) {
+            stl.extend(v.iter().flat_map(|x| x.to_le_bytes()));
+        }
+        stl.extend([0, 0]);
+    }
+    std::fs::write(dir.join("decal.stl"), stl).unwrap();
+    let with = |geometry: &str| {
+        robot(JOINTS, "").replace(
+            r#"<visual><geometry><sphere radius="0.03"/></geometry></visual>"#,
+            geometry,
+        )
+    };
+    let load = |text: &str| {
+        let c = convert_str(text, &dir, "decal.urdf", &UrdfOptions::default())?;
+        Model::compile_conversion("decal.urdf", &c)
+    };
+    // MuJoCo refused the whole robot for the decal's volume ("mesh volume is too small:
+    // mesh_0"), though a visual mesh carries no mass.
+    let m = load(&with(
+        r#"<visual><geometry><mesh filename="decal.stl"/></geometry></visual>"#,
+    ))
+    .unwrap();
+    assert_eq!(m.nu(), 2);
+    // As collision geometry it has no convex hull, and the message names the file and no line
+    // of the MJCF the user never sees.
+    let e = format!(
+        "{:#}",
+        load(&with(
+            r#"<collision><geometry><mesh filename="decal.stl"/></geometry></collision>"#
+        ))
+        .err()
+        .unwrap()
+    );
+    assert!(
+        e.starts_with(
+            "decal.urdf: model load failed: Error: mesh 'decal.stl' has coplanar vertices"
+        ),
+        "{e}"
+    );
+    assert!(!e.contains("line"), "{e}");
+    let e = format!(
+        "{:#}",
+        load(&with(
+            r#"<visual><geometry><mesh filename="decal.stl" scale="1 0 1"/></geometry></visual>"#
+        ))
+        .err()
+        .unwrap()
+    );
+    assert_eq!(
+        e,
+        format!(
+            "decal.urdf: link 'b': mesh '{}' has scale 1 0 1; expected no factor of 0",
+            dir.join("decal.stl").display()
+        )
+    );
+}
