@@ -17,7 +17,8 @@
 //!   `mesh_paths_from` (what `gruppo convert` writes), by its path from the output's folder
 //!   where the two share a folder below the root;
 //! - a floating base (the root link) gets a free joint, placed so the robot starts just above
-//!   a floor plane that is added;
+//!   a floor plane that is added (bounding spheres for primitives, the vertices of binary STL
+//!   and OBJ collision meshes);
 //! - a root link named `world`, with no mass or geometry, is the fixed world frame (ROS's and
 //!   Gazebo's convention): a single floating joint from it makes its child the floating base
 //!   as above, and otherwise the robot hangs from the world by the joints from it (a fixed
@@ -591,6 +592,7 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         moved: Vec::new(),
         skipped: Vec::new(),
         geom_names: std::iter::once(floor.clone()).collect(),
+        mesh_points: HashMap::new(),
     };
     let mut body = String::new();
     let zero = Isometry3::identity();
@@ -742,6 +744,78 @@ struct Emitter<'a> {
     skipped: Vec<(String, String)>,
     /// The geom names given so far.
     geom_names: std::collections::HashSet<String>,
+    /// The scaled vertices of each collision mesh asset (by its `mesh_names` key), where
+    /// they could be read.
+    mesh_points: HashMap<String, Option<std::rc::Rc<Vec<Vector3<f64>>>>>,
+}
+
+/// What bounds a collision geometry from below, for the floor placement.
+enum Bound {
+    /// A sphere of this radius about the geom's origin.
+    Sphere(f64),
+    /// A mesh's vertices, in the geom's frame (its convex hull is what collides).
+    Points(std::rc::Rc<Vec<Vector3<f64>>>),
+}
+
+impl Bound {
+    /// The lowest world z of the geometry with its frame at `at`.
+    fn lowest(&self, at: &Isometry3<f64>) -> f64 {
+        match self {
+            Bound::Sphere(r) => at.translation.vector.z - r,
+            Bound::Points(points) => points
+                .iter()
+                .map(|p| (at * nalgebra::Point3::from(*p)).z)
+                .fold(f64::INFINITY, f64::min),
+        }
+    }
+}
+
+/// The vertices of a binary STL or an OBJ mesh; `None` for another format or bytes that do not
+/// parse (MuJoCo refuses an ASCII STL itself), whose lowest point is then taken as its origin.
+fn mesh_points(bytes: &[u8], ext: &str) -> Option<Vec<Vector3<f64>>> {
+    let floats = |words: &mut dyn Iterator<Item = &str>| -> Option<Vector3<f64>> {
+        let mut v = [0.0; 3];
+        for x in &mut v {
+            *x = words.next()?.parse().ok()?;
+        }
+        Some(Vector3::from(v))
+    };
+    let obj_points = || -> Option<Vec<Vector3<f64>>> {
+        let text = std::str::from_utf8(bytes).ok()?;
+        let points: Option<Vec<_>> = text
+            .lines()
+            .filter_map(|l| {
+                let mut words = l.split_whitespace();
+                (words.next() == Some("v")).then(|| floats(&mut words))
+            })
+            .collect();
+        points.filter(|p| !p.is_empty())
+    };
+    match ext {
+        "stl" => {
+            let count = bytes
+                .get(80..84)
+                .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize);
+            match count {
+                // Binary: a normal and three vertices of 3 f32 each, and 2 bytes, per triangle.
+                Some(n) if n > 0 && bytes.len() == 84 + 50 * n => Some(
+                    bytes[84..]
+                        .chunks_exact(50)
+                        .flat_map(|t| t[12..48].chunks_exact(12))
+                        .map(|v| {
+                            let f = |i: usize| {
+                                f64::from(f32::from_le_bytes([v[i], v[i + 1], v[i + 2], v[i + 3]]))
+                            };
+                            Vector3::new(f(0), f(4), f(8))
+                        })
+                        .collect(),
+                ),
+                _ => None,
+            }
+        }
+        "obj" => obj_points(),
+        _ => None,
+    }
 }
 
 /// How the robot meets the world.
@@ -924,9 +998,9 @@ impl Emitter<'_> {
         link: &str,
         g: &urdf_rs::Geometry,
         visual: bool,
-    ) -> Result<Option<(String, f64)>> {
+    ) -> Result<Option<(String, Bound)>> {
         use urdf_rs::Geometry as G;
-        Ok(Some(match g {
+        let (attrs, radius) = match g {
             G::Box { size } => {
                 let [a, b, c] = size.0;
                 (
@@ -943,91 +1017,120 @@ impl Emitter<'_> {
                 radius + length / 2.0,
             ),
             G::Sphere { radius } => (format!("type=\"sphere\" size=\"{radius}\""), *radius),
-            G::Mesh { filename, scale } => {
-                let file = self.resolve(link, filename)?;
-                let path = match &file {
-                    MeshFile::Disk(p) => p.clone(),
-                    MeshFile::Embedded(name, _) => PathBuf::from(name),
-                };
-                let ext = path
-                    .extension()
-                    .and_then(|e| e.to_str())
-                    .map(str::to_ascii_lowercase)
-                    .unwrap_or_default();
-                if !["stl", "obj", "msh"].contains(&ext.as_str()) {
-                    if visual {
-                        self.skipped
-                            .push((path.display().to_string(), link.to_string()));
-                        return Ok(None);
-                    }
-                    return Err(self.err(format!(
-                        "link '{link}': collision mesh '{}' is not STL, OBJ or MSH",
-                        path.display()
-                    )));
+            G::Mesh { filename, scale } => return self.mesh(link, filename, scale, visual),
+        };
+        Ok(Some((attrs, Bound::Sphere(radius))))
+    }
+
+    /// [`Self::geometry`] for a mesh: `None` for a visual one MuJoCo cannot load.
+    fn mesh(
+        &mut self,
+        link: &str,
+        filename: &str,
+        scale: &Option<urdf_rs::Vec3>,
+        visual: bool,
+    ) -> Result<Option<(String, Bound)>> {
+        let file = self.resolve(link, filename)?;
+        let path = match &file {
+            MeshFile::Disk(p) => p.clone(),
+            MeshFile::Embedded(name, _) => PathBuf::from(name),
+        };
+        let ext = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(str::to_ascii_lowercase)
+            .unwrap_or_default();
+        if !["stl", "obj", "msh"].contains(&ext.as_str()) {
+            if visual {
+                self.skipped
+                    .push((path.display().to_string(), link.to_string()));
+                return Ok(None);
+            }
+            return Err(self.err(format!(
+                "link '{link}': collision mesh '{}' is not STL, OBJ or MSH",
+                path.display()
+            )));
+        }
+        let s = scale.as_ref().map_or([1.0; 3], |s| s.0);
+        if s.contains(&0.0) {
+            return Err(self.err(format!(
+                "link '{link}': mesh '{}' has scale {} {} {}; expected no factor of 0",
+                path.display(),
+                s[0],
+                s[1],
+                s[2]
+            )));
+        }
+        let file_name = path
+            .file_name()
+            .map_or_else(|| "mesh".to_string(), |f| f.to_string_lossy().into_owned());
+        let asset_file = match file {
+            MeshFile::Disk(_) => {
+                let abs = std::fs::canonicalize(&path).unwrap_or(path);
+                match &self.opts.mesh_paths_from {
+                    Some(dir) => relative_below_root(&abs, dir).unwrap_or(abs),
+                    None => abs,
                 }
-                let s = scale.as_ref().map_or([1.0; 3], |s| s.0);
-                if s.contains(&0.0) {
-                    return Err(self.err(format!(
-                        "link '{link}': mesh '{}' has scale {} {} {}; expected no factor of 0",
-                        path.display(),
-                        s[0],
-                        s[1],
-                        s[2]
-                    )));
+            }
+            MeshFile::Embedded(name, bytes) => {
+                if !self.files.iter().any(|(n, _)| *n == name) {
+                    self.files.push((name, bytes));
                 }
-                let file_name = path
-                    .file_name()
-                    .map_or_else(|| "mesh".to_string(), |f| f.to_string_lossy().into_owned());
-                let asset_file = match file {
-                    MeshFile::Disk(_) => {
-                        let abs = std::fs::canonicalize(&path).unwrap_or(path);
-                        match &self.opts.mesh_paths_from {
-                            Some(dir) => relative_below_root(&abs, dir).unwrap_or(abs),
-                            None => abs,
-                        }
-                    }
-                    MeshFile::Embedded(name, bytes) => {
-                        if !self.files.iter().any(|(n, _)| *n == name) {
-                            self.files.push((name, bytes));
-                        }
-                        path
-                    }
-                };
-                // One asset per (file, scale, use): MuJoCo scales meshes per asset, and
-                // computes each asset's inertia. A visual mesh carries no mass, so its asset
-                // takes the shell inertia, which open and flat meshes (a decal, a one-sided
-                // surface) also have; their volume refused the whole robot.
-                let key = format!(
-                    "{} {} {} {} {visual}",
-                    asset_file.display(),
+                path
+            }
+        };
+        // One asset per (file, scale, use): MuJoCo scales meshes per asset, and
+        // computes each asset's inertia. A visual mesh carries no mass, so its asset
+        // takes the shell inertia, which open and flat meshes (a decal, a one-sided
+        // surface) also have; their volume refused the whole robot.
+        let key = format!(
+            "{} {} {} {} {visual}",
+            asset_file.display(),
+            s[0],
+            s[1],
+            s[2]
+        );
+        let name = match self.mesh_names.get(&key) {
+            Some(n) => n.clone(),
+            None => {
+                // Named by its file, so that MuJoCo's messages about it say which.
+                let n = unique_name(&file_name, |n| {
+                    self.mesh_names.values().any(|taken| taken == n)
+                });
+                let _ = writeln!(
+                    self.assets,
+                    "    <mesh name=\"{}\" file=\"{}\" scale=\"{} {} {}\"{}/>",
+                    xml_escape(&n),
+                    xml_escape(&asset_file.display().to_string()),
                     s[0],
                     s[1],
-                    s[2]
+                    s[2],
+                    if visual { " inertia=\"shell\"" } else { "" }
                 );
-                let name = match self.mesh_names.get(&key) {
-                    Some(n) => n.clone(),
-                    None => {
-                        // Named by its file, so that MuJoCo's messages about it say which.
-                        let n = unique_name(&file_name, |n| {
-                            self.mesh_names.values().any(|taken| taken == n)
-                        });
-                        let _ = writeln!(
-                            self.assets,
-                            "    <mesh name=\"{}\" file=\"{}\" scale=\"{} {} {}\"{}/>",
-                            xml_escape(&n),
-                            xml_escape(&asset_file.display().to_string()),
-                            s[0],
-                            s[1],
-                            s[2],
-                            if visual { " inertia=\"shell\"" } else { "" }
-                        );
-                        self.mesh_names.insert(key, n.clone());
-                        n
-                    }
-                };
-                (format!("type=\"mesh\" mesh=\"{}\"", xml_escape(&name)), 0.0)
+                self.mesh_names.insert(key.clone(), n.clone());
+                n
             }
-        }))
+        };
+        let bound = if visual {
+            Bound::Sphere(0.0)
+        } else {
+            let points = self.mesh_points.entry(key).or_insert_with(|| {
+                let bytes = match &file {
+                    MeshFile::Disk(p) => std::borrow::Cow::Owned(std::fs::read(p).ok()?),
+                    MeshFile::Embedded(_, b) => std::borrow::Cow::Borrowed(*b),
+                };
+                let scaled = mesh_points(&bytes, &ext)?
+                    .into_iter()
+                    .map(|p| p.component_mul(&Vector3::from(s)))
+                    .collect();
+                Some(std::rc::Rc::new(scaled))
+            });
+            points.clone().map_or(Bound::Sphere(0.0), Bound::Points)
+        };
+        Ok(Some((
+            format!("type=\"mesh\" mesh=\"{}\"", xml_escape(&name)),
+            bound,
+        )))
     }
 
     /// A name for geom `k` of its kind in `link`: the URDF's, or one made from the link's, and
@@ -1217,10 +1320,10 @@ impl Emitter<'_> {
             )?;
         }
         for (k, c) in link.collision.iter().enumerate() {
-            if let Some((g, radius)) = self.geometry(&link.name, &c.geometry, false)? {
+            if let Some((g, bound)) = self.geometry(&link.name, &c.geometry, false)? {
                 let at = pose(&c.origin);
                 for (low, w) in self.min_z.iter_mut().zip(world) {
-                    *low = low.min((w * at).translation.vector.z - radius);
+                    *low = low.min(bound.lowest(&(w * at)));
                 }
                 let name = self.geom_name(c.name.as_deref(), &link.name, "collision", k);
                 writeln!(

@@ -681,19 +681,12 @@ fn an_inertia_no_rigid_body_has_is_named_or_balanced() {
 #[test]
 fn a_flat_visual_mesh_loads_and_mesh_errors_name_the_file() {
     let dir = super::cli::tempdir("urdf-flat-mesh");
-    // A binary STL of two triangles in one plane: a decal, with no volume.
-    let mut stl = vec![0u8; 80];
-    let tris = [
-        [[0.0f32, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0]],
+    // Two triangles in one plane: a decal, with no volume.
+    let decal = [
+        [[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0]],
         [[0.1, 0.0, 0.0], [0.1, 0.1, 0.0], [0.0, 0.1, 0.0]],
     ];
-    stl.extend((tris.len() as u32).to_le_bytes());
-    for t in tris {
-        for v in std::iter::once([0.0, 0.0, 1.0]).chain(t) {
-            stl.extend(v.iter().flat_map(|x| x.to_le_bytes()));
-        }
-        stl.extend([0, 0]);
-    }
+    let stl = binary_stl(&decal);
     std::fs::write(dir.join("decal.stl"), stl).unwrap();
     let with = |geometry: &str| {
         robot(JOINTS, "").replace(
@@ -744,4 +737,74 @@ fn a_flat_visual_mesh_loads_and_mesh_errors_name_the_file() {
             dir.join("decal.stl").display()
         )
     );
+}
+
+#[test]
+fn a_robot_on_collision_meshes_starts_just_above_the_floor() {
+    // A leg whose collision mesh is a box reaching 0.2 m below the joint. The floor placement
+    // took a mesh's lowest point as its origin, so this robot started 0.12 m inside the
+    // floor, and the contacts threw it up on the first step.
+    let dir = super::cli::tempdir("urdf-mesh-feet");
+    let corner = |i: usize| {
+        [
+            if i & 4 == 0 { -0.05 } else { 0.05 },
+            if i & 2 == 0 { -0.05 } else { 0.05 },
+            if i & 1 == 0 { -0.2 } else { 0.0 },
+        ]
+    };
+    #[rustfmt::skip]
+    let faces = [
+        [0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+        [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3],
+    ];
+    let binary = binary_stl(&faces.map(|f| f.map(corner)));
+    let mut obj: String = (0..8)
+        .map(|i| format!("v {} {} {}\n", corner(i)[0], corner(i)[1], corner(i)[2]))
+        .collect();
+    obj += &faces
+        .map(|f| format!("f {} {} {}\n", f[0] + 1, f[1] + 1, f[2] + 1))
+        .concat();
+    std::fs::write(dir.join("binary.stl"), binary).unwrap();
+    std::fs::write(dir.join("foot.obj"), obj).unwrap();
+    for (file, scale, z) in [
+        ("binary.stl", "1 1 1", 0.21),
+        ("foot.obj", "1 1 1", 0.21),
+        ("binary.stl", "1 1 0.5", 0.11),
+    ] {
+        let text = format!(
+            r#"<robot name="r"><link name="base"><inertial><mass value="1"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>
+<collision><geometry><box size="0.1 0.1 0.02"/></geometry></collision></link>
+<link name="leg"><inertial><mass value="0.5"/><inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/></inertial>
+<collision><geometry><mesh filename="{file}" scale="{scale}"/></geometry></collision></link>
+<joint name="j" type="revolute"><parent link="base"/><child link="leg"/><axis xyz="0 1 0"/><limit lower="-1" upper="1" effort="1" velocity="1"/></joint></robot>"#
+        );
+        let c = convert_str(&text, &dir, "feet.urdf", &UrdfOptions::default()).unwrap();
+        let m = Model::compile_conversion("feet.urdf", &c).unwrap();
+        assert!(
+            (m.qpos0()[2] - z).abs() < 1e-4,
+            "{file} {scale}: {}",
+            m.qpos0()[2]
+        );
+        // Nothing touches the floor at the start.
+        let mut sim = gruppo::sim::Sim::new(&m).unwrap();
+        sim.forward();
+        sim.step(1);
+        assert!(
+            sim.qvel()[2] < 0.0,
+            "{file}: it falls, not thrown up: {}",
+            sim.qvel()[2]
+        );
+    }
+}
+
+/// A binary STL of `triangles` (normals left 0: MuJoCo computes its own).
+fn binary_stl(triangles: &[[[f64; 3]; 3]]) -> Vec<u8> {
+    let mut stl = vec![0u8; 80];
+    stl.extend((triangles.len() as u32).to_le_bytes());
+    for t in triangles {
+        stl.extend([0u8; 12]);
+        stl.extend(t.iter().flatten().flat_map(|x| (*x as f32).to_le_bytes()));
+        stl.extend([0u8; 2]);
+    }
+    stl
 }
