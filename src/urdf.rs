@@ -31,9 +31,10 @@
 //!   and the quadruped task resets to it. At the zero pose the limit would throw the joint
 //!   back into its range on the first step. A robot whose every range holds 0 gets no
 //!   keyframe;
-//! - every revolute, continuous and prismatic joint gets an actuator: by default a motor with `gear` = the URDF effort
-//!   limit and ctrlrange ±1 (so actions are normalized torques), or a position servo (a PD
-//!   controller: stiffness `kp`, and damping `kv` on the joint's velocity where it is > 0);
+//! - every revolute, continuous and prismatic joint gets an actuator: by default a motor
+//!   with `gear` = the URDF effort limit and ctrlrange ±1 (so actions are normalized
+//!   torques), or a position servo (a PD controller: stiffness `kp`, and damping `kv` on the
+//!   joint's velocity where it is > 0);
 //! - except a `<mimic>` joint, which is coupled to its leader by a MuJoCo `<joint>` equality
 //!   (q = multiplier · q_leader + offset) and has no actuator of its own;
 //! - an IMU site on the base with `framequat`, `gyro` and `accelerometer` sensors
@@ -42,14 +43,15 @@
 //! What it refuses, naming the joint or link: a link or joint name given twice, an inertia
 //! whose principal moments are not all positive or break A + B >= C (the latter is let
 //! through with `balance_inertia`, for MuJoCo to set them to their mean), a link named
-//! `world` that is not the root or has mass or geometry, an inverted joint range, a negative or
-//! non-finite effort, damping, friction or mass, a zero axis, a spherical joint; and a NaN
-//! or infinity in any pose, inertia, size or scale, naming the element.
+//! `world` that is not the root or has mass or geometry, a floating joint from any other
+//! link, a mesh scale with a 0, an inverted joint range, a negative or non-finite effort,
+//! damping, friction or mass, a zero axis, a spherical joint, a xacro file; and a NaN or
+//! infinity in any pose, inertia, size or scale, naming the element.
 //!
 //! What it ignores, with one summary line: `<gazebo>`, `<transmission>`,
 //! `<safety_controller>`, `<calibration>` and `<mujoco>` (compiler hints for MuJoCo's own
-//! URDF import, which this conversion sets itself); joint velocity limits (MuJoCo actuators have
-//! none); material textures. Visual meshes in formats MuJoCo cannot load (anything but STL,
+//! URDF import, which this conversion sets itself); joint velocity limits (MuJoCo actuators
+//! have none); material textures. Visual meshes in formats MuJoCo cannot load (anything but STL,
 //! OBJ and MSH, e.g. `.dae`) are skipped, with one warning line naming each file and its
 //! links.
 use std::collections::HashMap;
@@ -733,8 +735,8 @@ struct Emitter<'a> {
     actuators: Vec<String>,
     /// `<joint>` equality constraints, one per mimic joint.
     couplings: Vec<String>,
-    /// Lowest point of the collision geometry (bounding spheres) at the zero pose and at the
-    /// start pose.
+    /// Lowest point of the collision geometry (by each geom's [`Bound`]) at the zero pose and
+    /// at the start pose.
     min_z: [f64; 2],
     /// The start value of every converted joint's qpos, in the order MuJoCo lays them out.
     start: Vec<f64>,
