@@ -4,6 +4,8 @@
 //! What it does:
 //! - every link becomes a body with its `<inertial>` (mass, origin, full inertia); fixed
 //!   joints keep their child link as a body welded to the parent (nothing is merged away);
+//!   a link without `<inertial>` weighs nothing (its collision geoms get `mass="0"`), unless
+//!   nothing in its rigid piece has mass, where MuJoCo gives it its geometry's (one note);
 //! - revolute → hinge with range, continuous → unlimited hinge, prismatic → slide, floating
 //!   → free joint, planar → two slides and a hinge; axes, limits, `<dynamics>` damping and
 //!   friction (as `frictionloss`) are kept;
@@ -569,6 +571,28 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         })
         .collect();
     let floor = unique_name("floor", |n| geom_names.contains(n));
+    let massless = massless_links(&robot, &link_ix, &parent_joint, base);
+    let inferred: Vec<&str> = (0..robot.links.len())
+        .filter(|&l| {
+            robot.links[l].inertial.mass.value == 0.0
+                && !robot.links[l].collision.is_empty()
+                && !massless[l]
+        })
+        .map(|l| robot.links[l].name.as_str())
+        .collect();
+    if !inferred.is_empty() {
+        let names: Vec<String> = inferred.iter().map(|n| format!("'{n}'")).collect();
+        let (links, have, them, their) = if names.len() == 1 {
+            ("link", "has", "it", "its")
+        } else {
+            ("links", "have", "them", "their")
+        };
+        notes.push(format!(
+            "{source}: {links} {} {have} no <inertial>, and no link fixed to {them} has one; \
+             MuJoCo gives {them} the mass of {their} collision geometry, at 1000 kg/m³",
+            names.join(", ")
+        ));
+    }
 
     let materials: HashMap<&str, [f64; 4]> = robot
         .materials
@@ -593,6 +617,7 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         start: Vec::new(),
         moved: Vec::new(),
         skipped: Vec::new(),
+        massless: &massless,
         geom_names: std::iter::once(floor.clone()).collect(),
         mesh_points: HashMap::new(),
     };
@@ -744,6 +769,8 @@ struct Emitter<'a> {
     moved: Vec<(String, f64)>,
     /// (file, link) of each visual mesh left out for its format.
     skipped: Vec<(String, String)>,
+    /// The links whose collision geometry has no mass ([`massless_links`]).
+    massless: &'a [bool],
     /// The geom names given so far.
     geom_names: std::collections::HashSet<String>,
     /// The scaled vertices of each collision mesh asset (by its `mesh_names` key), where
@@ -818,6 +845,42 @@ fn mesh_points(bytes: &[u8], ext: &str) -> Option<Vec<Vector3<f64>>> {
         "obj" => obj_points(),
         _ => None,
     }
+}
+
+/// Which links' collision geometry gets no mass: a link without `<inertial>` is massless in
+/// URDF, but MuJoCo gives a body without one the mass of its geoms (at 1000 kg/m³: 33 kg on
+/// ANYmal D's base box, whose mass is in a link fixed to it). The exception is a link in a
+/// rigid piece (a moving link and the links fixed below it) without any `<inertial>` mass,
+/// which MuJoCo would refuse: there the geometry keeps its mass. A piece fixed to the world
+/// does not move, so it needs none.
+fn massless_links(
+    robot: &urdf_rs::Robot,
+    link_ix: &HashMap<&str, usize>,
+    parent_joint: &[Option<usize>],
+    base: Base,
+) -> Vec<bool> {
+    // The top link of each link's rigid piece.
+    let piece = |mut l: usize| {
+        while let Some(j) = parent_joint[l] {
+            let joint = &robot.joints[j];
+            if joint.joint_type != urdf_rs::JointType::Fixed {
+                break;
+            }
+            l = link_ix[joint.parent.link.as_str()];
+        }
+        l
+    };
+    let mut piece_mass = vec![0.0; robot.links.len()];
+    for (l, link) in robot.links.iter().enumerate() {
+        piece_mass[piece(l)] += link.inertial.mass.value;
+    }
+    (0..robot.links.len())
+        .map(|l| {
+            let top = piece(l);
+            let static_piece = matches!(base, Base::Fixed(w) if w == top);
+            robot.links[l].inertial.mass.value == 0.0 && (static_piece || piece_mass[top] > 0.0)
+        })
+        .collect()
 }
 
 /// How the robot meets the world.
@@ -1330,9 +1393,10 @@ impl Emitter<'_> {
                 let name = self.geom_name(c.name.as_deref(), &link.name, "collision", k);
                 writeln!(
                     out,
-                    "{inner}<geom name=\"{}\" {g} {} group=\"3\" rgba=\"0.5 0.5 0.5 0.4\"/>",
+                    "{inner}<geom name=\"{}\" {g} {}{} group=\"3\" rgba=\"0.5 0.5 0.5 0.4\"/>",
                     xml_escape(&name),
-                    pos_quat(&at)
+                    pos_quat(&at),
+                    if self.massless[l] { " mass=\"0\"" } else { "" }
                 )?;
             }
         }

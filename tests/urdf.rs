@@ -808,3 +808,40 @@ fn binary_stl(triangles: &[[[f64; 3]; 3]]) -> Vec<u8> {
     }
     stl
 }
+
+#[test]
+fn a_link_without_inertial_weighs_nothing_where_its_piece_has_mass() {
+    // ANYmal D's layout: the base link has collision geometry and no <inertial>; its mass is
+    // in a link fixed to it. MuJoCo gave the base its box's mass at 1000 kg/m³ on top (33 kg
+    // of the 45 kg here).
+    let text = r#"<robot name="r">
+  <link name="base"><collision><geometry><box size="0.8 0.16 0.26"/></geometry></collision></link>
+  <link name="base_inertia"><inertial><mass value="8.27"/><inertia ixx="0.06" ixy="0" ixz="0" iyy="0.46" iyz="0" izz="0.47"/></inertial></link>
+  <joint name="to_inertia" type="fixed"><parent link="base"/><child link="base_inertia"/></joint>
+  <link name="leg"><inertial><mass value="1"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>
+    <collision><geometry><cylinder radius="0.03" length="0.2"/></geometry></collision></link>
+  <joint name="hip" type="revolute"><parent link="base"/><child link="leg"/><origin xyz="0.3 0 0"/><axis xyz="0 1 0"/><limit lower="-1" upper="1" effort="5" velocity="1"/></joint>
+  <link name="wheel"><collision><geometry><sphere radius="0.05"/></geometry></collision></link>
+  <joint name="spin" type="continuous"><parent link="leg"/><child link="wheel"/><origin xyz="0 0 -0.1"/><axis xyz="0 1 0"/></joint>
+</robot>"#;
+    let c = convert(text).unwrap();
+    let m = Model::from_xml_str("anymal", &c.mjcf).unwrap_or_else(|e| panic!("{e:#}\n{}", c.mjcf));
+    let mass = |b: &str| m.body_mass()[m.id(ObjKind::Body, b).unwrap()];
+    assert_eq!(
+        (mass("base"), mass("base_inertia"), mass("leg")),
+        (0.0, 8.27, 1.0)
+    );
+    // A moving link with nothing of mass in its piece would be refused by MuJoCo with no
+    // mass, so it keeps its geometry's, and the conversion says so.
+    let sphere = 1000.0 * 4.0 / 3.0 * std::f64::consts::PI * 0.05f64.powi(3);
+    assert!((mass("wheel") - sphere).abs() < 1e-9, "{}", mass("wheel"));
+    assert!(
+        c.notes.contains(
+            &"inline.urdf: link 'wheel' has no <inertial>, and no link fixed to it has one; \
+              MuJoCo gives it the mass of its collision geometry, at 1000 kg/m³"
+                .to_string()
+        ),
+        "{:?}",
+        c.notes
+    );
+}
