@@ -541,6 +541,7 @@ fn inspect(path: &Path, json: bool) -> Result<i32> {
         ("joints", ObjKind::Joint),
         ("actuators", ObjKind::Actuator),
         ("sensors", ObjKind::Sensor),
+        ("keyframes", ObjKind::Key),
     ];
     // What the quadruped's fall check measures heights from.
     let geoms = m.geoms();
@@ -558,6 +559,7 @@ fn inspect(path: &Path, json: bool) -> Result<i32> {
             obj[key] = serde_json::json!(m.names(kind));
         }
         obj["ground"] = serde_json::json!(ground);
+        obj["mass_kg"] = serde_json::json!(m.total_mass());
         println!("{}", serde_json::to_string(&obj)?);
     } else {
         println!(
@@ -574,6 +576,7 @@ fn inspect(path: &Path, json: bool) -> Result<i32> {
             println!("{key}: {}", m.names(kind).join(", "));
         }
         println!("ground: {}", ground.join(", "));
+        println!("mass: {:.3} kg", m.total_mass());
     }
     Ok(0)
 }

@@ -112,6 +112,8 @@ pub enum ObjKind {
     Actuator,
     /// A sensor.
     Sensor,
+    /// A keyframe.
+    Key,
 }
 
 impl ObjKind {
@@ -121,6 +123,7 @@ impl ObjKind {
             ObjKind::Joint => MjtObjBase::mjOBJ_JOINT,
             ObjKind::Actuator => MjtObjBase::mjOBJ_ACTUATOR,
             ObjKind::Sensor => MjtObjBase::mjOBJ_SENSOR,
+            ObjKind::Key => MjtObjBase::mjOBJ_KEY,
         }
     }
 }
@@ -419,6 +422,7 @@ impl Model {
             ObjKind::Joint => (self.njnt(), "joint"),
             ObjKind::Actuator => (self.nu(), "actuator"),
             ObjKind::Sensor => (self.nsensor(), "sensor"),
+            ObjKind::Key => (self.nkey(), "key"),
         };
         (0..n)
             .map(|i| self.object_name(kind.mj(), prefix, i))
@@ -639,6 +643,16 @@ impl Model {
             self.inner.sensor_adr()[id] as usize,
             self.inner.sensor_dim()[id] as usize,
         ))
+    }
+
+    /// Number of keyframes.
+    pub fn nkey(&self) -> usize {
+        self.inner.ffi().nkey as usize
+    }
+
+    /// Total mass of the bodies, in kg.
+    pub fn total_mass(&self) -> f64 {
+        self.body_mass().iter().sum()
     }
 
     /// `qpos` of keyframe `k`, if the model has it.

@@ -364,11 +364,20 @@ fn tasks_and_inspect_json() {
     assert_eq!(v["joints"], serde_json::json!(["slider", "hinge"]));
     // The cart-pole's rail collides with nothing; a converted URDF stands on its floor.
     assert_eq!(v["ground"], serde_json::json!([]));
+    assert_eq!(v["keyframes"], serde_json::json!([]));
     let urdf = crate::repo("models/quadruped/quadruped.urdf");
     let (code, out, _) = gruppo(&["inspect", urdf, "--json"]);
     assert_eq!(code, 0);
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     assert_eq!(v["ground"], serde_json::json!(["floor"]));
+    // The URDF's masses: the trunk's 6 kg and 1.8 kg per leg.
+    let mass = v["mass_kg"].as_f64().unwrap();
+    assert!((mass - 13.2).abs() < 1e-9, "{mass}");
+    let (_, text, _) = gruppo(&["inspect", urdf]);
+    assert!(
+        text.contains("\nkeyframes: \nground: floor\nmass: 13.200 kg\n"),
+        "{text}"
+    );
 }
 
 /// A test's scratch folder under the system temp dir: removed when the test passes, kept

@@ -417,6 +417,7 @@ fn a_joint_whose_range_excludes_zero_starts_at_its_nearest_end_without_a_kick() 
         c.notes
     );
     let m = Model::from_xml_str("knee", &c.mjcf).unwrap_or_else(|e| panic!("{e:#}\n{}", c.mjcf));
+    assert_eq!(m.names(ObjKind::Key), ["home"]);
     let key = m.key_qpos(0).expect("a keyframe").to_vec();
     let (knee, knee_dof) = m.joint_addr(m.id(ObjKind::Joint, "knee").unwrap());
     let slide = m.joint_addr(m.id(ObjKind::Joint, "j_slide").unwrap()).0;
