@@ -1313,9 +1313,38 @@ impl Emitter<'_> {
         Ok(())
     }
 
-    /// Emits link `l` as a body at `local` (its pose in the parent body), recursing into its
-    /// children; `world` is its pose at the zero configuration and at the start one.
+    /// Emits link `l` as a body at the origin of `joint` (its pose in the parent body),
+    /// recursing into its children; `world` is its pose at the zero configuration and at the
+    /// start one.
     fn link(
+        &mut self,
+        l: usize,
+        world: [Isometry3<f64>; 2],
+        joint: Option<usize>,
+        depth: usize,
+        out: &mut String,
+    ) -> Result<()> {
+        self.body(l, world, joint, depth, out)?;
+        let robot = self.robot;
+        for &j in &self.children[l] {
+            let c = self.link_ix[robot.joints[j].child.link.as_str()];
+            let joint = &robot.joints[j];
+            let origin = pose(&joint.origin);
+            let child_world = [
+                world[0] * origin,
+                world[1] * origin * motion(joint, self.start_value(joint)),
+            ];
+            self.link(c, child_world, Some(j), depth + 1, out)?;
+        }
+        writeln!(out, "{}</body>", "  ".repeat(depth))?;
+        Ok(())
+    }
+
+    /// Emits link `l`'s body up to its children: the opening tag, its joint, inertial and
+    /// geoms. Kept out of [`Self::link`]'s recursion, whose frames a 400-link chain stacks
+    /// (a debug build overflowed a test thread's 2 MB with these locals in it).
+    #[inline(never)]
+    fn body(
         &mut self,
         l: usize,
         world: [Isometry3<f64>; 2],
@@ -1425,17 +1454,6 @@ impl Emitter<'_> {
                 )?;
             }
         }
-        for &j in &self.children[l] {
-            let c = self.link_ix[robot.joints[j].child.link.as_str()];
-            let joint = &robot.joints[j];
-            let origin = pose(&joint.origin);
-            let child_world = [
-                world[0] * origin,
-                world[1] * origin * motion(joint, self.start_value(joint)),
-            ];
-            self.link(c, child_world, Some(j), depth + 1, out)?;
-        }
-        writeln!(out, "{ind}</body>")?;
         Ok(())
     }
 }
