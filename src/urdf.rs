@@ -627,10 +627,8 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         Base::Floating(root) => conv.link(root, [zero, zero], None, 2, &mut body)?,
         Base::Fixed(world) => {
             for &j in &children[world] {
-                let joint = &robot.joints[j];
-                let origin = pose(&joint.origin);
-                let at = [origin, origin * motion(joint, conv.start_value(joint))];
-                let c = link_ix[joint.child.link.as_str()];
+                let at = conv.child_world([zero, zero], j);
+                let c = link_ix[robot.joints[j].child.link.as_str()];
                 conv.link(c, at, Some(j), 2, &mut body)?;
             }
         }
@@ -1328,16 +1326,20 @@ impl Emitter<'_> {
         let robot = self.robot;
         for &j in &self.children[l] {
             let c = self.link_ix[robot.joints[j].child.link.as_str()];
-            let joint = &robot.joints[j];
-            let origin = pose(&joint.origin);
-            let child_world = [
-                world[0] * origin,
-                world[1] * origin * motion(joint, self.start_value(joint)),
-            ];
-            self.link(c, child_world, Some(j), depth + 1, out)?;
+            self.link(c, self.child_world(world, j), Some(j), depth + 1, out)?;
         }
         writeln!(out, "{}</body>", "  ".repeat(depth))?;
         Ok(())
+    }
+
+    /// The zero-configuration and start poses of joint `j`'s child, from its parent's.
+    fn child_world(&self, parent: [Isometry3<f64>; 2], j: usize) -> [Isometry3<f64>; 2] {
+        let joint = &self.robot.joints[j];
+        let origin = pose(&joint.origin);
+        [
+            parent[0] * origin,
+            parent[1] * origin * motion(joint, self.start_value(joint)),
+        ]
     }
 
     /// Emits link `l`'s body up to its children: the opening tag, its joint, inertial and
