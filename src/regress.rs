@@ -279,6 +279,10 @@ pub struct Golden {
     pub format: u32,
     /// gruppo version that recorded it.
     pub gruppo_version: String,
+    /// The git commit that gruppo was built from, where known: the version stays the same
+    /// across commits that change the converter, an env or the policy code.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gruppo_commit: Option<String>,
     /// MuJoCo version it ran on.
     pub mujoco_version: String,
     /// Task name.
@@ -667,6 +671,7 @@ pub fn record_golden(x: &GoldenInputs, run_label: Option<String>) -> Result<Gold
     Ok(Golden {
         format: GOLDEN_FORMAT,
         gruppo_version: env!("CARGO_PKG_VERSION").to_string(),
+        gruppo_commit: option_env!("GRUPPO_GIT_COMMIT").map(str::to_string),
         mujoco_version: crate::sim::mujoco_version().to_string(),
         task,
         model_path: x.model_path.as_ref().map(|p| p.display().to_string()),
@@ -782,6 +787,16 @@ pub fn check_golden(path: &Path, tol: Option<Tolerance>) -> Result<CheckReport> 
     ] {
         if then != now {
             causes.push(format!("{what} changed: {then} in the golden, {now} now"));
+        }
+    }
+    if let (Some(then), Some(now)) = (&g.gruppo_commit, &fresh.gruppo_commit) {
+        if then != now {
+            causes.push(format!(
+                "gruppo was built from another commit: {} in the golden, {} now (its \
+                 converter, envs or policy code may have changed)",
+                short_hash(then),
+                short_hash(now)
+            ));
         }
     }
     Ok(CheckReport {

@@ -203,6 +203,13 @@ fn a_golden_from_other_versions_names_them_as_causes() {
     let mut g = gruppo::regress::read_golden(&path).unwrap();
     g.mujoco_version = "3.0.0".into();
     g.gruppo_version = "0.0.1".into();
+    // The version stays the same across commits; the commit, where the build knew it, names
+    // one that changed the converter, an env or the policy code.
+    assert_eq!(
+        g.gruppo_commit, None,
+        "the committed goldens predate the field"
+    );
+    g.gruppo_commit = Some("0123456789abcdef0123".into());
     let scratch = super::cli::tempdir("golden-versions");
     let moved = scratch.join("g.json");
     write_golden(&moved, &g).unwrap();
@@ -217,6 +224,27 @@ fn a_golden_from_other_versions_names_them_as_causes() {
     ] {
         assert!(causes.contains(&want), "{want:?} not in {causes:?}");
     }
+    let commit_cause = causes.iter().find(|c| c.contains("another commit"));
+    match &untouched.fresh.gruppo_commit {
+        Some(now) => assert_eq!(
+            commit_cause,
+            Some(&format!(
+                "gruppo was built from another commit: 0123456789ab in the golden, {} now (its \
+                 converter, envs or policy code may have changed)",
+                &now[..12]
+            ))
+        ),
+        None => assert_eq!(commit_cause, None, "a build outside git knows no commit"),
+    }
+    // A golden recorded now carries the commit, and its re-run names none.
+    let fresh = scratch.join("fresh.json");
+    write_golden(&fresh, &untouched.fresh).unwrap();
+    let report = check_golden(&fresh, None).unwrap();
+    assert!(
+        !report.causes.iter().any(|c| c.contains("another commit")),
+        "{:?}",
+        report.causes
+    );
 }
 
 /// 1,000 goldens (a random-action one and a trained policy's) with 1–3 values replaced by
