@@ -34,8 +34,8 @@
 //!   back into its range on the first step. A robot whose every range holds 0 gets no
 //!   keyframe;
 //! - every revolute, continuous and prismatic joint gets an actuator: by default a motor
-//!   with `gear` = the URDF effort limit and ctrlrange ±1 (so actions are normalized
-//!   torques), or a position servo (a PD controller: stiffness `kp`, and damping `kv` on the
+//!   with `gear` = the URDF effort limit (the default effort, with one note, where it gives
+//!   none) and ctrlrange ±1 (so actions are normalized torques), or a position servo (a PD controller: stiffness `kp`, and damping `kv` on the
 //!   joint's velocity where it is > 0);
 //! - except a `<mimic>` joint, which is coupled to its leader by a MuJoCo `<joint>` equality
 //!   (q = multiplier · q_leader + offset) and has no actuator of its own;
@@ -617,6 +617,7 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         start: Vec::new(),
         moved: Vec::new(),
         skipped: Vec::new(),
+        no_effort: Vec::new(),
         massless: &massless,
         geom_names: std::iter::once(floor.clone()).collect(),
         mesh_points: HashMap::new(),
@@ -638,6 +639,21 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         .map(|z| if z.is_finite() { 0.01 - z } else { 0.0 });
     if !conv.skipped.is_empty() {
         let note = skipped_meshes_note(source, &conv.skipped);
+        conv.notes.push(note);
+    }
+    if !conv.no_effort.is_empty() {
+        let names: Vec<String> = conv.no_effort.iter().map(|n| format!("'{n}'")).collect();
+        let (joints, have, their) = if names.len() == 1 {
+            ("joint", "has", "its actuator is")
+        } else {
+            ("joints", "have", "their actuators are")
+        };
+        let note = format!(
+            "{source}: {joints} {} {have} no effort limit; {their} given {} (N·m, or N on a \
+             slide)",
+            names.join(", "),
+            opts.default_effort
+        );
         conv.notes.push(note);
     }
     let keyframe = (!conv.moved.is_empty()).then(|| {
@@ -767,6 +783,8 @@ struct Emitter<'a> {
     moved: Vec<(String, f64)>,
     /// (file, link) of each visual mesh left out for its format.
     skipped: Vec<(String, String)>,
+    /// The actuated joints whose URDF gives no effort limit.
+    no_effort: Vec<String>,
     /// The links whose collision geometry has no mass ([`massless_links`]).
     massless: &'a [bool],
     /// The geom names given so far.
@@ -1294,6 +1312,7 @@ impl Emitter<'_> {
         let effort = if j.limit.effort > 0.0 {
             j.limit.effort
         } else {
+            self.no_effort.push(j.name.clone());
             self.opts.default_effort
         };
         self.actuators.push(match self.opts.actuator {

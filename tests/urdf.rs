@@ -832,6 +832,16 @@ fn a_link_without_inertial_weighs_nothing_where_its_piece_has_mass() {
         (mass("base"), mass("base_inertia"), mass("leg")),
         (0.0, 8.27, 1.0)
     );
+    // The wheel's joint has no <limit>, so its motor's gear is the default effort.
+    assert!(
+        c.notes.contains(
+            &"inline.urdf: joint 'spin' has no effort limit; its actuator is given 1 (N·m, or N \
+              on a slide)"
+                .to_string()
+        ),
+        "{:?}",
+        c.notes
+    );
     // A moving link with nothing of mass in its piece would be refused by MuJoCo with no
     // mass, so it keeps its geometry's, and the conversion says so.
     let sphere = 1000.0 * 4.0 / 3.0 * std::f64::consts::PI * 0.05f64.powi(3);
