@@ -60,6 +60,11 @@ pub enum Actor<'a> {
     Policy(&'a LoadedPolicy),
     /// A fixed action sequence, one row per step.
     Actions(&'a [Vec<f32>]),
+    /// A trained policy whose own actions are recorded, while the env steps with the action of
+    /// the same step in these records, where they have one. A golden check runs this way, so
+    /// that the policy's rounding on another CPU (MKL and libtorch pick their kernels by the
+    /// instruction set) is judged on the action alone and does not carry into the physics.
+    PolicyOn(&'a LoadedPolicy, &'a [StepRecord]),
 }
 
 /// Runs `steps` env steps from `reset(seed)`, resetting (without reseeding) after each
@@ -95,7 +100,7 @@ pub fn record_observed(
     let (mut episode, mut ep_return, mut ep_len) = (0usize, 0.0f64, 0u32);
     observer.begin(episode, Some(seed), &env, &obs)?;
     let mut state = match actor {
-        Actor::Policy(p) => Some(p.policy.zero_state(1)),
+        Actor::Policy(p) | Actor::PolicyOn(p, _) => Some(p.policy.zero_state(1)),
         _ => None,
     };
     let mut out = Vec::with_capacity(steps);
@@ -132,7 +137,7 @@ pub fn record_observed(
                     rows.len()
                 ))
             })?,
-            Actor::Policy(p) => {
+            Actor::Policy(p) | Actor::PolicyOn(p, _) => {
                 let mut norm = vec![0f32; obs.len()];
                 p.normalizer.normalize_into(&obs, &mut norm);
                 let o = Tensor::from_slice(&norm).view([1, 1, obs.len() as i64]);
@@ -149,14 +154,18 @@ pub fn record_observed(
                 }
             }
         };
-        let t = env.step(&action)?;
+        let applied = match actor {
+            Actor::PolicyOn(_, rows) => rows.get(step).map_or(&action, |r| &r.action),
+            _ => &action,
+        };
+        let t = env.step(applied)?;
         let st = crate::env::Step {
             reward: t.reward,
             terminated: t.terminated,
             truncated: t.truncated,
             sim_reset: false,
         };
-        observer.step(episode, &env, &action, &t.obs, &st)?;
+        observer.step(episode, &env, applied, &t.obs, &st)?;
         ep_return += t.reward;
         ep_len += 1;
         out.push(StepRecord {
@@ -597,8 +606,9 @@ pub struct Recorded {
     pub checkpoint: Option<(PathBuf, String)>,
 }
 
-/// Re-runs golden inputs.
-pub fn run_inputs(x: &GoldenInputs) -> Result<Recorded> {
+/// Re-runs golden inputs; with `applied`, a policy's episodes step with the actions of these
+/// (see [`Actor::PolicyOn`]).
+pub fn run_inputs(x: &GoldenInputs, applied: Option<&[Vec<StepRecord>]>) -> Result<Recorded> {
     let loaded = match x.policy {
         GoldenPolicy::Run => {
             let run = x
@@ -621,10 +631,11 @@ pub fn run_inputs(x: &GoldenInputs) -> Result<Recorded> {
         (None, Some(p)) => Model::load(p)?,
         (None, None) => crate::env::default_model(task.as_ref())?,
     };
-    let actor = match &loaded {
-        Some(l) => Actor::Policy(l),
-        None if x.policy == GoldenPolicy::Zero => Actor::Zero,
-        None => Actor::Random,
+    let actor = |k: usize| match (&loaded, applied) {
+        (Some(l), Some(eps)) => Actor::PolicyOn(l, eps.get(k).map_or(&[], Vec::as_slice)),
+        (Some(l), None) => Actor::Policy(l),
+        (None, _) if x.policy == GoldenPolicy::Zero => Actor::Zero,
+        (None, _) => Actor::Random,
     };
     ensure_records_fit(
         (x.episodes as u64).saturating_mul(x.steps as u64),
@@ -635,7 +646,7 @@ pub fn run_inputs(x: &GoldenInputs) -> Result<Recorded> {
             record(
                 task.clone(),
                 &model,
-                &actor,
+                &actor(k),
                 x.seed.wrapping_add(k as u64),
                 x.steps,
             )
@@ -657,7 +668,7 @@ pub fn run_inputs(x: &GoldenInputs) -> Result<Recorded> {
 
 /// Records a golden; `run_label` is how the run path is stored (e.g. relative to the golden).
 pub fn record_golden(x: &GoldenInputs, run_label: Option<String>) -> Result<Golden> {
-    let r = run_inputs(x)?;
+    let r = run_inputs(x, None)?;
     let config = match x.policy {
         GoldenPolicy::Run => {
             let run = x.run.as_deref().expect("checked by run_inputs");
@@ -745,19 +756,29 @@ pub fn check_golden(path: &Path, tol: Option<Tolerance>) -> Result<CheckReport> 
     let g = read_golden(path)?;
     let inputs = golden_inputs(path, &g)?;
     // What the golden names (its model, its run) may be gone: say which golden named it.
-    let fresh = record_golden(&inputs, g.run.clone()).map_err(|e| {
+    let named = |e: anyhow::Error| {
         let msg = format!("{}: {e:#}", path.display());
         match e.downcast_ref::<crate::error::InputError>() {
             Some(_) => input_error(msg),
             None => anyhow::anyhow!(msg),
         }
-    })?;
+    };
+    let fresh = record_golden(&inputs, g.run.clone()).map_err(named)?;
     let (pt, at) = match tol {
         Some(t) => (t, t),
         None if g.policy == GoldenPolicy::Run => (Tolerance::PHYSICS, Tolerance::POLICY),
         None => (Tolerance::PHYSICS, Tolerance::PHYSICS),
     };
-    let comparison = compare(&g.episodes, &fresh.episodes, pt, at);
+    // A policy is judged on its actions, and the physics on the golden's own actions: on
+    // another CPU the first action can differ in its last bits, and fed back, that grows
+    // past the physics tolerance within a few steps. `fresh` stays the closed-loop run
+    // that `--bless` writes.
+    let comparison = if g.policy == GoldenPolicy::Run {
+        let on_golden = run_inputs(&inputs, Some(&g.episodes)).map_err(named)?;
+        compare(&g.episodes, &on_golden.episodes, pt, at)
+    } else {
+        compare(&g.episodes, &fresh.episodes, pt, at)
+    };
     let mut causes = Vec::new();
     if fresh.model_sha256 != g.model_sha256 {
         causes.push(format!(

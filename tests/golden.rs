@@ -1,6 +1,7 @@
 //! The project's own goldens: zero and random actions on every task, and a tiny trained
-//! cartpole policy, 200 steps each. Physics fields must match to 1e-9, policy actions to
-//! 1e-5. Regenerate with `GRUPPO_BLESS=1 make test` after an intended change.
+//! cartpole policy, 200 steps each. Physics fields must match to 1e-9 (the policy's re-run on
+//! the golden's own actions), policy actions to 1e-5. Regenerate with `GRUPPO_BLESS=1 make
+//! test` after an intended change.
 use std::path::PathBuf;
 
 use gruppo::config::ConfigBuilder;
@@ -127,6 +128,57 @@ fn a_changed_model_is_named_as_the_cause() {
             .any(|c| c.contains("the model changed")),
         "{:?}",
         report.causes
+    );
+}
+
+/// A policy golden recorded on another CPU, where MKL's and libtorch's kernels round the
+/// policy's products in other last bits: the check judges the actions within 1e-5 and re-runs
+/// the physics on the golden's own actions, so the rounding does not grow through the physics.
+/// Such a golden is simulated here by recording with every weight scaled by 1 + 1e-6.
+#[test]
+fn a_policy_golden_from_another_cpu_matches_and_a_changed_policy_does_not() {
+    use gruppo::regress::{compare, golden_inputs, run_inputs, Tolerance};
+    let path = dir().join("cartpole-policy.json");
+    let golden = gruppo::regress::read_golden(&path).unwrap();
+    let mut inputs = golden_inputs(&path, &golden).unwrap();
+    let here = run_inputs(&inputs, None).unwrap().episodes;
+    let scratch = super::cli::tempdir("golden-cpu");
+    let mut elsewhere = |scale: f64| {
+        let run = scratch.join(format!("run-{scale}"));
+        copy_dir(&dir().join("cartpole-policy"), &run);
+        let weights = gruppo::checkpoint::latest(&run)
+            .unwrap()
+            .join("policy.safetensors");
+        let scaled: Vec<(String, tch::Tensor)> = tch::Tensor::read_safetensors(&weights)
+            .unwrap()
+            .into_iter()
+            .map(|(name, t)| (name, t * scale))
+            .collect();
+        tch::Tensor::write_safetensors(&scaled, &weights).unwrap();
+        inputs.run = Some(run);
+        let mut g = record_golden(&inputs, None).unwrap();
+        g.run = Some(dir().join("cartpole-policy").display().to_string());
+        let moved = scratch.join(format!("scaled-{scale}.json"));
+        write_golden(&moved, &g).unwrap();
+        (g, check_golden(&moved, None).unwrap())
+    };
+    let (g, report) = elsewhere(1.0 + 1e-6);
+    assert_eq!(report.comparison.first, None);
+    assert_eq!(report.comparison.matched, 2 * STEPS);
+    // Closed-loop, this machine's actions would have left the golden's physics.
+    let closed = compare(&g.episodes, &here, Tolerance::PHYSICS, Tolerance::POLICY);
+    let d = closed.first.expect("the scaled weights change the physics");
+    assert_eq!(d.field, "obs", "{d}");
+    // A policy that acts otherwise beyond the tolerance is still caught, at its action.
+    let (_, report) = elsewhere(1.01);
+    let d = report
+        .comparison
+        .first
+        .expect("a 1% change is a divergence");
+    assert_eq!(
+        (d.episode, d.step, d.field.as_str()),
+        (0, 0, "action"),
+        "{d}"
     );
 }
 
