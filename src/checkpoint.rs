@@ -213,11 +213,16 @@ pub fn latest(run: &Path) -> Result<PathBuf> {
 }
 
 /// The `--model` file a checkpoint's run trained on, loaded (`None`: the built-in model).
-pub fn recorded_model(ckpt: &Path, state: &TrainState) -> Result<Option<crate::sim::Model>> {
+/// A URDF converts with the run's `cfg.urdf_options()`.
+pub fn recorded_model(
+    ckpt: &Path,
+    state: &TrainState,
+    cfg: &crate::config::Config,
+) -> Result<Option<crate::sim::Model>> {
     let Some(p) = &state.model_path else {
         return Ok(None);
     };
-    crate::sim::Model::load(Path::new(p))
+    crate::sim::Model::load_with(Path::new(p), &cfg.urdf_options())
         .map(Some)
         .map_err(|e| {
             let state = ckpt.join("state.json");
@@ -448,8 +453,8 @@ pub fn load_run_policy(
     let state = load_state(&ckpt)?;
     let task = crate::env::task_with(&config.task, config.task_params())?;
     let model = match model {
-        Some(p) => crate::sim::Model::load(p)?,
-        None => match recorded_model(&ckpt, &state)? {
+        Some(p) => crate::sim::Model::load_with(p, &config.urdf_options())?,
+        None => match recorded_model(&ckpt, &state, &config)? {
             Some(m) => m,
             None => crate::env::default_model(task.as_ref())?,
         },

@@ -254,10 +254,10 @@ struct ConvertArgs {
     #[arg(long = "package-path", value_name = "NAME=DIR")]
     package_path: Vec<String>,
     /// Actuator for each non-fixed joint: motor (gear = effort limit, ctrl ±1) or position.
-    #[arg(long, default_value = "motor", value_parser = ["motor", "position"])]
-    actuator: String,
+    #[arg(long, value_enum, default_value_t = crate::config::UrdfActuator::Motor)]
+    actuator: crate::config::UrdfActuator,
     /// Stiffness of position actuators.
-    #[arg(long, default_value_t = 50.0, allow_hyphen_values = true)]
+    #[arg(long, default_value_t = crate::config::DEFAULT_URDF_KP, allow_hyphen_values = true)]
     kp: f64,
     /// Damping of position actuators, on the joint's velocity (0: none).
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
@@ -301,11 +301,7 @@ fn convert(a: ConvertArgs) -> Result<i32> {
     }
     let opts = crate::urdf::UrdfOptions {
         package_paths: package_paths(&a.package_path)?,
-        actuator: if a.actuator == "position" {
-            crate::urdf::ActuatorKind::Position { kp: a.kp, kv: a.kv }
-        } else {
-            crate::urdf::ActuatorKind::Motor
-        },
+        actuator: crate::urdf::ActuatorKind::new(a.actuator, a.kp, a.kv),
         balance_inertia: a.balance_inertia,
         ..Default::default()
     };
@@ -816,16 +812,24 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
         _ => None,
     };
     let model = match &a.model {
-        Some(p) => Some(Model::load(p)?),
+        Some(p) => Some(Model::load_with(p, &cfg.urdf_options())?),
         // A resumed run keeps the model it trained on.
         None if a.resume && is_run_dir(&run) => {
             let ckpt = checkpoint::latest(&run)?;
-            checkpoint::recorded_model(&ckpt, &checkpoint::load_state(&ckpt)?)?
+            checkpoint::recorded_model(&ckpt, &checkpoint::load_state(&ckpt)?, &cfg)?
         }
         None => None,
     };
     if let Some(m) = &model {
         env::check_model(task.as_ref(), m)?;
+    }
+    if root {
+        let urdf = model
+            .as_ref()
+            .is_some_and(|m| crate::sim::is_urdf_file(Path::new(&m.source)));
+        if let Some(note) = unused_urdf_keys(&cfg, urdf) {
+            eprintln!("note: {note}");
+        }
     }
     let built_in;
     let trained_on = match &model {
@@ -1263,7 +1267,7 @@ fn eval(a: EvalArgs) -> Result<i32> {
             }
             let cfg = builder.build("--set")?;
             let task = env::task_with(t, cfg.task_params())?;
-            let model = load_model(&task, a.model.as_deref())?;
+            let model = load_model(&task, a.model.as_deref(), &cfg)?;
             run_eval(task, &model, &Actor::Baseline(p))?
         }
         _ => {
@@ -1276,9 +1280,49 @@ fn eval(a: EvalArgs) -> Result<i32> {
     Ok(0)
 }
 
-fn load_model(task: &Arc<dyn env::Task>, path: Option<&Path>) -> Result<Model> {
+/// Which set `urdf_*` config keys this run ignores, and why (`None`: all take effect).
+fn unused_urdf_keys(cfg: &crate::config::Config, model_is_urdf: bool) -> Option<String> {
+    use crate::config::{UrdfActuator, DEFAULT_URDF_KP};
+    let servo = cfg.urdf_actuator == UrdfActuator::Position;
+    let gains: Vec<&str> = [
+        ("urdf_kp", cfg.urdf_kp != DEFAULT_URDF_KP),
+        ("urdf_kv", cfg.urdf_kv != 0.0),
+    ]
+    .iter()
+    .filter_map(|&(k, set)| set.then_some(k))
+    .collect();
+    if !model_is_urdf {
+        let mut set = gains;
+        if servo {
+            set.insert(0, "urdf_actuator");
+        }
+        if cfg.urdf_balance_inertia {
+            set.push("urdf_balance_inertia");
+        }
+        return (!set.is_empty()).then(|| {
+            format!(
+                "ignoring {}: the urdf_* keys apply to a --model URDF, and this run's model is \
+                 not one",
+                set.join(", ")
+            )
+        });
+    }
+    (!servo && !gains.is_empty()).then(|| {
+        format!(
+            "ignoring {}: servo gains apply with urdf_actuator = \"position\", and the URDF's \
+             joints get torque motors",
+            gains.join(", ")
+        )
+    })
+}
+
+fn load_model(
+    task: &Arc<dyn env::Task>,
+    path: Option<&Path>,
+    cfg: &crate::config::Config,
+) -> Result<Model> {
     let m = match path {
-        Some(p) => Model::load(p)?,
+        Some(p) => Model::load_with(p, &cfg.urdf_options())?,
         None => env::default_model(task.as_ref())?,
     };
     env::check_model(task.as_ref(), &m)?;
@@ -1334,7 +1378,7 @@ fn rollout(a: RolloutArgs) -> Result<i32> {
     let task = env::task_with(&cfg.task, cfg.task_params())?;
     let model = match &loaded {
         Some(l) => l.model.clone(),
-        None => load_model(&task, a.model.as_deref())?,
+        None => load_model(&task, a.model.as_deref(), &cfg)?,
     };
     let rows;
     let actor = match (&loaded, &a.actions, a.policy) {

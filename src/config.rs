@@ -51,6 +51,18 @@ pub enum LrSchedule {
     Adaptive,
 }
 
+/// The actuator a `--model` URDF gets on each revolute, continuous and prismatic joint.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum UrdfActuator {
+    /// A torque motor: gear = the joint's effort limit, ctrl in [-1, 1].
+    #[default]
+    Motor,
+    /// A position servo (a PD controller): ctrl = the target angle within the joint's range,
+    /// force limited to the effort limit.
+    Position,
+}
+
 /// Hidden-layer activation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -110,6 +122,20 @@ pub struct Config {
     /// Seed of the generated `wavy` track.
     #[serde(default)]
     pub track_seed: u64,
+    /// Actuator of a `--model` URDF's joints, `motor` or `position` (what `gruppo convert
+    /// --actuator` sets); built-in robots and MJCF files keep their own.
+    #[serde(default)]
+    pub urdf_actuator: UrdfActuator,
+    /// Stiffness of `urdf_actuator = "position"` servos, finite and > 0 (`convert --kp`).
+    #[serde(default = "default_urdf_kp")]
+    pub urdf_kp: f64,
+    /// Damping of those servos on the joint's velocity, finite and >= 0 (`convert --kv`).
+    #[serde(default)]
+    pub urdf_kv: f64,
+    /// Let MuJoCo replace a `--model` URDF link inertia that no rigid body has by the mean
+    /// of its moments (`convert --balance-inertia`).
+    #[serde(default)]
+    pub urdf_balance_inertia: bool,
 
     /// Policy network family.
     pub arch: Arch,
@@ -182,6 +208,13 @@ pub struct Config {
 
 fn default_target_velocity() -> f64 {
     1.0
+}
+
+/// The servo stiffness `urdf_kp` and `gruppo convert --kp` default to.
+pub const DEFAULT_URDF_KP: f64 = 50.0;
+
+fn default_urdf_kp() -> f64 {
+    DEFAULT_URDF_KP
 }
 
 fn default_keep_checkpoints() -> usize {
@@ -420,6 +453,10 @@ pub fn known_keys() -> Vec<&'static str> {
         "sensor_noise",
         "track",
         "track_seed",
+        "urdf_actuator",
+        "urdf_kp",
+        "urdf_kv",
+        "urdf_balance_inertia",
         "arch",
         "encoder_layers",
         "hidden_size",
@@ -463,6 +500,19 @@ impl Config {
             sensor_noise: self.sensor_noise,
             track: self.track,
             track_seed: self.track_seed,
+        }
+    }
+
+    /// How a `--model` URDF is converted under this config.
+    pub fn urdf_options(&self) -> crate::urdf::UrdfOptions {
+        crate::urdf::UrdfOptions {
+            actuator: crate::urdf::ActuatorKind::new(
+                self.urdf_actuator,
+                self.urdf_kp,
+                self.urdf_kv,
+            ),
+            balance_inertia: self.urdf_balance_inertia,
+            ..Default::default()
         }
     }
 
@@ -532,6 +582,13 @@ impl Config {
                 &format!("a value in [0, {MAX_SENSOR_NOISE}] (the noise's standard deviation)"),
                 shown(self.sensor_noise),
             );
+        }
+        // MuJoCo takes any gain, but a servo with kp <= 0 or NaN pushes away from its target.
+        if !(self.urdf_kp.is_finite() && self.urdf_kp > 0.0) {
+            return bad("urdf_kp", "a finite stiffness > 0", shown(self.urdf_kp));
+        }
+        if !(self.urdf_kv.is_finite() && self.urdf_kv >= 0.0) {
+            return bad("urdf_kv", "a finite damping >= 0", shown(self.urdf_kv));
         }
         if self.update_threads == 0 || self.update_threads > 64 {
             return bad("update_threads", "1 to 64", self.update_threads.to_string());

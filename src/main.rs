@@ -25,6 +25,16 @@ fn main() {
             .next()
             .unwrap_or("error: bad arguments")
             .to_string();
+        // "required arguments were not provided:" lists them on the indented lines below.
+        if line.ends_with(':') {
+            let items: Vec<&str> = text
+                .lines()
+                .skip(1)
+                .take_while(|l| l.starts_with("  "))
+                .map(str::trim)
+                .collect();
+            line += &format!(" {}", items.join(", "));
+        }
         for tip in text.lines().filter_map(|l| l.trim().strip_prefix("tip: ")) {
             line += &format!("; {tip}");
         }

@@ -628,7 +628,7 @@ pub fn run_inputs(x: &GoldenInputs, applied: Option<&[Vec<StepRecord>]>) -> Resu
     let task = crate::env::task_with(&cfg.task, cfg.task_params())?;
     let model = match (&loaded, &x.model_path) {
         (Some(l), _) => l.model.clone(),
-        (None, Some(p)) => Model::load(p)?,
+        (None, Some(p)) => Model::load_with(p, &cfg.urdf_options())?,
         (None, None) => crate::env::default_model(task.as_ref())?,
     };
     let actor = |k: usize| match (&loaded, applied) {

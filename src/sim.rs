@@ -128,6 +128,14 @@ impl ObjKind {
     }
 }
 
+/// Whether `path` is loaded as a URDF: named `.urdf`, or any file whose root element is
+/// `<robot>` (`robot.xacro`, `robot.xml`), which MuJoCo's loader would import bare.
+pub fn is_urdf_file(path: &Path) -> bool {
+    path.extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("urdf"))
+        || std::fs::read_to_string(path).is_ok_and(|text| crate::urdf::is_urdf(&text))
+}
+
 impl Model {
     /// Loads an MJCF file, or a URDF file (`.urdf`) through [`crate::urdf`] with default
     /// options; a bad file is an input error that names the file and carries the reason.
@@ -150,13 +158,7 @@ impl Model {
             };
             return Err(input_error(format!("{}: {why}", path.display())));
         }
-        let urdf_named = path
-            .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("urdf"));
-        // A URDF by another name (`robot.xacro`, `robot.xml`) is converted too.
-        let urdf_inside =
-            || std::fs::read_to_string(path).is_ok_and(|text| crate::urdf::is_urdf(&text));
-        if urdf_named || urdf_inside() {
+        if is_urdf_file(path) {
             let conv = crate::urdf::convert_file(path, urdf)?;
             let mut m = Self::from_conversion(&path.display().to_string(), &conv, urdf)?;
             m.sha256 = sha256_hex(&std::fs::read(path).unwrap_or_default());

@@ -170,6 +170,16 @@ pub enum ActuatorKind {
     },
 }
 
+impl ActuatorKind {
+    /// The actuator `kind` names, with these servo gains (unused by motors).
+    pub fn new(kind: crate::config::UrdfActuator, kp: f64, kv: f64) -> Self {
+        match kind {
+            crate::config::UrdfActuator::Motor => Self::Motor,
+            crate::config::UrdfActuator::Position => Self::Position { kp, kv },
+        }
+    }
+}
+
 /// Conversion options (all have defaults).
 #[derive(Debug, Clone)]
 pub struct UrdfOptions {

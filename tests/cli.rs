@@ -34,6 +34,12 @@ fn bad_inputs_get_one_line_errors_and_exit_2() {
     let out = dir.join("run");
     let o = out.to_str().unwrap();
     assert_input_error(&["train", "--task", "nope", "-o", o], "unknown task 'nope'");
+    // clap lists missing arguments on lines of their own; the one line keeps them.
+    assert_input_error(
+        &["convert"],
+        "error: the following required arguments were not provided: --out <OUT>, <URDF> (see \
+         --help)",
+    );
     assert_input_error(
         &["train", "--task", "cartpole", "--set", "bogus=1", "-o", o],
         "unknown key 'bogus'",
@@ -1320,4 +1326,105 @@ fn a_run_in_training_is_locked_against_a_second_train_and_a_finished_run_resumes
     let mut behind = resume.clone();
     behind.extend(["--steps", "512"]);
     assert_input_error(&behind, "the run is at step 1024 already");
+}
+
+/// The `urdf_*` config keys convert a `--model` URDF as `gruppo convert` does, in every
+/// command that loads it, the run's later ones too. With the built-in quadruped's own settings
+/// (position servos, kp 40), its URDF as `--model` steps as the built-in robot does, byte for
+/// byte; with the default torque motors it does not.
+#[test]
+fn urdf_config_keys_convert_a_model_urdf_in_training_and_after() {
+    let urdf = crate::repo("models/quadruped/quadruped.urdf");
+    let servo = ["--set", "urdf_actuator=position", "--set", "urdf_kp=40"];
+    let with_urdf: Vec<&str> = [&["--model", urdf][..], &servo].concat();
+    let rollout = |extra: &[&str]| {
+        let base = [
+            "rollout",
+            "--policy",
+            "zero",
+            "--steps",
+            "20",
+            "--no-reset-noise",
+        ];
+        let (code, out, err) = gruppo(&[&base[..], &["--task", "quadruped"], extra].concat());
+        assert_eq!(code, 0, "{err}");
+        out
+    };
+    let built_in = rollout(&[]);
+    assert_eq!(rollout(&with_urdf), built_in);
+    assert_ne!(
+        rollout(&["--model", urdf]),
+        built_in,
+        "motors act otherwise"
+    );
+    // A run trained on the URDF with these keys is the built-in's run, and its policy acts on
+    // the same robot when a later command reloads the model from the run.
+    let dir = tempdir("urdf-keys");
+    let train = |name: &str, extra: &[&str]| {
+        let run = dir.join(name);
+        let mut args = vec!["train", "--task", "quadruped", "--steps", "128", "--no-rrd"];
+        args.extend(["-o", run.to_str().unwrap()]);
+        for s in super::train::SMALL_RUN {
+            args.extend(["--set", s]);
+        }
+        let (code, _, err) = gruppo(&[&args[..], extra].concat());
+        assert_eq!(code, 0, "{err}");
+        let r = run.to_str().unwrap().to_string();
+        let (code, out, err) = gruppo(&["rollout", "--run", &r, "--steps", "20"]);
+        assert_eq!(code, 0, "{err}");
+        out
+    };
+    let on_urdf = train("urdf", &with_urdf);
+    let on_built_in = train("built-in", &[]);
+    assert_eq!(on_urdf, on_built_in);
+    // A key that cannot take effect is named.
+    let note = |extra: &[&str]| {
+        let run = dir.join("note");
+        let r = run.to_str().unwrap();
+        let (code, _, err) = gruppo(
+            &[
+                &[
+                    "train",
+                    "--task",
+                    "quadruped",
+                    "--steps",
+                    "128",
+                    "--no-rrd",
+                    "--force",
+                ][..],
+                &["-o", r, "--set", "num_envs=4", "--set", "n_steps=32"],
+                extra,
+            ]
+            .concat(),
+        );
+        assert_eq!(code, 0, "{err}");
+        err.lines()
+            .find(|l| l.contains("ignoring"))
+            .unwrap_or_default()
+            .to_string()
+    };
+    assert_eq!(
+        note(&["--model", urdf, "--set", "urdf_kp=20"]),
+        "note: ignoring urdf_kp: servo gains apply with urdf_actuator = \"position\", and the \
+         URDF's joints get torque motors"
+    );
+    assert_eq!(
+        note(&servo),
+        "note: ignoring urdf_actuator, urdf_kp: the urdf_* keys apply to a --model URDF, and \
+         this run's model is not one"
+    );
+    assert_eq!(note(&with_urdf), "");
+    let out = dir.join("bad");
+    assert_input_error(
+        &[
+            "train",
+            "--task",
+            "quadruped",
+            "-o",
+            out.to_str().unwrap(),
+            "--set",
+            "urdf_kv=-1",
+        ],
+        "config key 'urdf_kv' = -1: expected a finite damping >= 0",
+    );
 }
