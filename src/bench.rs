@@ -27,7 +27,7 @@ pub struct BenchReport {
     pub frame_skip: usize,
     /// Precision of the update's products in the training figures (`update_precision`).
     pub update_precision: &'static str,
-    /// Raw single-thread `mj_step` loop on the task's model, no env code.
+    /// Raw single-thread `mj_step` loop on the model, no env code.
     pub physics_steps_per_s: f64,
     /// The same loop on 2 threads with one `MjData` each (total rate).
     pub physics_steps_per_s_2t: f64,
@@ -213,11 +213,21 @@ pub fn spread_actions(pool: &[Vec<f32>], n: usize) -> Vec<Vec<f32>> {
         .collect()
 }
 
-/// Measures every layer for `cfg.task`; `secs` is the length of each timed loop.
-pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
+/// Measures every layer for `cfg.task` on `model` (`None`: the task's built-in one); `secs`
+/// is the length of each timed loop.
+pub fn run(
+    cfg: &Config,
+    model: Option<crate::sim::Model>,
+    secs: f64,
+    train_iters: usize,
+) -> Result<BenchReport> {
     tch::set_num_threads(1);
     let task = env::task_with(&cfg.task, cfg.task_params())?;
-    let model = env::default_model(task.as_ref())?;
+    let given = model.is_some();
+    let model = match model {
+        Some(m) => m,
+        None => env::default_model(task.as_ref())?,
+    };
     env::check_model(task.as_ref(), &model)?;
     let spec = task.spec().clone();
     crate::train::check_memory(cfg, &spec, &model, 1)?;
@@ -347,7 +357,7 @@ pub fn run(cfg: &Config, secs: f64, train_iters: usize) -> Result<BenchReport> {
         train_iters.max(1),
         cfg.steps_per_iter()
     );
-    let mut trainer = Trainer::new(cfg.clone(), None)?;
+    let mut trainer = Trainer::new(cfg.clone(), given.then(|| model.clone()))?;
     let (mut collect_s, mut learn_s, mut steps) = (0.0, 0.0, 0.0);
     // Wall time, not collect + update: with `overlap` the two run at the same time.
     let train_start = Instant::now();

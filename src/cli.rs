@@ -120,6 +120,9 @@ struct BenchArgs {
     /// Task to measure.
     #[arg(long)]
     task: String,
+    /// Model file (MJCF or URDF) instead of the task's built-in one.
+    #[arg(long)]
+    model: Option<PathBuf>,
     /// Envs (default: the task config's num_envs).
     #[arg(long)]
     envs: Option<usize>,
@@ -160,7 +163,11 @@ fn bench(a: BenchArgs) -> Result<i32> {
         )));
     }
     warn_about_precision(&cfg);
-    let r = crate::bench::run(&cfg, a.seconds, a.iters as usize)?;
+    let model = match &a.model {
+        Some(p) => Some(Model::load_with(p, &cfg.urdf_options())?),
+        None => None,
+    };
+    let r = crate::bench::run(&cfg, model, a.seconds, a.iters as usize)?;
     if a.json {
         println!("{}", serde_json::to_string(&r)?);
     } else {
@@ -270,6 +277,10 @@ struct ConvertArgs {
     /// the sum of the other two) by the mean of its moments.
     #[arg(long)]
     balance_inertia: bool,
+    /// Keep each link fixed to its parent as a body of its own (by default, on a robot with a
+    /// free base, MuJoCo fuses them into their parents: the same dynamics, faster).
+    #[arg(long)]
+    keep_fixed_links: bool,
     /// Replace an existing output file.
     #[arg(long)]
     force: bool,
@@ -303,6 +314,7 @@ fn convert(a: ConvertArgs) -> Result<i32> {
         package_paths: package_paths(&a.package_path)?,
         actuator: crate::urdf::ActuatorKind::new(a.actuator, a.kp, a.kv),
         balance_inertia: a.balance_inertia,
+        keep_fixed_links: a.keep_fixed_links,
         ..Default::default()
     };
     let same = |p: &Path| fs::canonicalize(p).ok();
@@ -1296,8 +1308,13 @@ fn unused_urdf_keys(cfg: &crate::config::Config, model_is_urdf: bool) -> Option<
         if servo {
             set.insert(0, "urdf_actuator");
         }
-        if cfg.urdf_balance_inertia {
-            set.push("urdf_balance_inertia");
+        for (key, on) in [
+            ("urdf_balance_inertia", cfg.urdf_balance_inertia),
+            ("urdf_keep_fixed_links", cfg.urdf_keep_fixed_links),
+        ] {
+            if on {
+                set.push(key);
+            }
         }
         return (!set.is_empty()).then(|| {
             format!(

@@ -136,6 +136,10 @@ pub struct Config {
     /// of its moments (`convert --balance-inertia`).
     #[serde(default)]
     pub urdf_balance_inertia: bool,
+    /// Keep each link of a `--model` URDF that is fixed to its parent as a body of its own
+    /// (`convert --keep-fixed-links`; by default they are fused into their parents).
+    #[serde(default)]
+    pub urdf_keep_fixed_links: bool,
 
     /// Policy network family.
     pub arch: Arch,
@@ -457,6 +461,7 @@ pub fn known_keys() -> Vec<&'static str> {
         "urdf_kp",
         "urdf_kv",
         "urdf_balance_inertia",
+        "urdf_keep_fixed_links",
         "arch",
         "encoder_layers",
         "hidden_size",
@@ -512,6 +517,7 @@ impl Config {
                 self.urdf_kv,
             ),
             balance_inertia: self.urdf_balance_inertia,
+            keep_fixed_links: self.urdf_keep_fixed_links,
             ..Default::default()
         }
     }

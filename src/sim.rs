@@ -208,13 +208,20 @@ impl Model {
         Self::compile(name, &conv.mjcf, &conv.files).map_err(|e| {
             // MuJoCo's "Element name 'L', id N, line K" counts lines of the converted MJCF
             // (which `convert` compiles before writing it): drop the line.
+            // Its note on fused bodies is about the spec, which gruppo drops.
             match e.downcast_ref::<InputError>() {
-                Some(InputError(msg)) => match msg.rfind(", line ") {
-                    Some(at) if msg[at + 7..].bytes().all(|b| b.is_ascii_digit()) => {
-                        input_error(msg[..at].to_string())
+                Some(InputError(msg)) => {
+                    let msg = match msg.find(" The static bodies of the spec were fused") {
+                        Some(at) => &msg[..at],
+                        None => msg,
+                    };
+                    match msg.rfind(", line ") {
+                        Some(at) if msg[at + 7..].bytes().all(|b| b.is_ascii_digit()) => {
+                            input_error(msg[..at].to_string())
+                        }
+                        _ => input_error(msg.to_string()),
                     }
-                    _ => e,
-                },
+                }
                 None => e,
             }
         })

@@ -2,8 +2,11 @@
 //! import would leave without actuators, floor or free base.
 //!
 //! What it does:
-//! - every link becomes a body with its `<inertial>` (mass, origin, full inertia); fixed
-//!   joints keep their child link as a body welded to the parent (nothing is merged away);
+//! - every link becomes a body with its `<inertial>` (mass, origin, full inertia); on a
+//!   robot with a free base MuJoCo's compiler then fuses each link fixed to its parent into
+//!   the parent (`fusestatic`: its geoms, sites and inertia move there; a link that another
+//!   element names stays), unless [`UrdfOptions::keep_fixed_links`]; a robot fixed to the
+//!   world keeps every link as a body;
 //!   a link without `<inertial>` weighs nothing (its collision geoms get `mass="0"`), unless
 //!   nothing in its rigid piece has mass, where MuJoCo gives it its geometry's (one note);
 //! - revolute → hinge with range, continuous → unlimited hinge, prismatic → slide, floating
@@ -204,6 +207,11 @@ pub struct UrdfOptions {
     /// Let MuJoCo replace an inertia that no rigid body has (principal moments breaking
     /// A + B >= C, as CAD exports' rounding leaves them) by the mean of its moments.
     pub balance_inertia: bool,
+    /// Keep each link fixed to its parent as a body of its own. By default, on a robot with
+    /// a free base, MuJoCo's compiler fuses such links into their parents (`fusestatic`), as
+    /// its own URDF import does: the same kinematics and dynamics in fewer bodies, which
+    /// steps faster. A robot fixed to the world keeps them all.
+    pub keep_fixed_links: bool,
 }
 
 impl Default for UrdfOptions {
@@ -216,6 +224,7 @@ impl Default for UrdfOptions {
             embedded: &[],
             mesh_paths_from: None,
             balance_inertia: false,
+            keep_fixed_links: false,
         }
     }
 }
@@ -705,11 +714,18 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
     writeln!(x, "<mujoco model=\"{}\">", xml_escape(&robot.name))?;
     writeln!(
         x,
-        "  <compiler angle=\"radian\" autolimits=\"true\" inertiafromgeom=\"auto\"{}/>",
+        "  <compiler angle=\"radian\" autolimits=\"true\" inertiafromgeom=\"auto\"{}{}/>",
         if opts.balance_inertia {
             " balanceinertia=\"true\""
         } else {
             ""
+        },
+        // A base fixed to the world is static too, and would vanish into it, taking its
+        // name and its geoms (which tasks would then read as ground).
+        if opts.keep_fixed_links || matches!(base, Base::Fixed(_)) {
+            ""
+        } else {
+            " fusestatic=\"true\""
         }
     )?;
     writeln!(

@@ -46,12 +46,12 @@ fn compile(text: &str) -> Model {
 #[test]
 fn joints_limits_actuators_and_fixed_links_survive() {
     let m = compile(&robot(JOINTS, ""));
-    // root free joint + 2 moving joints; the fixed link stays a body.
+    // root free joint + 2 moving joints; the fixed link is fused into its parent.
     assert_eq!(m.names(ObjKind::Joint), ["root", "j_rev", "j_slide"]);
     assert_eq!(m.joint_kind(0), JointKind::Free);
     assert_eq!(m.joint_kind(1), JointKind::Hinge);
     assert_eq!(m.joint_kind(2), JointKind::Slide);
-    assert!(m.names(ObjKind::Body).contains(&"sensor_frame".to_string()));
+    assert_eq!(m.names(ObjKind::Body), ["world", "base", "a", "b"]);
     assert_eq!(m.names(ObjKind::Actuator), ["j_rev", "j_slide"]);
     assert_eq!(m.ctrl_range(), vec![[-1.0, 1.0], [-1.0, 1.0]]);
     assert_eq!(m.nsensor(), 3);
@@ -825,13 +825,20 @@ fn a_link_without_inertial_weighs_nothing_where_its_piece_has_mass() {
   <link name="wheel"><collision><geometry><sphere radius="0.05"/></geometry></collision></link>
   <joint name="spin" type="continuous"><parent link="leg"/><child link="wheel"/><origin xyz="0 0 -0.1"/><axis xyz="0 1 0"/></joint>
 </robot>"#;
-    let c = convert(text).unwrap();
+    let kept = UrdfOptions {
+        keep_fixed_links: true,
+        ..Default::default()
+    };
+    let c = convert_str(text, std::path::Path::new("."), "inline.urdf", &kept).unwrap();
     let m = Model::from_xml_str("anymal", &c.mjcf).unwrap_or_else(|e| panic!("{e:#}\n{}", c.mjcf));
-    let mass = |b: &str| m.body_mass()[m.id(ObjKind::Body, b).unwrap()];
+    let mass = |m: &Model, b: &str| m.body_mass()[m.id(ObjKind::Body, b).unwrap()];
     assert_eq!(
-        (mass("base"), mass("base_inertia"), mass("leg")),
+        (mass(&m, "base"), mass(&m, "base_inertia"), mass(&m, "leg")),
         (0.0, 8.27, 1.0)
     );
+    // Fused (the default), the base carries the mass of the link fixed to it.
+    let fused = compile(text);
+    assert_eq!((mass(&fused, "base"), mass(&fused, "leg")), (8.27, 1.0));
     // The wheel's joint has no <limit>, so its motor's gear is the default effort.
     assert!(
         c.notes.contains(
@@ -845,7 +852,11 @@ fn a_link_without_inertial_weighs_nothing_where_its_piece_has_mass() {
     // A moving link with nothing of mass in its piece would be refused by MuJoCo with no
     // mass, so it keeps its geometry's, and the conversion says so.
     let sphere = 1000.0 * 4.0 / 3.0 * std::f64::consts::PI * 0.05f64.powi(3);
-    assert!((mass("wheel") - sphere).abs() < 1e-9, "{}", mass("wheel"));
+    assert!(
+        (mass(&m, "wheel") - sphere).abs() < 1e-9,
+        "{}",
+        mass(&m, "wheel")
+    );
     assert!(
         c.notes.contains(
             &"inline.urdf: link 'wheel' has no <inertial>, and no link fixed to it has one; \
@@ -855,4 +866,69 @@ fn a_link_without_inertial_weighs_nothing_where_its_piece_has_mass() {
         "{:?}",
         c.notes
     );
+}
+
+#[test]
+fn links_fixed_to_their_parents_are_fused_unless_kept_or_fixed_to_the_world() {
+    // Three massive fixed frames on each moving link, as CAD exports and ROS packages hang
+    // sensor and mounting frames: fused, the robot has the bodies of its moving links only,
+    // the same mass, geoms and dynamics.
+    let mut frames = String::new();
+    let mut joints = String::from(JOINTS);
+    for parent in ["base", "a", "b"] {
+        for k in 0..3 {
+            let name = format!("{parent}_frame{k}");
+            frames += &format!(
+                r#"<link name="{name}"><inertial><origin xyz="0.01 0 0"/><mass value="0.1"/><inertia ixx="0.001" ixy="0" ixz="0" iyy="0.002" iyz="0" izz="0.002"/></inertial><collision><origin xyz="0.02 0 0"/><geometry><sphere radius="0.01"/></geometry></collision></link>"#
+            );
+            joints += &format!(
+                r#"<joint name="{name}_joint" type="fixed"><parent link="{parent}"/><child link="{name}"/><origin xyz="0 0.0{k} 0.01" rpy="0.3 0 0"/></joint>"#
+            );
+        }
+    }
+    let text = robot(&joints, &frames);
+    let with = |keep_fixed_links: bool| {
+        let opts = UrdfOptions {
+            keep_fixed_links,
+            ..Default::default()
+        };
+        let c = convert_str(&text, std::path::Path::new("."), "f.urdf", &opts).unwrap();
+        // Without contacts: a fall onto the floor amplifies rounding (the fused body lists its
+        // contacts in another order), and that tells nothing about the fusion.
+        let mjcf = c.mjcf.replace(
+            r#"<option timestep="0.002" integrator="implicitfast"/>"#,
+            r#"<option timestep="0.002" integrator="implicitfast"><flag contact="disable"/></option>"#,
+        );
+        Model::from_xml_str("f", &mjcf).unwrap_or_else(|e| panic!("{e:#}\n{mjcf}"))
+    };
+    let (fused, kept) = (with(false), with(true));
+    assert_eq!(fused.nbody(), 4);
+    assert_eq!(kept.nbody(), 4 + 1 + 9);
+    assert!(kept.names(ObjKind::Body).contains(&"a_frame2".to_string()));
+    assert_eq!(fused.geoms().len(), kept.geoms().len());
+    assert!((fused.total_mass() - kept.total_mass()).abs() < 1e-12);
+    // The same motion under the same controls, to rounding.
+    let run = |m: &Model| {
+        let mut sim = gruppo::sim::Sim::new(m).unwrap();
+        sim.ctrl_mut().copy_from_slice(&[0.5, -0.3]);
+        sim.step(200);
+        sim.qpos().to_vec()
+    };
+    let (a, b) = (run(&fused), run(&kept));
+    let worst = a
+        .iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max);
+    assert!(worst < 1e-9, "qpos differ by {worst}: {a:?} {b:?}");
+    // A base fixed to the world stays a body of its own, not part of the world.
+    let hung = robot(
+        &format!(
+            r#"{joints}<joint name="to_world" type="fixed"><parent link="world"/><child link="base"/><origin xyz="0 0 0.5"/></joint>"#
+        ),
+        &format!(r#"{frames}<link name="world"/>"#),
+    );
+    let m = compile(&hung);
+    assert!(m.names(ObjKind::Body).contains(&"base".to_string()));
+    assert!(m.names(ObjKind::Body).contains(&"a_frame0".to_string()));
 }
