@@ -19,6 +19,8 @@ use crate::vec_env::VecEnv;
 pub struct BenchReport {
     /// Task.
     pub task: String,
+    /// The model file measured, or `built-in`.
+    pub model: String,
     /// Envs of the vectorized measurements.
     pub envs: usize,
     /// Env worker threads.
@@ -123,8 +125,13 @@ impl BenchReport {
             ("peak memory", self.peak_rss_mb, "MiB", none()),
         ];
         let mut out = format!(
-            "{}: {} envs, {} thread{}, frame_skip {}, update products {}\n",
+            "{}{}: {} envs, {} thread{}, frame_skip {}, update products {}\n",
             self.task,
+            if self.model == "built-in" {
+                String::new()
+            } else {
+                format!(" on {}", self.model)
+            },
             self.envs,
             self.threads,
             if self.threads == 1 { "" } else { "s" },
@@ -372,6 +379,11 @@ pub fn run(
     let iters = train_iters.max(1) as f64;
     Ok(BenchReport {
         task: cfg.task.clone(),
+        model: if given {
+            model.source.clone()
+        } else {
+            "built-in".into()
+        },
         envs: cfg.num_envs,
         threads: cfg.threads,
         frame_skip: spec.frame_skip,

@@ -1176,7 +1176,18 @@ fn bench_prints_every_figure_as_json_or_as_a_table() {
         assert!(v.is_finite() && v > 0.0, "{key} = {v}");
     }
     assert_eq!(r["task"], "cartpole");
+    assert_eq!(r["model"], "built-in");
     assert_eq!(r["update_precision"], "f32");
+    // A model of the user's is measured instead, and named.
+    let cartpole = crate::repo("models/cartpole.xml");
+    let (code, out, err) = gruppo(&[&args[..], &["--json", "--model", cartpole]].concat());
+    assert_eq!(code, 0, "{err}");
+    let r: serde_json::Value = serde_json::from_str(out.trim()).expect("one JSON line");
+    assert_eq!(r["model"], cartpole);
+    assert_input_error(
+        &[&args[..], &["--model", "missing.xml"]].concat(),
+        "missing.xml: model file not found",
+    );
     // Progress goes to stderr, one line per measurement.
     assert!(err.contains("bench cartpole: training"), "{err}");
     let (code, table, err) = gruppo(&args);
