@@ -300,6 +300,10 @@ pub struct Golden {
     pub model_path: Option<String>,
     /// sha256 of the model text.
     pub model_sha256: String,
+    /// sha256 of the compiled model ([`Model::compiled_sha256`]); goldens recorded before it
+    /// existed have none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model_compiled_sha256: Option<String>,
     /// The resolved config, as TOML.
     pub config: String,
     /// Seed of episode 0; segment k is reset with seed + k.
@@ -602,6 +606,8 @@ pub struct Recorded {
     pub episodes: Vec<Vec<StepRecord>>,
     /// sha256 of the model text.
     pub model_sha256: String,
+    /// sha256 of the compiled model.
+    pub model_compiled_sha256: String,
     /// Checkpoint folder used, and the sha256 of its weights.
     pub checkpoint: Option<(PathBuf, String)>,
 }
@@ -662,6 +668,7 @@ pub fn run_inputs(x: &GoldenInputs, applied: Option<&[Vec<StepRecord>]>) -> Resu
     Ok(Recorded {
         episodes,
         model_sha256: model.sha256.clone(),
+        model_compiled_sha256: model.compiled_sha256(),
         checkpoint,
     })
 }
@@ -687,6 +694,7 @@ pub fn record_golden(x: &GoldenInputs, run_label: Option<String>) -> Result<Gold
         task,
         model_path: x.model_path.as_ref().map(|p| p.display().to_string()),
         model_sha256: r.model_sha256,
+        model_compiled_sha256: Some(r.model_compiled_sha256),
         config,
         seed: x.seed,
         steps: x.steps,
@@ -780,12 +788,26 @@ pub fn check_golden(path: &Path, tol: Option<Tolerance>) -> Result<CheckReport> 
         compare(&g.episodes, &fresh.episodes, pt, at)
     };
     let mut causes = Vec::new();
+    let model_name = g.model_path.as_deref().unwrap_or("built-in model");
+    // `None` for a golden recorded before the compiled digest existed.
+    let compiles_the_same = g
+        .model_compiled_sha256
+        .as_ref()
+        .zip(fresh.model_compiled_sha256.as_ref())
+        .map(|(then, now)| then == now);
     if fresh.model_sha256 != g.model_sha256 {
         causes.push(format!(
-            "the model changed: sha256 {} in the golden, {} now ({})",
+            "the model changed: sha256 {} in the golden, {} now ({model_name})",
             short_hash(&g.model_sha256),
             short_hash(&fresh.model_sha256),
-            g.model_path.as_deref().unwrap_or("built-in model")
+        ));
+    } else if compiles_the_same == Some(false) {
+        causes.push(format!(
+            "the model compiles differently: its text is the golden's, but the compiled \
+             model's sha256 is {} in the golden, {} now (a mesh file, gruppo's URDF converter \
+             or MuJoCo changed; {model_name})",
+            short_hash(g.model_compiled_sha256.as_deref().unwrap_or_default()),
+            short_hash(fresh.model_compiled_sha256.as_deref().unwrap_or_default()),
         ));
     }
     if fresh.checkpoint_sha256 != g.checkpoint_sha256 {
@@ -812,9 +834,13 @@ pub fn check_golden(path: &Path, tol: Option<Tolerance>) -> Result<CheckReport> 
     }
     if let (Some(then), Some(now)) = (&g.gruppo_commit, &fresh.gruppo_commit) {
         if then != now {
+            let changed = if compiles_the_same == Some(true) {
+                "the model compiles as it did, so its envs or policy code may have changed"
+            } else {
+                "its converter, envs or policy code may have changed"
+            };
             causes.push(format!(
-                "gruppo was built from another commit: {} in the golden, {} now (its \
-                 converter, envs or policy code may have changed)",
+                "gruppo was built from another commit: {} in the golden, {} now ({changed})",
                 short_hash(then),
                 short_hash(now)
             ));

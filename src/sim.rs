@@ -664,6 +664,37 @@ impl Model {
         self.body_mass().iter().sum()
     }
 
+    /// sha256 (hex) of the compiled model: every number, name and mesh vertex MuJoCo
+    /// simulates, as its binary MJB form holds them, less the asset file paths. So a model
+    /// moved with its meshes keeps its digest, and one that compiles to other numbers (a
+    /// changed mesh, converter or MuJoCo) gets another, whatever its source text.
+    pub fn compiled_sha256(&self) -> String {
+        let mut copy = (*self.inner).clone();
+        // SAFETY: the copy is this function's own. Its path buffer is dropped from what MJB
+        // writes (npaths 0) and the assets' offsets into it are cleared; MuJoCo frees a model
+        // by its one allocation, which these fields do not describe.
+        unsafe {
+            let m = copy.ffi_mut();
+            for (adr, n) in [
+                (m.mesh_pathadr, m.nmesh),
+                (m.skin_pathadr, m.nskin),
+                (m.hfield_pathadr, m.nhfield),
+                (m.tex_pathadr, m.ntex),
+            ] {
+                if !adr.is_null() && n > 0 {
+                    std::slice::from_raw_parts_mut(adr, n as usize).fill(-1);
+                }
+            }
+            m.npaths = 0;
+        }
+        let mut buffer = vec![0u8; copy.size()];
+        match copy.save_to_buffer(&mut buffer) {
+            Ok(()) => sha256_hex(&buffer),
+            // The buffer is sized by MuJoCo itself, so this cannot happen; no digest then.
+            Err(_) => String::new(),
+        }
+    }
+
     /// `qpos` of keyframe `k`, if the model has it.
     pub fn key_qpos(&self, k: usize) -> Option<&[f64]> {
         let nq = self.nq();

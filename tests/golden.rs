@@ -387,3 +387,85 @@ fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
         }
     }
 }
+
+/// The compiled model's digest tells a model that compiles to other numbers from the same text
+/// (here a mesh file the URDF names), and, when it is unchanged, narrows what another commit
+/// of gruppo may have changed.
+#[test]
+fn a_golden_names_a_model_that_compiles_differently_from_the_same_text() {
+    let scratch = super::cli::tempdir("golden-compiled");
+    let pkg = scratch.join("quadruped");
+    std::fs::create_dir_all(pkg.join("meshes")).unwrap();
+    let mesh = pkg.join("meshes/head.stl");
+    for f in ["quadruped.urdf", "meshes/head.stl"] {
+        std::fs::copy(crate::repo(&format!("models/quadruped/{f}")), pkg.join(f)).unwrap();
+    }
+    let inputs = GoldenInputs {
+        config: ConfigBuilder::for_task("quadruped")
+            .unwrap()
+            .build("t")
+            .unwrap(),
+        model_path: Some(pkg.join("quadruped.urdf")),
+        seed: 7,
+        steps: 20,
+        episodes: 1,
+        policy: GoldenPolicy::Zero,
+        run: None,
+        checkpoint: None,
+    };
+    let g = record_golden(&inputs, None).unwrap();
+    assert_eq!(g.model_compiled_sha256.as_ref().map(String::len), Some(64));
+    let path = scratch.join("g.json");
+    write_golden(&path, &g).unwrap();
+    let compiled_cause = |p: &std::path::Path| {
+        let causes = check_golden(p, None).unwrap().causes;
+        causes.into_iter().find(|c| c.contains("compiles"))
+    };
+    assert_eq!(compiled_cause(&path), None);
+    // Stretch the binary STL's vertices (50-byte triangles after an 84-byte header; each
+    // holds a normal, then three vertices of three f32).
+    let original = std::fs::read(&mesh).unwrap();
+    let mut stretched = original.clone();
+    for tri in stretched[84..].chunks_exact_mut(50) {
+        for v in tri[12..48].chunks_exact_mut(4) {
+            let x = f32::from_le_bytes(v.try_into().unwrap()) * 1.5;
+            v.copy_from_slice(&x.to_le_bytes());
+        }
+    }
+    // MuJoCo caches a mesh file by its path and modification time, in this process.
+    let rewrite = |bytes: &[u8], secs: u64| {
+        std::fs::write(&mesh, bytes).unwrap();
+        let later = std::time::SystemTime::now() + std::time::Duration::from_secs(secs);
+        let file = std::fs::File::options().write(true).open(&mesh).unwrap();
+        file.set_modified(later).unwrap();
+    };
+    rewrite(&stretched, 10);
+    let cause = compiled_cause(&path).expect("a stretched mesh compiles differently");
+    assert!(
+        cause.starts_with(
+            "the model compiles differently: its text is the golden's, but the \
+                           compiled model's sha256 is "
+        ),
+        "{cause}"
+    );
+    assert!(cause.ends_with("quadruped.urdf)"), "{cause}");
+    // With the mesh back, a golden from another commit names the code, not the model.
+    rewrite(&original, 20);
+    let mut other = g.clone();
+    other.gruppo_commit = Some("0123456789abcdef0123".into());
+    write_golden(&path, &other).unwrap();
+    match g.gruppo_commit {
+        Some(_) => assert!(
+            compiled_cause(&path).is_some_and(|c| c.ends_with(
+                "(the model compiles as it did, so its envs or policy code may have changed)"
+            )),
+            "{:?}",
+            check_golden(&path, None).unwrap().causes
+        ),
+        None => assert_eq!(
+            compiled_cause(&path),
+            None,
+            "a build outside git knows no commit"
+        ),
+    }
+}

@@ -932,3 +932,42 @@ fn links_fixed_to_their_parents_are_fused_unless_kept_or_fixed_to_the_world() {
     assert!(m.names(ObjKind::Body).contains(&"base".to_string()));
     assert!(m.names(ObjKind::Body).contains(&"a_frame0".to_string()));
 }
+
+#[test]
+fn the_compiled_digest_follows_the_numbers_not_the_text_or_the_place() {
+    let dir = super::cli::tempdir("digest");
+    let cartpole = std::fs::read_to_string(crate::repo("models/cartpole.xml")).unwrap();
+    let load = |name: &str, text: &str| {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        Model::load(&p).unwrap()
+    };
+    let base = load("a.xml", &cartpole);
+    assert_eq!(base.compiled_sha256().len(), 64);
+    assert_eq!(
+        load("a.xml", &cartpole).compiled_sha256(),
+        base.compiled_sha256()
+    );
+    // A comment changes the text's hash, not the model's.
+    let commented = load("b.xml", &format!("<!-- a note -->\n{cartpole}"));
+    assert_ne!(commented.sha256, base.sha256);
+    assert_eq!(commented.compiled_sha256(), base.compiled_sha256());
+    let heavier = cartpole.replace("size=\"0.049 0.3\"", "size=\"0.059 0.3\"");
+    assert_ne!(heavier, cartpole);
+    assert_ne!(
+        load("c.xml", &heavier).compiled_sha256(),
+        base.compiled_sha256()
+    );
+    // A URDF package in two places compiles its meshes from two absolute paths: one digest.
+    let copy = |to: &str| {
+        let pkg = dir.join(to).join("quadruped");
+        std::fs::create_dir_all(pkg.join("meshes")).unwrap();
+        for f in ["quadruped.urdf", "meshes/head.stl"] {
+            std::fs::copy(crate::repo(&format!("models/quadruped/{f}")), pkg.join(f)).unwrap();
+        }
+        Model::load(&pkg.join("quadruped.urdf")).unwrap()
+    };
+    let (here, there) = (copy("x"), copy("y/z"));
+    assert_eq!(here.compiled_sha256(), there.compiled_sha256());
+    assert_ne!(here.compiled_sha256(), base.compiled_sha256());
+}
