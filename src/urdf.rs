@@ -1077,10 +1077,27 @@ impl Emitter<'_> {
             );
             candidates.push(self.dir.join(sub));
             candidates.push(self.dir.join("..").join(sub));
+            let given: Vec<String> = self
+                .opts
+                .package_paths
+                .iter()
+                .filter(|(n, _)| n == pkg)
+                .map(|(_, d)| d.display().to_string())
+                .collect();
             return candidates.into_iter().find(|c| c.is_file()).ok_or_else(|| {
-                self.err(format!(
-                    "link '{link}': cannot resolve '{filename}'; pass --package-path {pkg}=DIR"
-                ))
+                let why = if given.is_empty() {
+                    format!(
+                        "no folder named '{pkg}' holds the URDF; convert it with `gruppo \
+                         convert --package-path {pkg}=DIR`, which `train`, `inspect` and `bench` \
+                         do not take"
+                    )
+                } else {
+                    format!(
+                        "no file '{sub}' under --package-path {pkg}={}",
+                        given.join(", ")
+                    )
+                };
+                self.err(format!("link '{link}': cannot resolve '{filename}': {why}"))
             });
         }
         let p = Path::new(filename.strip_prefix("file://").unwrap_or(filename));

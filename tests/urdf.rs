@@ -226,7 +226,26 @@ fn meshes_resolve_package_paths_and_skip_unloadable_visuals() {
             .unwrap()
     );
     assert!(
-        e.contains("link 'm'") && e.contains("--package-path my_pkg=DIR"),
+        e.contains("link 'm'") && e.contains("`gruppo convert --package-path my_pkg=DIR`"),
+        "{e}"
+    );
+    // A package path that lacks the file is named as the place looked in.
+    let wrong = UrdfOptions {
+        package_paths: vec![("my_pkg".into(), pkg.join("meshes"))],
+        ..Default::default()
+    };
+    let e = format!(
+        "{:#}",
+        convert_str(&text, elsewhere, "pkg.urdf", &wrong)
+            .err()
+            .unwrap()
+    );
+    assert!(
+        e.ends_with(&format!(
+            "cannot resolve 'package://my_pkg/meshes/part.stl': no file 'meshes/part.stl' under \
+             --package-path my_pkg={}",
+            pkg.join("meshes").display()
+        )),
         "{e}"
     );
     // A missing mesh file is an error naming the file.
