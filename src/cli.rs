@@ -342,7 +342,10 @@ fn convert(a: ConvertArgs) -> Result<i32> {
     }
     // Compile it once so that a broken result is reported here, not at training time. It
     // compiles in memory, so with the absolute mesh paths; the file differs only in them.
-    Model::compile_conversion(&a.urdf.display().to_string(), &conv)?;
+    let compiled = Model::compile_conversion(&a.urdf.display().to_string(), &conv)?;
+    if let Some(note) = compiled.fused_note(&conv) {
+        eprintln!("{note}");
+    }
     let mjcf = if a.absolute_mesh_paths {
         conv.mjcf
     } else {

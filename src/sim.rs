@@ -199,7 +199,44 @@ impl Model {
         for note in conv.notes.iter().filter(|_| urdf.show_notes) {
             eprintln!("{note}");
         }
-        Self::compile_conversion(name, conv)
+        let m = Self::compile_conversion(name, conv)?;
+        if let Some(note) = m.fused_note(conv).filter(|_| urdf.show_notes) {
+            eprintln!("{note}");
+        }
+        Ok(m)
+    }
+
+    /// One line naming the links of a conversion that MuJoCo's compiler fused into their
+    /// parents (`fusestatic`), since they no longer appear among the bodies.
+    pub fn fused_note(&self, conv: &crate::urdf::Conversion) -> Option<String> {
+        let bodies = self.names(ObjKind::Body);
+        let fused: Vec<&str> = conv
+            .mjcf
+            .split("<body name=\"")
+            .skip(1)
+            .filter_map(|rest| rest.split_once('"').map(|(n, _)| n))
+            .filter(|n| !bodies.iter().any(|b| b == n))
+            .collect();
+        const SHOWN: usize = 8;
+        let (n, more) = (fused.len(), fused.len().saturating_sub(SHOWN));
+        (n > 0).then(|| {
+            let mut names: Vec<String> =
+                fused[..n - more].iter().map(|f| format!("'{f}'")).collect();
+            if more > 0 {
+                names.push(format!("and {more} more"));
+            }
+            let [links, parents, are, them, bodies] = if n == 1 {
+                ["link", "its parent", "is", "it", "it as a body"]
+            } else {
+                ["links", "their parents", "are", "them", "them as bodies"]
+            };
+            format!(
+                "{}: {n} {links} fixed to {parents} {are} fused into {them}: {} (convert \
+                 --keep-fixed-links, or urdf_keep_fixed_links = true, keeps {bodies})",
+                self.source,
+                names.join(", ")
+            )
+        })
     }
 
     /// Compiles a converted URDF; `name` (the URDF's) labels MuJoCo's errors, which name no

@@ -921,6 +921,25 @@ fn links_fixed_to_their_parents_are_fused_unless_kept_or_fixed_to_the_world() {
         Model::from_xml_str("f", &mjcf).unwrap_or_else(|e| panic!("{e:#}\n{mjcf}"))
     };
     let (fused, kept) = (with(false), with(true));
+    // The links that vanish from the bodies are named, once.
+    let c = convert_str(
+        &text,
+        std::path::Path::new("."),
+        "f.urdf",
+        &UrdfOptions::default(),
+    );
+    let c = c.unwrap();
+    let m = Model::compile_conversion("f.urdf", &c).unwrap();
+    assert_eq!(
+        m.fused_note(&c).as_deref(),
+        Some(
+            "f.urdf: 10 links fixed to their parents are fused into them: 'b_frame0', \
+             'b_frame1', 'b_frame2', 'a_frame0', 'a_frame1', 'a_frame2', 'sensor_frame', \
+             'base_frame0', and 2 more (convert --keep-fixed-links, or urdf_keep_fixed_links = \
+             true, keeps them as bodies)"
+        )
+    );
+    assert_eq!(kept.nbody(), 4 + 1 + 9);
     assert_eq!(fused.nbody(), 4);
     assert_eq!(kept.nbody(), 4 + 1 + 9);
     assert!(kept.names(ObjKind::Body).contains(&"a_frame2".to_string()));
