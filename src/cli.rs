@@ -767,7 +767,7 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
         };
         builder = builder.set_value("device", name);
     }
-    let cfg = builder.build("config")?;
+    let cfg = builder.build("config")?.with_absolute_package_paths();
     if a.resume {
         let saved = ConfigBuilder::from_file(&config_file)?.build("config")?;
         let changed = cfg.check_resume_of(&saved, &config_file.display().to_string())?;
@@ -1314,6 +1314,7 @@ fn unused_urdf_keys(cfg: &crate::config::Config, model_is_urdf: bool) -> Option<
         for (key, on) in [
             ("urdf_balance_inertia", cfg.urdf_balance_inertia),
             ("urdf_keep_fixed_links", cfg.urdf_keep_fixed_links),
+            ("urdf_package_paths", !cfg.urdf_package_paths.is_empty()),
         ] {
             if on {
                 set.push(key);

@@ -140,6 +140,10 @@ pub struct Config {
     /// (`convert --keep-fixed-links`; by default they are fused into their parents).
     #[serde(default)]
     pub urdf_keep_fixed_links: bool,
+    /// `NAME=DIR` entries that resolve a `--model` URDF's `package://NAME/...` files
+    /// (`convert --package-path`); a training run stores DIR as an absolute path.
+    #[serde(default)]
+    pub urdf_package_paths: Vec<String>,
 
     /// Policy network family.
     pub arch: Arch,
@@ -462,6 +466,7 @@ pub fn known_keys() -> Vec<&'static str> {
         "urdf_kv",
         "urdf_balance_inertia",
         "urdf_keep_fixed_links",
+        "urdf_package_paths",
         "arch",
         "encoder_layers",
         "hidden_size",
@@ -518,8 +523,28 @@ impl Config {
             ),
             balance_inertia: self.urdf_balance_inertia,
             keep_fixed_links: self.urdf_keep_fixed_links,
+            package_paths: self
+                .urdf_package_paths
+                .iter()
+                .filter_map(|e| e.split_once('='))
+                .map(|(name, dir)| (name.to_string(), std::path::PathBuf::from(dir)))
+                .collect(),
             ..Default::default()
         }
+    }
+
+    /// This config with each relative DIR of `urdf_package_paths` made absolute from the
+    /// current folder, so that a run's later commands find the files from any folder.
+    pub fn with_absolute_package_paths(mut self) -> Self {
+        let here = std::env::current_dir().unwrap_or_default();
+        for entry in &mut self.urdf_package_paths {
+            if let Some((name, dir)) = entry.split_once('=') {
+                if Path::new(dir).is_relative() {
+                    *entry = format!("{name}={}", here.join(dir).display());
+                }
+            }
+        }
+        self
     }
 
     /// Training chunks per rollout: `num_envs · n_steps / seq_len`.
@@ -595,6 +620,17 @@ impl Config {
         }
         if !(self.urdf_kv.is_finite() && self.urdf_kv >= 0.0) {
             return bad("urdf_kv", "a finite damping >= 0", shown(self.urdf_kv));
+        }
+        let malformed = |e: &String| {
+            e.split_once('=')
+                .is_none_or(|(name, dir)| name.is_empty() || name.contains('/') || dir.is_empty())
+        };
+        if let Some(e) = self.urdf_package_paths.iter().find(|e| malformed(e)) {
+            return bad(
+                "urdf_package_paths",
+                "a list of \"NAME=DIR\" entries (package name, then its folder)",
+                format!("[.., \"{e}\", ..]"),
+            );
         }
         if self.update_threads == 0 || self.update_threads > 64 {
             return bad("update_threads", "1 to 64", self.update_threads.to_string());

@@ -1087,9 +1087,10 @@ impl Emitter<'_> {
             return candidates.into_iter().find(|c| c.is_file()).ok_or_else(|| {
                 let why = if given.is_empty() {
                     format!(
-                        "no folder named '{pkg}' holds the URDF; convert it with `gruppo \
-                         convert --package-path {pkg}=DIR`, which `train`, `inspect` and `bench` \
-                         do not take"
+                        "no folder named '{pkg}' holds the URDF; give the package's folder \
+                         (`gruppo convert --package-path {pkg}=DIR`, or the config key \
+                         urdf_package_paths = [\"{pkg}=DIR\"] for train, bench, rollout, eval \
+                         and replay)"
                     )
                 } else {
                     format!(

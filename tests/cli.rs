@@ -1439,3 +1439,69 @@ fn urdf_config_keys_convert_a_model_urdf_in_training_and_after() {
         "config key 'urdf_kv' = -1: expected a finite damping >= 0",
     );
 }
+
+/// `urdf_package_paths` resolves a `--model` URDF's `package://` meshes where no folder of
+/// the package's name holds the URDF; the run stores the folder absolute, so its later
+/// commands find the meshes from another folder.
+#[test]
+fn urdf_package_paths_resolve_a_model_urdf_and_stay_with_its_run() {
+    let dir = tempdir("urdf-packages");
+    std::fs::create_dir_all(dir.join("robot")).unwrap();
+    std::fs::create_dir_all(dir.join("assets/meshes")).unwrap();
+    let urdf = dir.join("robot/q.urdf");
+    std::fs::copy(crate::repo("models/quadruped/quadruped.urdf"), &urdf).unwrap();
+    std::fs::copy(
+        crate::repo("models/quadruped/meshes/head.stl"),
+        dir.join("assets/meshes/head.stl"),
+    )
+    .unwrap();
+    let u = urdf.to_str().unwrap();
+    let train = |run: &str, extra: &[&str]| {
+        let mut args = vec!["train", "--task", "quadruped", "--steps", "128", "--no-rrd"];
+        args.extend([
+            "-o",
+            run,
+            "--model",
+            u,
+            "--set",
+            "num_envs=4",
+            "--set",
+            "n_steps=32",
+        ]);
+        gruppo_in(&dir, &[&args[..], extra].concat())
+    };
+    let (code, _, err) = train("r0", &[]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains(
+            "cannot resolve 'package://quadruped/meshes/head.stl': no folder named 'quadruped' \
+             holds the URDF; give the package's folder (`gruppo convert --package-path \
+             quadruped=DIR`, or the config key urdf_package_paths = [\"quadruped=DIR\"]"
+        ),
+        "{err}"
+    );
+    // Relative to the folder gruppo runs in, then stored absolute.
+    let (code, _, err) = train(
+        "r1",
+        &["--set", r#"urdf_package_paths=["quadruped=assets"]"#],
+    );
+    assert_eq!(code, 0, "{err}");
+    let saved = std::fs::read_to_string(dir.join("r1/config.toml")).unwrap();
+    let want = format!("quadruped={}", dir.join("assets").display());
+    assert!(saved.contains(&want), "{saved}");
+    let run = dir.join("r1");
+    let (code, _, err) = gruppo(&["rollout", "--run", run.to_str().unwrap(), "--steps", "5"]);
+    assert_eq!(code, 0, "{err}");
+    assert_input_error(
+        &[
+            "train",
+            "--task",
+            "quadruped",
+            "-o",
+            "x",
+            "--set",
+            r#"urdf_package_paths=["assets"]"#,
+        ],
+        r#"config key 'urdf_package_paths' = [.., "assets", ..]: expected a list of "NAME=DIR" entries"#,
+    );
+}
