@@ -209,13 +209,16 @@ impl Model {
     /// One line naming the links of a conversion that MuJoCo's compiler fused into their
     /// parents (`fusestatic`), since they no longer appear among the bodies.
     pub fn fused_note(&self, conv: &crate::urdf::Conversion) -> Option<String> {
-        let bodies = self.names(ObjKind::Body);
-        let fused: Vec<&str> = conv
+        let compiled = self.names(ObjKind::Body);
+        let fused: Vec<String> = conv
             .mjcf
             .split("<body name=\"")
             .skip(1)
-            .filter_map(|rest| rest.split_once('"').map(|(n, _)| n))
-            .filter(|n| !bodies.iter().any(|b| b == n))
+            .filter_map(|rest| {
+                rest.split_once('"')
+                    .map(|(n, _)| crate::urdf::xml_unescape(n))
+            })
+            .filter(|n| !compiled.contains(n))
             .collect();
         const SHOWN: usize = 8;
         let (n, more) = (fused.len(), fused.len().saturating_sub(SHOWN));

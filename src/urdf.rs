@@ -993,6 +993,13 @@ fn xml_escape(s: &str) -> String {
         .replace('<', "&lt;")
 }
 
+/// The inverse of the converter's escaping of attribute values (names in its MJCF).
+pub(crate) fn xml_unescape(s: &str) -> String {
+    s.replace("&lt;", "<")
+        .replace("&quot;", "\"")
+        .replace("&amp;", "&")
+}
+
 fn pose(p: &urdf_rs::Pose) -> Isometry3<f64> {
     let [x, y, z] = p.xyz.0;
     let [r, pi, yaw] = p.rpy.0;

@@ -969,6 +969,23 @@ fn links_fixed_to_their_parents_are_fused_unless_kept_or_fixed_to_the_world() {
     let m = compile(&hung);
     assert!(m.names(ObjKind::Body).contains(&"base".to_string()));
     assert!(m.names(ObjKind::Body).contains(&"a_frame0".to_string()));
+    // Names the MJCF escapes are read back as MuJoCo holds them: only the fused one is named.
+    let escaped = robot(
+        &JOINTS
+            .replace("\"b\"", "\"b&amp;c\"")
+            .replace("sensor_frame", "cam&amp;lens"),
+        "",
+    )
+    .replace("\"b\"", "\"b&amp;c\"")
+    .replace("sensor_frame", "cam&amp;lens");
+    let c = convert(&escaped).unwrap();
+    let m = Model::compile_conversion("e.urdf", &c).unwrap();
+    assert!(m.names(ObjKind::Body).contains(&"b&c".to_string()));
+    let note = m.fused_note(&c).unwrap();
+    assert!(
+        note.starts_with("e.urdf: 1 link fixed to its parent is fused into it: 'cam&lens' ("),
+        "{note}"
+    );
 }
 
 #[test]
