@@ -43,6 +43,9 @@ enum Command {
         /// Print one JSON object.
         #[arg(long)]
         json: bool,
+        /// How a URDF converts (as `convert` and the `urdf_*` config keys).
+        #[command(flatten)]
+        conversion: UrdfFlags,
     },
     /// Convert a URDF robot to MJCF (with actuators, floor, free base and IMU).
     Convert(ConvertArgs),
@@ -257,6 +260,20 @@ struct ConvertArgs {
     /// MJCF file to write.
     #[arg(short = 'o', long = "out")]
     out: PathBuf,
+    #[command(flatten)]
+    conversion: UrdfFlags,
+    /// Name mesh files by absolute path (by default those that share a folder below the root
+    /// with the output are named by their path from its folder, so both can move together).
+    #[arg(long)]
+    absolute_mesh_paths: bool,
+    /// Replace an existing output file.
+    #[arg(long)]
+    force: bool,
+}
+
+/// The URDF conversion options `convert` and `inspect` take.
+#[derive(Debug, Args)]
+struct UrdfFlags {
     /// Resolve package://NAME/... under DIR (repeatable).
     #[arg(long = "package-path", value_name = "NAME=DIR")]
     package_path: Vec<String>,
@@ -269,10 +286,6 @@ struct ConvertArgs {
     /// Damping of position actuators, on the joint's velocity (0: none).
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     kv: f64,
-    /// Name mesh files by absolute path (by default those that share a folder below the root
-    /// with the output are named by their path from its folder, so both can move together).
-    #[arg(long)]
-    absolute_mesh_paths: bool,
     /// Let MuJoCo replace a link inertia that no rigid body has (one principal moment above
     /// the sum of the other two) by the mean of its moments.
     #[arg(long)]
@@ -281,9 +294,31 @@ struct ConvertArgs {
     /// free base, MuJoCo fuses them into their parents: the same dynamics, faster).
     #[arg(long)]
     keep_fixed_links: bool,
-    /// Replace an existing output file.
-    #[arg(long)]
-    force: bool,
+}
+
+impl UrdfFlags {
+    /// The options these flags give, once checked.
+    fn options(&self) -> Result<crate::urdf::UrdfOptions> {
+        if !(self.kp.is_finite() && self.kp > 0.0) {
+            return Err(input_error(format!(
+                "--kp {}: expected a finite stiffness > 0",
+                self.kp
+            )));
+        }
+        if !(self.kv.is_finite() && self.kv >= 0.0) {
+            return Err(input_error(format!(
+                "--kv {}: expected a finite damping >= 0",
+                self.kv
+            )));
+        }
+        Ok(crate::urdf::UrdfOptions {
+            package_paths: package_paths(&self.package_path)?,
+            actuator: crate::urdf::ActuatorKind::new(self.actuator, self.kp, self.kv),
+            balance_inertia: self.balance_inertia,
+            keep_fixed_links: self.keep_fixed_links,
+            ..Default::default()
+        })
+    }
 }
 
 /// Parses `--package-path NAME=DIR` values.
@@ -298,25 +333,7 @@ fn package_paths(raw: &[String]) -> Result<Vec<(String, PathBuf)>> {
 }
 
 fn convert(a: ConvertArgs) -> Result<i32> {
-    if !(a.kp.is_finite() && a.kp > 0.0) {
-        return Err(input_error(format!(
-            "--kp {}: expected a finite stiffness > 0",
-            a.kp
-        )));
-    }
-    if !(a.kv.is_finite() && a.kv >= 0.0) {
-        return Err(input_error(format!(
-            "--kv {}: expected a finite damping >= 0",
-            a.kv
-        )));
-    }
-    let opts = crate::urdf::UrdfOptions {
-        package_paths: package_paths(&a.package_path)?,
-        actuator: crate::urdf::ActuatorKind::new(a.actuator, a.kp, a.kv),
-        balance_inertia: a.balance_inertia,
-        keep_fixed_links: a.keep_fixed_links,
-        ..Default::default()
-    };
+    let opts = a.conversion.options()?;
     let same = |p: &Path| fs::canonicalize(p).ok();
     if a.out.exists() && same(&a.out) == same(&a.urdf) {
         return Err(input_error(format!(
@@ -493,7 +510,11 @@ pub fn run(cli: Cli) -> Result<i32> {
     }
     match cli.command {
         Command::Tasks { json } => tasks(json),
-        Command::Inspect { model, json } => inspect(&model, json),
+        Command::Inspect {
+            model,
+            json,
+            conversion,
+        } => inspect(&model, json, &conversion.options()?),
         Command::Convert(a) => convert(a),
         Command::Train(a) => train(a),
         Command::Eval(a) => eval(a),
@@ -545,8 +566,8 @@ fn tasks(json: bool) -> Result<i32> {
     Ok(0)
 }
 
-fn inspect(path: &Path, json: bool) -> Result<i32> {
-    let m = Model::load(path)?;
+fn inspect(path: &Path, json: bool, urdf: &crate::urdf::UrdfOptions) -> Result<i32> {
+    let m = Model::load_with(path, urdf)?;
     let lists = [
         ("bodies", ObjKind::Body),
         ("joints", ObjKind::Joint),

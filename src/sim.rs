@@ -234,8 +234,8 @@ impl Model {
                 ["links", "their parents", "are", "them", "them as bodies"]
             };
             format!(
-                "{}: {n} {links} fixed to {parents} {are} fused into {them}: {} (convert \
-                 --keep-fixed-links, or urdf_keep_fixed_links = true, keeps {bodies})",
+                "{}: {n} {links} fixed to {parents} {are} fused into {them}: {} \
+                 (--keep-fixed-links, or urdf_keep_fixed_links = true, keeps {bodies})",
                 self.source,
                 names.join(", ")
             )

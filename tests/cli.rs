@@ -384,6 +384,20 @@ fn tasks_and_inspect_json() {
         text.contains("\nkeyframes: \nground: floor\nmass: 13.200 kg\n"),
         "{text}"
     );
+    // It takes `convert`'s conversion options: its fixed `imu_link` kept as a body, servos.
+    assert_eq!(v["nbody"], 14);
+    let (code, out, err) = gruppo(&["inspect", urdf, "--json", "--keep-fixed-links"]);
+    assert_eq!(code, 0, "{err}");
+    let kept: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(kept["nbody"], 15);
+    assert!(kept["bodies"]
+        .as_array()
+        .unwrap()
+        .contains(&"imu_link".into()));
+    assert_input_error(
+        &["inspect", urdf, "--actuator", "position", "--kp", "0"],
+        "--kp 0: expected a finite stiffness > 0",
+    );
 }
 
 /// A test's scratch folder under the system temp dir: removed when the test passes, kept

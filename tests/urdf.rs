@@ -935,8 +935,8 @@ fn links_fixed_to_their_parents_are_fused_unless_kept_or_fixed_to_the_world() {
         Some(
             "f.urdf: 10 links fixed to their parents are fused into them: 'b_frame0', \
              'b_frame1', 'b_frame2', 'a_frame0', 'a_frame1', 'a_frame2', 'sensor_frame', \
-             'base_frame0', and 2 more (convert --keep-fixed-links, or urdf_keep_fixed_links = \
-             true, keeps them as bodies)"
+             'base_frame0', and 2 more (--keep-fixed-links, or urdf_keep_fixed_links = true, \
+             keeps them as bodies)"
         )
     );
     assert_eq!(kept.nbody(), 4 + 1 + 9);
