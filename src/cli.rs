@@ -15,7 +15,9 @@ use crate::config::{Arch, ConfigBuilder};
 use crate::dist::{self, Comm};
 use crate::env;
 use crate::error::input_error;
-use crate::eval::{evaluate_observed, Actor, Baseline, EpisodeEnd, EpisodeObserver, NoObserver};
+use crate::eval::{
+    evaluate_observed, Actor, Baseline, EpisodeEnd, EpisodeObserver, NoObserver, ValueUnits,
+};
 use crate::precision::UpdatePrecision;
 use crate::sim::{Model, ObjKind};
 use crate::train::{Metrics, Trainer};
@@ -1155,6 +1157,7 @@ fn replay(a: ReplayArgs) -> Result<i32> {
         policy: &loaded.policy,
         normalizer: &loaded.normalizer,
         stochastic: false,
+        units: ValueUnits::of(&loaded.config),
     };
     let mut recorder = crate::rrd::ReplayRecorder::new(&rec, a.obs);
     let report = evaluate_observed(
@@ -1268,6 +1271,9 @@ impl EpisodeObserver for EpisodeProgress<'_> {
         }
         self.inner.end(k, ret, length, how)
     }
+    fn value(&mut self, k: usize, value: f64, gamma: f64) -> Result<()> {
+        self.inner.value(k, value, gamma)
+    }
 }
 
 fn eval(a: EvalArgs) -> Result<i32> {
@@ -1293,6 +1299,7 @@ fn eval(a: EvalArgs) -> Result<i32> {
                 policy: &loaded.policy,
                 normalizer: &loaded.normalizer,
                 stochastic: a.stochastic,
+                units: ValueUnits::of(&loaded.config),
             };
             run_eval(task, &model, &actor)?
         }

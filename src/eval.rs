@@ -25,6 +25,31 @@ pub enum Baseline {
     Random,
 }
 
+/// How a critic's output reads as a return: it learned the returns of the rewards times
+/// `reward_scale`, discounted by `gamma`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ValueUnits {
+    /// The discount of the returns the critic learned.
+    pub gamma: f64,
+    /// The factor training multiplied the rewards by.
+    pub reward_scale: f64,
+}
+
+impl ValueUnits {
+    /// The units of a run trained with `cfg`.
+    pub fn of(cfg: &crate::config::Config) -> Self {
+        Self {
+            gamma: cfg.gamma,
+            reward_scale: cfg.reward_scale,
+        }
+    }
+
+    /// The critic's output `raw` in the task's reward units.
+    pub fn unscale(&self, raw: f64) -> f64 {
+        raw / self.reward_scale
+    }
+}
+
 /// Who picks the actions.
 pub enum Actor<'a> {
     /// A trained policy with its observation statistics.
@@ -35,6 +60,8 @@ pub enum Actor<'a> {
         normalizer: &'a ObsNormalizer,
         /// Sample from the Gaussian instead of taking the mean.
         stochastic: bool,
+        /// What its critic's values mean.
+        units: ValueUnits,
     },
     /// A baseline.
     Baseline(Baseline),
@@ -114,6 +141,12 @@ pub trait EpisodeObserver {
         -> Result<()>;
     /// Episode `k` ended after `length` steps with return `ret`.
     fn end(&mut self, k: usize, ret: f64, length: u32, how: EpisodeEnd) -> Result<()>;
+    /// The critic's estimate, in reward units, of the return discounted by `gamma` from the
+    /// state in which episode `k` picks its next action; a policy actor gives one before each
+    /// step, a baseline none.
+    fn value(&mut self, _k: usize, _value: f64, _gamma: f64) -> Result<()> {
+        Ok(())
+    }
 }
 
 /// An observer that ignores everything.
@@ -251,10 +284,18 @@ pub fn evaluate_observed(
                 policy,
                 normalizer,
                 stochastic,
+                units,
             } => {
                 normalizer.normalize_into(&venv.obs, &mut norm);
                 let obs = Tensor::from_slice(&norm).view([1, b as i64, d as i64]);
                 let out = policy.forward(&obs, &state, &starts_tensor(&tally.starts), false);
+                let mut values = vec![0f32; b];
+                out.value.contiguous().view([-1]).copy_data(&mut values, b);
+                for (e, v) in values.iter().enumerate() {
+                    if tally.results[e].is_none() {
+                        observer.value(e, units.unscale(f64::from(*v)), units.gamma)?;
+                    }
+                }
                 if policy.spec.discrete > 0 {
                     let n = policy.spec.discrete as usize;
                     let mut logits = vec![0f32; b * n];

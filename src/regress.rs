@@ -144,6 +144,12 @@ pub fn record_observed(
                 let h = state.take().expect("policy state");
                 let fwd = p.policy.forward(&o, &h, &starts_tensor(&[start]), false);
                 state = Some(fwd.state);
+                let units = crate::eval::ValueUnits::of(&p.config);
+                observer.value(
+                    episode,
+                    units.unscale(fwd.value.double_value(&[0, 0])),
+                    units.gamma,
+                )?;
                 let h = p.policy.spec.head_dim() as usize;
                 let mut head = vec![0f32; h];
                 fwd.mean.contiguous().view([-1]).copy_data(&mut head, h);

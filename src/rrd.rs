@@ -167,7 +167,8 @@ impl Recording {
     }
 
     /// Sends the viewer layout of a replay: one 3D view per episode (as tabs), beside the
-    /// rewards, the controls and the episode events of episode 0, on the `step` timeline.
+    /// rewards, the controls, the critic's value against the return to go, and the episode
+    /// events of episode 0, on the `step` timeline.
     pub fn send_replay_layout(&self, episodes: usize) -> Result<()> {
         use rerun::blueprint::{
             Blueprint, BlueprintActivation, ContainerLike, Horizontal, Spatial3DView, Tabs,
@@ -186,6 +187,9 @@ impl Recording {
                 .into(),
             TimeSeriesView::new("actions (episode 0)")
                 .with_origin("episode_0/actions")
+                .into(),
+            TimeSeriesView::new("value and return to go (episode 0)")
+                .with_origin("episode_0/value")
                 .into(),
             TextLogView::new("events").with_origin("/").into(),
         ]);
@@ -375,6 +379,10 @@ struct EpisodeBuffer {
     /// `total`, then each reward term of the task.
     rewards: Vec<(&'static str, Vec<f64>)>,
     obs: Vec<Vec<f64>>,
+    /// The critic's value of each state an action was picked in (state rows 0, 1, ...), in
+    /// reward units, and the discount it is of; empty for a baseline actor.
+    values: Vec<f64>,
+    gamma: f64,
     /// Text events: (row index, level, text).
     events: Vec<(usize, &'static str, String)>,
 }
@@ -531,6 +539,31 @@ impl<'r> ReplayRecorder<'r> {
                 scalars(&format!("obs/{i}"), s, false)?;
             }
         }
+        if !ep.values.is_empty() {
+            // What the critic predicted beside what the episode then earned, from each state
+            // on: the gap is the value error that PPO's advantages inherit. An episode cut by
+            // a time or step limit earns more after its end than the sum shows.
+            let mut to_go = vec![0.0; ep.values.len()];
+            let mut g = 0.0;
+            for (i, &r) in ep.rewards[0].1.iter().enumerate().rev() {
+                g = r + ep.gamma * g;
+                if let Some(slot) = to_go.get_mut(i) {
+                    *slot = g;
+                }
+            }
+            let n = ep.values.len();
+            let times = || {
+                [
+                    TimeColumn::new_sequence("step", ep.steps[..n].iter().copied()),
+                    TimeColumn::new_duration_secs("sim_time", ep.times[..n].iter().copied()),
+                ]
+            };
+            for (path, s) in [("value/critic", &ep.values), ("value/return_to_go", &to_go)] {
+                let cols = Scalars::new(s.iter().copied()).columns_of_unit_batches()?;
+                self.rec
+                    .send_columns(format!("{root}{path}"), times(), cols)?;
+            }
+        }
         for (row, level, text) in &ep.events {
             self.rec.send_columns(
                 format!("{root}events"),
@@ -597,6 +630,16 @@ impl EpisodeObserver for ReplayRecorder<'_> {
                 s.push(x as f64);
             }
         }
+        Ok(())
+    }
+
+    fn value(&mut self, k: usize, value: f64, gamma: f64) -> Result<()> {
+        let ep = self
+            .episodes
+            .get_mut(&k)
+            .context("replay: a value came before its episode began")?;
+        ep.values.push(value);
+        ep.gamma = gamma;
         Ok(())
     }
 

@@ -582,6 +582,7 @@ impl Trainer {
             policy: &self.policy,
             normalizer: &self.collector.normalizer,
             stochastic: false,
+            units: crate::eval::ValueUnits::of(&self.cfg),
         };
         let model = self.collector.venv.env(0).sim().model().clone();
         crate::eval::evaluate_observed(

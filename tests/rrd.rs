@@ -7,7 +7,7 @@ use std::process::Command;
 
 use gruppo::checkpoint::load_run_policy;
 use gruppo::env::{self, Env};
-use gruppo::eval::{evaluate, evaluate_observed, Actor};
+use gruppo::eval::{evaluate, evaluate_observed, Actor, ValueUnits};
 use gruppo::regress::{record_observed, Actor as Scripted};
 use gruppo::rrd::{self, Provenance, ReplayRecorder};
 use gruppo::sim::{GeomShape, ObjKind};
@@ -177,6 +177,7 @@ fn replay_rewards_sum_to_the_eval_returns() {
         policy: &loaded.policy,
         normalizer: &loaded.normalizer,
         stochastic: false,
+        units: ValueUnits::of(&loaded.config),
     };
     let report = evaluate(task.clone(), &loaded.model, &actor, 3, 5).unwrap();
 
@@ -199,6 +200,82 @@ fn replay_rewards_sum_to_the_eval_returns() {
         assert!(!file.contains_key(&format!("episode_{k}/obs/0")));
     }
     assert_eq!(rows as f64 / 3.0, report.mean_length);
+}
+
+#[test]
+fn a_replay_logs_the_critic_value_beside_the_return_to_go() {
+    let run = PathBuf::from(crate::repo("tests/golden/cartpole-policy"));
+    let loaded = load_run_policy(&run, None, &[], None).unwrap();
+    let task = env::task_with(&loaded.config.task, loaded.config.task_params()).unwrap();
+    let units = ValueUnits::of(&loaded.config);
+    let actor = Actor::Policy {
+        policy: &loaded.policy,
+        normalizer: &loaded.normalizer,
+        stochastic: false,
+        units,
+    };
+    let dir = tempdir("rrd-value");
+    let path = dir.join("replay.rrd");
+    let rec = rrd::create(&path, "test", &provenance("cartpole")).unwrap();
+    let mut observer = ReplayRecorder::new(&rec, false);
+    let limit = 300;
+    evaluate_observed(
+        task.clone(),
+        &loaded.model,
+        &actor,
+        2,
+        5,
+        Some(limit),
+        &mut observer,
+    )
+    .unwrap();
+    rec.finish().unwrap();
+    drop(rec);
+    let file = read(&path);
+    for k in 0..2 {
+        let critic = scalars(&file, &format!("episode_{k}/value/critic"));
+        let to_go = scalars(&file, &format!("episode_{k}/value/return_to_go"));
+        let rewards = scalars(&file, &format!("episode_{k}/reward/total"));
+        // One value per action, at the state row the action was picked in.
+        let steps: Vec<i64> = (0..limit as i64).collect();
+        assert_eq!(critic.iter().map(|r| r.0).collect::<Vec<_>>(), steps);
+        assert_eq!(to_go.iter().map(|r| r.0).collect::<Vec<_>>(), steps);
+        // The reward of the action picked at state row t is logged at step t + 1.
+        let mut g = 0.0;
+        for t in (0..limit as usize).rev() {
+            assert_eq!(rewards[t].0, t as i64 + 1);
+            g = rewards[t].1 + units.gamma * g;
+            assert_eq!(to_go[t].1, g, "episode {k}, step {t}");
+        }
+        // The first value is the network's own for the first observation, in reward units.
+        let mut env = Env::new(task.clone(), &loaded.model).unwrap();
+        let obs = env.reset(Some(5 + k as u64));
+        let mut norm = vec![0f32; obs.len()];
+        loaded.normalizer.normalize_into(&obs, &mut norm);
+        let o = tch::Tensor::from_slice(&norm).view([1, 1, obs.len() as i64]);
+        let _guard = tch::no_grad_guard();
+        let out = loaded.policy.forward(
+            &o,
+            &loaded.policy.zero_state(1),
+            &gruppo::policy::starts_tensor(&[true]),
+            false,
+        );
+        let own = out.value.double_value(&[0, 0]) / loaded.config.reward_scale;
+        assert!(
+            (critic[0].1 - own).abs() <= 1e-5 * own.abs(),
+            "{} against {own}",
+            critic[0].1
+        );
+        // The critic learned returns of rewards times reward_scale = 0.1. In reward units its
+        // estimate is of the return's size (this short run's critic reads 77 against 95),
+        // where the scaled figure would be ten times too small.
+        assert!(
+            (0.5..2.0).contains(&(critic[0].1 / to_go[0].1)),
+            "value {} for a return to go of {}",
+            critic[0].1,
+            to_go[0].1
+        );
+    }
 }
 
 fn gruppo(args: &[&str]) -> (i32, String) {

@@ -2,7 +2,7 @@
 use gruppo::checkpoint;
 use gruppo::config::ConfigBuilder;
 use gruppo::env;
-use gruppo::eval::{evaluate, Actor, Baseline};
+use gruppo::eval::{evaluate, Actor, Baseline, ValueUnits};
 use gruppo::train::{Metrics, Trainer};
 
 /// The `--set` values of a small run: 4 envs, 32 steps each, 2 epochs of 2 minibatches.
@@ -242,6 +242,7 @@ fn short_training_beats_the_random_baseline() {
             policy: &t.policy,
             normalizer: t.normalizer(),
             stochastic: false,
+            units: ValueUnits::of(&t.cfg),
         },
         10,
         1000,
