@@ -262,6 +262,7 @@ pub fn evaluate_observed(
     };
     let mut actions = vec![0f32; b * a];
     let mut norm = vec![0f32; b * d];
+    let mut values = vec![0f32; b];
     let mut steps = 0u32;
     let mut state = match actor {
         Actor::Policy { policy, .. } => policy.zero_state(b as i64),
@@ -289,7 +290,6 @@ pub fn evaluate_observed(
                 normalizer.normalize_into(&venv.obs, &mut norm);
                 let obs = Tensor::from_slice(&norm).view([1, b as i64, d as i64]);
                 let out = policy.forward(&obs, &state, &starts_tensor(&tally.starts), false);
-                let mut values = vec![0f32; b];
                 out.value.contiguous().view([-1]).copy_data(&mut values, b);
                 for (e, v) in values.iter().enumerate() {
                     if tally.results[e].is_none() {
