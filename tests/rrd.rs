@@ -328,6 +328,9 @@ fn train_writes_curves_and_replays_and_replay_refuses_to_overwrite() {
             "iter {i}: {}",
             poses.len()
         );
+        // One value per action: the state rows but the last.
+        let values = scalars(&file, &format!("replays/iter_{i}/value/critic"));
+        assert_eq!(values.len(), poses.len() - 1, "iter {i}");
     }
 
     let out = dir.join("replay.rrd");
@@ -346,6 +349,9 @@ fn train_writes_curves_and_replays_and_replay_refuses_to_overwrite() {
     assert_eq!(code, 0, "{err}");
     let file = read(&out);
     assert_eq!(scalars(&file, "episode_1/reward/total").len(), 40);
+    // Through the command's progress observer too.
+    assert_eq!(scalars(&file, "episode_1/value/critic").len(), 40);
+    assert_eq!(scalars(&file, "episode_1/value/return_to_go").len(), 40);
     let before = std::fs::read(&out).unwrap();
     let (code, err) = gruppo(&["replay", "--run", r, "-o", o]);
     assert_eq!(code, 2, "{err}");
