@@ -543,22 +543,24 @@ impl<'r> ReplayRecorder<'r> {
             // What the critic predicted beside what the episode then earned, from each state
             // on: the gap is the value error that PPO's advantages inherit. An episode cut by
             // a time or step limit earns more after its end than the sum shows.
-            let mut to_go = vec![0.0; ep.values.len()];
+            // Each value pairs with the action picked in its state, and so with its reward.
+            let n = ep.values.len().min(ep.rewards[0].1.len());
+            let mut to_go = vec![0.0; n];
             let mut g = 0.0;
-            for (i, &r) in ep.rewards[0].1.iter().enumerate().rev() {
+            for (slot, &r) in to_go.iter_mut().zip(&ep.rewards[0].1[..n]).rev() {
                 g = r + ep.gamma * g;
-                if let Some(slot) = to_go.get_mut(i) {
-                    *slot = g;
-                }
+                *slot = g;
             }
-            let n = ep.values.len();
             let times = || {
                 [
                     TimeColumn::new_sequence("step", ep.steps[..n].iter().copied()),
                     TimeColumn::new_duration_secs("sim_time", ep.times[..n].iter().copied()),
                 ]
             };
-            for (path, s) in [("value/critic", &ep.values), ("value/return_to_go", &to_go)] {
+            for (path, s) in [
+                ("value/critic", &ep.values[..n]),
+                ("value/return_to_go", &to_go),
+            ] {
                 let cols = Scalars::new(s.iter().copied()).columns_of_unit_batches()?;
                 self.rec
                     .send_columns(format!("{root}{path}"), times(), cols)?;
