@@ -1548,10 +1548,23 @@ fn regress(action: RegressAction) -> Result<i32> {
             };
             let g = record_golden(&inputs, run.map(|r| r.display().to_string()))?;
             write_golden(&out, &g)?;
+            // A segment resets and goes on where an episode ends inside it; say how often, so
+            // that "1 episode" is not read as one uninterrupted episode.
+            let ends = g
+                .episodes
+                .iter()
+                .flat_map(|e| e.iter().rev().skip(1))
+                .filter(|r| r.terminated || r.truncated)
+                .count();
             eprintln!(
-                "recorded {} ({episodes} episode{} x {steps} steps)",
+                "recorded {} ({episodes} episode{} x {steps} steps{})",
                 out.display(),
-                if episodes == 1 { "" } else { "s" }
+                if episodes == 1 { "" } else { "s" },
+                match ends {
+                    0 => String::new(),
+                    1 => ", with 1 reset inside".into(),
+                    n => format!(", with {n} resets inside"),
+                }
             );
             Ok(0)
         }

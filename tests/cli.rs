@@ -476,6 +476,25 @@ fn regress_check_passes_then_names_a_swapped_checkpoint() {
     let (code, out, _) = gruppo(&["regress", "check", g]);
     assert_eq!(code, 0, "{out}");
     assert!(out.contains("all 60 steps match"), "{out}");
+    // Zero force lets the pole fall within 50 steps; the segment resets and goes on.
+    let fallen = dir.join("fallen.json");
+    let (code, _, err) = gruppo(&[
+        "regress",
+        "record",
+        "--task",
+        "cartpole",
+        "--policy",
+        "zero",
+        "--steps",
+        "50",
+        "-o",
+        fallen.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("(1 episode x 50 steps, with 1 reset inside)"),
+        "{err}"
+    );
     train("2");
     let (code, out, _) = gruppo(&["regress", "check", g]);
     assert_eq!(code, 1, "{out}");
