@@ -17,7 +17,8 @@
 //!   that a flat or open visual mesh (a decal) loads; mesh assets are named by their file, so
 //!   MuJoCo's messages about one name it, and a mesh scale with a 0 is refused;
 //! - `package://NAME/...` resolves against `--package-path NAME=DIR`, then any ancestor folder
-//!   of the URDF named NAME, then the URDF's folder and its parent; relative paths resolve
+//!   of the URDF named NAME, then a folder NAME in any of them (a sibling package, or a
+//!   folder beside the URDF, as pybullet reads it), then the URDF's folder and its parent; relative paths resolve
 //!   against the URDF's folder; the MJCF names each mesh by absolute path, or, with
 //!   `mesh_paths_from` (what `gruppo convert` writes), by its path from the output's folder
 //!   where the two share a folder below the root;
@@ -49,7 +50,9 @@
 //! whose principal moments are not all positive or break A + B >= C (the latter is let
 //! through with `balance_inertia`, for MuJoCo to set them to their mean), a link named
 //! `world` that is not the root or has mass or geometry, a floating joint from any other
-//! link, a mesh scale with a 0, an inverted joint range, a negative or non-finite effort,
+//! link, a mesh scale with a 0, a collision shape with a size of 0 (a visual one is skipped
+//! with one warning line), a moving piece or floating base without mass or collision
+//! geometry, an inverted joint range, a negative or non-finite effort,
 //! damping, friction or mass, a zero axis, a spherical joint, a xacro file; and a NaN or
 //! infinity in any pose, inertia, size or scale, naming the element.
 //!
@@ -370,7 +373,9 @@ fn non_finite_number(text: &str) -> Option<String> {
 pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> Result<Conversion> {
     let err = |msg: String| input_error(format!("{source}: {msg}"));
     let text = &strip_comments(text);
-    if text.contains("xmlns:xacro") || text.contains("<xacro:") {
+    // xacro's output keeps the `xmlns:xacro` declaration of its input, so only a macro or a
+    // substitution left in the text marks a file that still needs expanding.
+    if text.contains("<xacro:") || text.contains("${") || text.contains("$(") {
         return Err(err(format!(
             "a xacro file (it uses xacro macros), not plain URDF; expand it first, e.g. \
              `xacro {source} > robot.urdf`"
@@ -590,6 +595,9 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         })
         .collect();
     let floor = unique_name("floor", |n| geom_names.contains(n));
+    if let Some(why) = massless_moving_piece(&robot, &link_ix, &parent_joint, base) {
+        return Err(err(why));
+    }
     let massless = massless_links(&robot, &link_ix, &parent_joint, base);
     let inferred: Vec<&str> = (0..robot.links.len())
         .filter(|&l| {
@@ -636,6 +644,7 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         start: Vec::new(),
         moved: Vec::new(),
         skipped: Vec::new(),
+        placeholders: Vec::new(),
         no_effort: Vec::new(),
         massless: &massless,
         geom_names: std::iter::once(floor.clone()).collect(),
@@ -659,6 +668,17 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
     if !conv.skipped.is_empty() {
         let note = skipped_meshes_note(source, &conv.skipped);
         conv.notes.push(note);
+    }
+    if !conv.placeholders.is_empty() {
+        let n = conv.placeholders.len();
+        let links: Vec<String> = conv.placeholders.iter().map(|l| format!("'{l}'")).collect();
+        conv.notes.push(format!(
+            "warning: {source}: skipped {n} visual {} of size 0, which {} nothing: {} {}",
+            if n == 1 { "shape" } else { "shapes" },
+            if n == 1 { "draws" } else { "draw" },
+            if n == 1 { "link" } else { "links" },
+            links.join(", ")
+        ));
     }
     if !conv.no_effort.is_empty() {
         let names: Vec<String> = conv.no_effort.iter().map(|n| format!("'{n}'")).collect();
@@ -809,6 +829,8 @@ struct Emitter<'a> {
     moved: Vec<(String, f64)>,
     /// (file, link) of each visual mesh left out for its format.
     skipped: Vec<(String, String)>,
+    /// The links of each visual primitive left out for a size of 0.
+    placeholders: Vec<String>,
     /// The actuated joints whose URDF gives no effort limit.
     no_effort: Vec<String>,
     /// The links whose collision geometry has no mass ([`massless_links`]).
@@ -901,21 +923,8 @@ fn massless_links(
     parent_joint: &[Option<usize>],
     base: Base,
 ) -> Vec<bool> {
-    // The top link of each link's rigid piece.
-    let piece = |mut l: usize| {
-        while let Some(j) = parent_joint[l] {
-            let joint = &robot.joints[j];
-            if joint.joint_type != urdf_rs::JointType::Fixed {
-                break;
-            }
-            l = link_ix[joint.parent.link.as_str()];
-        }
-        l
-    };
-    let mut piece_mass = vec![0.0; robot.links.len()];
-    for (l, link) in robot.links.iter().enumerate() {
-        piece_mass[piece(l)] += link.inertial.mass.value;
-    }
+    let piece = |l| piece_top(robot, link_ix, parent_joint, l);
+    let piece_mass = piece_masses(robot, link_ix, parent_joint);
     (0..robot.links.len())
         .map(|l| {
             let top = piece(l);
@@ -923,6 +932,95 @@ fn massless_links(
             robot.links[l].inertial.mass.value == 0.0 && (static_piece || piece_mass[top] > 0.0)
         })
         .collect()
+}
+
+/// The top link of link `l`'s rigid piece: `l`, or the first link above it joined to its
+/// parent by a moving joint (or the root).
+fn piece_top(
+    robot: &urdf_rs::Robot,
+    link_ix: &HashMap<&str, usize>,
+    parent_joint: &[Option<usize>],
+    mut l: usize,
+) -> usize {
+    while let Some(j) = parent_joint[l] {
+        let joint = &robot.joints[j];
+        if joint.joint_type != urdf_rs::JointType::Fixed {
+            break;
+        }
+        l = link_ix[joint.parent.link.as_str()];
+    }
+    l
+}
+
+/// The `<inertial>` mass of each rigid piece, by its top link (0 for other links).
+fn piece_masses(
+    robot: &urdf_rs::Robot,
+    link_ix: &HashMap<&str, usize>,
+    parent_joint: &[Option<usize>],
+) -> Vec<f64> {
+    let mut mass = vec![0.0; robot.links.len()];
+    for (l, link) in robot.links.iter().enumerate() {
+        mass[piece_top(robot, link_ix, parent_joint, l)] += link.inertial.mass.value;
+    }
+    mass
+}
+
+/// Why the robot cannot load, if a rigid piece that moves (the floating base, or a link on a
+/// moving joint, each with the links fixed below it) has neither `<inertial>` mass nor
+/// collision geometry, which would give it mass. MuJoCo refuses such a body with a message
+/// naming an element of the converted MJCF, which the user never sees; URDFs have them as
+/// frames hung on a revolute joint, and as pybullet's massless base, which pybullet fixes
+/// in place.
+fn massless_moving_piece(
+    robot: &urdf_rs::Robot,
+    link_ix: &HashMap<&str, usize>,
+    parent_joint: &[Option<usize>],
+    base: Base,
+) -> Option<String> {
+    let piece_mass = piece_masses(robot, link_ix, parent_joint);
+    let mut has_geometry = vec![false; robot.links.len()];
+    for (l, link) in robot.links.iter().enumerate() {
+        has_geometry[piece_top(robot, link_ix, parent_joint, l)] |= !link.collision.is_empty();
+    }
+    let weightless = |t: usize| piece_mass[t] <= 0.0 && !has_geometry[t];
+    let fixed_below = |t: usize| {
+        robot.joints.iter().any(|j| {
+            j.joint_type == urdf_rs::JointType::Fixed && j.parent.link == robot.links[t].name
+        })
+    };
+    let no_mass = |t: usize| {
+        let below = if fixed_below(t) {
+            ", in it or in the links fixed to it"
+        } else {
+            ""
+        };
+        format!("no mass (no <inertial> mass and no collision geometry{below})")
+    };
+    if let Base::Floating(root) = base {
+        if weightless(root) {
+            return Some(format!(
+                "link '{}': the robot's base floats free (it gets a free joint), but it has {}; \
+                 give it an <inertial>, or fix it in place as the child of a fixed joint from \
+                 a root link named 'world' (pybullet fixes a base of mass 0; URDF has no such \
+                 rule)",
+                robot.links[root].name,
+                no_mass(root)
+            ));
+        }
+    }
+    robot.joints.iter().find_map(|j| {
+        let child = link_ix[j.child.link.as_str()];
+        (j.joint_type != urdf_rs::JointType::Fixed && weightless(child)).then(|| {
+            format!(
+                "link '{}': joint '{}' moves it, but it has {}; give it an <inertial>, or make \
+                 '{}' fixed",
+                j.child.link,
+                j.name,
+                no_mass(child),
+                j.name
+            )
+        })
+    })
 }
 
 /// How the robot meets the world.
@@ -1082,6 +1180,10 @@ impl Emitter<'_> {
                     .filter(|a| a.file_name().is_some_and(|n| n == pkg))
                     .map(|a| a.join(sub)),
             );
+            // A package beside the URDF or beside a folder above it: a ROS workspace's
+            // sibling packages, and pybullet's robots (Franka's Panda names its meshes
+            // `package://meshes/...`, the folder beside it).
+            candidates.extend(abs.ancestors().map(|a| a.join(pkg).join(sub)));
             candidates.push(self.dir.join(sub));
             candidates.push(self.dir.join("..").join(sub));
             let given: Vec<String> = self
@@ -1094,7 +1196,8 @@ impl Emitter<'_> {
             return candidates.into_iter().find(|c| c.is_file()).ok_or_else(|| {
                 let why = if given.is_empty() {
                     format!(
-                        "no folder named '{pkg}' holds the URDF; give the package's folder \
+                        "no folder named '{pkg}' holds the URDF or sits in a folder that \
+                         holds it; give the package's folder \
                          (`gruppo convert --package-path {pkg}=DIR`, or the config key \
                          urdf_package_paths = [\"{pkg}=DIR\"] for train, bench, rollout, eval \
                          and replay)"
@@ -1124,7 +1227,8 @@ impl Emitter<'_> {
         }
     }
 
-    /// The `type=... size=...` attributes of a geometry, or `None` for a skipped visual mesh.
+    /// The `type=... size=...` attributes of a geometry, or `None` for a skipped visual (a
+    /// mesh MuJoCo cannot load, or a shape of size 0).
     fn geometry(
         &mut self,
         link: &str,
@@ -1132,6 +1236,36 @@ impl Emitter<'_> {
         visual: bool,
     ) -> Result<Option<(String, Bound)>> {
         use urdf_rs::Geometry as G;
+        let sizes: &[(&str, f64)] = match g {
+            G::Box { size } => &[
+                ("size", size.0[0]),
+                ("size", size.0[1]),
+                ("size", size.0[2]),
+            ],
+            G::Cylinder { radius, length } | G::Capsule { radius, length } => {
+                &[("radius", *radius), ("length", *length)]
+            }
+            G::Sphere { radius } => &[("radius", *radius)],
+            G::Mesh { .. } => &[],
+        };
+        // MuJoCo refuses a size that is not positive, naming an element of the converted
+        // MJCF. A visual of size 0 is a placeholder (pybullet's Laikago has one per toe),
+        // which draws nothing.
+        if let Some((key, value)) = sizes.iter().find(|(_, v)| *v <= 0.0) {
+            let kind = match g {
+                G::Box { .. } => "box",
+                G::Cylinder { .. } => "cylinder",
+                G::Capsule { .. } => "capsule",
+                _ => "sphere",
+            };
+            if visual {
+                self.placeholders.push(link.to_string());
+                return Ok(None);
+            }
+            return Err(self.err(format!(
+                "link '{link}': collision {kind} has {key} {value}; expected a size above 0"
+            )));
+        }
         let (attrs, radius) = match g {
             G::Box { size } => {
                 let [a, b, c] = size.0;
@@ -1445,17 +1579,6 @@ impl Emitter<'_> {
         }
         if let Some(j) = joint {
             let j = &robot.joints[j];
-            // MuJoCo refuses a moving body without mass, with a message that names the line
-            // of the converted MJCF; common in URDFs for frames hung on a revolute joint.
-            let massless = link.inertial.mass.value == 0.0 && link.collision.is_empty();
-            let moving = !matches!(j.joint_type, urdf_rs::JointType::Fixed);
-            if massless && moving && self.children[l].is_empty() {
-                return Err(self.err(format!(
-                    "link '{}': joint '{}' moves it, but it has no mass (no <inertial> mass \
-                     and no collision geometry); give it an <inertial>, or make '{}' fixed",
-                    link.name, j.name, j.name
-                )));
-            }
             self.joint_elements(j, &inner, out)?;
             self.push_start(j, world[1]);
         }

@@ -1508,7 +1508,7 @@ fn urdf_package_paths_resolve_a_model_urdf_and_stay_with_its_run() {
     assert!(
         err.contains(
             "cannot resolve 'package://quadruped/meshes/head.stl': no folder named 'quadruped' \
-             holds the URDF; give the package's folder (`gruppo convert --package-path \
+             holds the URDF or sits in a folder that holds it; give the package's folder (`gruppo convert --package-path \
              quadruped=DIR`, or the config key urdf_package_paths = [\"quadruped=DIR\"]"
         ),
         "{err}"

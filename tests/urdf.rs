@@ -156,32 +156,73 @@ fn bad_robots_name_the_joint_or_link() {
     assert!(e.contains("cycle"), "{e}");
     assert!(e.starts_with("inline.urdf:"), "{e}");
 
-    // A frame without mass hung on a moving joint: refused by name. With a massless child
-    // welded to it, MuJoCo refuses it, and the line its message names (of the converted MJCF,
-    // which the user never sees) is dropped.
+    // A frame without mass hung on a moving joint: refused by name, and so is one with a
+    // massless child welded to it (MuJoCo's message named an element of the converted MJCF,
+    // which the user never sees).
     let moving = JOINTS.replace(
         r#"<joint name="j_fixed" type="fixed">"#,
         r#"<joint name="j_fixed" type="continuous"><axis xyz="0 0 1"/>"#,
     );
     let e = err(robot(&moving, ""));
     assert!(
-        e.contains("link 'sensor_frame': joint 'j_fixed' moves it, but it has no mass"),
+        e.ends_with(
+            "link 'sensor_frame': joint 'j_fixed' moves it, but it has no mass (no <inertial> \
+             mass and no collision geometry); give it an <inertial>, or make 'j_fixed' fixed"
+        ),
         "{e}"
     );
     let welded = r#"<joint name="weld" type="fixed"><parent link="sensor_frame"/><child link="lens"/></joint>"#;
-    let text = robot(&format!("{moving}{welded}"), r#"<link name="lens"/>"#);
-    let c = convert(&text).unwrap();
-    let e = format!(
-        "{:#}",
-        Model::from_urdf_str("inline.urdf", &text, &UrdfOptions::default())
-            .err()
-            .unwrap()
-    );
+    let e = err(robot(
+        &format!("{moving}{welded}"),
+        r#"<link name="lens"/>"#,
+    ));
     assert!(
-        e.ends_with("must be larger than mjMINVAL Element name 'sensor_frame', id 4"),
-        "{e}\n{}",
-        c.mjcf
+        e.ends_with(
+            "link 'sensor_frame': joint 'j_fixed' moves it, but it has no mass (no <inertial> \
+             mass and no collision geometry, in it or in the links fixed to it); give it an \
+             <inertial>, or make 'j_fixed' fixed"
+        ),
+        "{e}"
     );
+    // With a mass in the welded link the piece loads, fused or kept as bodies.
+    let heavy = r#"<link name="lens"><inertial><mass value="0.1"/><inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/></inertial></link>"#;
+    let text = robot(&format!("{moving}{welded}"), heavy);
+    Model::from_urdf_str("inline.urdf", &text, &UrdfOptions::default()).unwrap();
+    let kept = UrdfOptions {
+        keep_fixed_links: true,
+        ..UrdfOptions::default()
+    };
+    Model::from_urdf_str("inline.urdf", &text, &kept).unwrap();
+
+    // A floating base of mass 0 (pybullet's convention for a fixed base) is named, with the
+    // way to fix it in place; hung from a root link `world`, the same robot loads.
+    let weightless = robot(JOINTS, "")
+        .replace(r#"<mass value="2"/>"#, r#"<mass value="0"/>"#)
+        .replace(
+            r#"<collision><geometry><box size="0.4 0.2 0.1"/></geometry></collision>"#,
+            "",
+        );
+    assert_eq!(
+        weightless.matches("<collision>").count(),
+        1,
+        "only link a's is left"
+    );
+    let e = err(weightless.clone());
+    assert!(
+        e.ends_with(
+            "link 'base': the robot's base floats free (it gets a free joint), but it has no \
+             mass (no <inertial> mass and no collision geometry, in it or in the links fixed to \
+             it); give it an <inertial>, or fix \
+             it in place as the child of a fixed joint from a root link named 'world' \
+             (pybullet fixes a base of mass 0; URDF has no such rule)"
+        ),
+        "{e}"
+    );
+    let pinned = weightless.replace(
+        "<link name=\"base\">",
+        "<link name=\"world\"/><joint name=\"pin\" type=\"fixed\"><parent link=\"world\"/><child link=\"base\"/></joint><link name=\"base\">",
+    );
+    Model::from_urdf_str("inline.urdf", &pinned, &UrdfOptions::default()).unwrap();
 }
 
 #[test]
@@ -229,6 +270,16 @@ fn meshes_resolve_package_paths_and_skip_unloadable_visuals() {
         e.contains("link 'm'") && e.contains("`gruppo convert --package-path my_pkg=DIR`"),
         "{e}"
     );
+    // A package beside the URDF (pybullet's Panda: `package://meshes/...` for the folder
+    // `meshes` beside it), or beside a folder above it (a ROS workspace's sibling package),
+    // resolves without a package path.
+    let sibling = dir.join("robot_description/urdf");
+    std::fs::create_dir_all(&sibling).unwrap();
+    for urdf_dir in [dir.to_path_buf(), sibling] {
+        let c = convert_str(&text, &urdf_dir, "pkg.urdf", &UrdfOptions::default()).unwrap();
+        let m = Model::from_xml_str("pkg", &c.mjcf).unwrap_or_else(|e| panic!("{e:#}"));
+        assert_eq!(m.nu(), 3, "{}", urdf_dir.display());
+    }
     // A package path that lacks the file is named as the place looked in.
     let wrong = UrdfOptions {
         package_paths: vec![("my_pkg".into(), pkg.join("meshes"))],
@@ -625,24 +676,38 @@ fn a_urdf_by_another_name_is_converted_and_a_xacro_file_is_refused() {
         );
         assert_eq!(m.nu(), 2, "{name}");
     }
-    let xacro = dir.join("robot.xacro");
-    std::fs::write(
-        &xacro,
-        text.replace(
-            "<robot name=\"r\">",
-            "<robot name=\"r\" xmlns:xacro=\"http://www.ros.org/wiki/xacro\">",
-        ),
-    )
-    .unwrap();
-    let e = format!("{:#}", gruppo::sim::Model::load(&xacro).err().unwrap());
-    assert_eq!(
-        e,
-        format!(
-            "{0}: a xacro file (it uses xacro macros), not plain URDF; expand it first, e.g. \
-             `xacro {0} > robot.urdf`",
-            xacro.display()
-        )
+    // xacro's output keeps its input's namespace declaration (Unitree's, Franka's and KUKA's
+    // published URDFs all have it): plain URDF still, which loads.
+    let declared = text.replace(
+        "<robot name=\"r\">",
+        "<robot name=\"r\" xmlns:xacro=\"http://www.ros.org/wiki/xacro\">",
     );
+    assert_ne!(declared, text);
+    let expanded = dir.join("expanded.urdf");
+    std::fs::write(&expanded, &declared).unwrap();
+    assert_eq!(gruppo::sim::Model::load(&expanded).unwrap().nu(), 2);
+    // A macro, a property substitution or a `$(find ...)` left in it is refused.
+    let with_macro = declared.replace(
+        "<link name=\"a\">",
+        "<xacro:property name=\"m\" value=\"1\"/><link name=\"a\">",
+    );
+    let with_property = declared.replace("<mass value=\"1\"/>", "<mass value=\"${m}\"/>");
+    let with_find = declared.replace("name=\"a\"", "name=\"$(arg prefix)a\"");
+    for (k, xacro_text) in [with_macro, with_property, with_find].iter().enumerate() {
+        assert_ne!(xacro_text, &declared, "variant {k}");
+        let xacro = dir.join(format!("robot{k}.xacro"));
+        std::fs::write(&xacro, xacro_text).unwrap();
+        let e = format!("{:#}", gruppo::sim::Model::load(&xacro).err().unwrap());
+        assert_eq!(
+            e,
+            format!(
+                "{0}: a xacro file (it uses xacro macros), not plain URDF; expand it first, \
+                 e.g. `xacro {0} > robot.urdf`",
+                xacro.display()
+            ),
+            "variant {k}"
+        );
+    }
     // MJCF still loads as MJCF.
     let m =
         gruppo::sim::Model::load(std::path::Path::new(crate::repo("models/cartpole.xml"))).unwrap();
@@ -696,6 +761,51 @@ fn an_inertia_no_rigid_body_has_is_named_or_balanced() {
         r#"<link name="a"><inertial><mass value="0"/>"#,
     );
     assert!(convert(&massless).is_ok());
+}
+
+#[test]
+fn a_visual_of_size_zero_is_skipped_and_a_collision_of_size_zero_is_named() {
+    // pybullet's Laikago gives each toe a visual sphere of radius 0; MuJoCo refused the whole
+    // robot with "size 0 must be positive in geom Element name 'toeFR_visual_0'".
+    let sphere = r#"<visual><geometry><sphere radius="0.03"/></geometry></visual>"#;
+    assert!(robot(JOINTS, "").contains(sphere));
+    let with = |geometry: &str| robot(JOINTS, "").replace(sphere, geometry);
+    let c = convert(&with(
+        r#"<visual><geometry><sphere radius="0.0"/></geometry></visual>"#,
+    ))
+    .unwrap();
+    assert!(
+        c.notes.contains(
+            &"warning: inline.urdf: skipped 1 visual shape of size 0, which draws nothing: \
+              link 'b'"
+                .to_string()
+        ),
+        "{:?}",
+        c.notes
+    );
+    let m = Model::from_xml_str("converted", &c.mjcf).unwrap();
+    assert_eq!(m.nu(), 2);
+    assert_eq!(
+        m.geoms().len(),
+        compile(&robot(JOINTS, "")).geoms().len() - 1
+    );
+    let err = |text: String| format!("{:#}", convert(&text).err().unwrap());
+    for (geometry, want) in [
+        (r#"<sphere radius="0"/>"#, "collision sphere has radius 0"),
+        (r#"<box size="0.1 0 0.1"/>"#, "collision box has size 0"),
+        (
+            r#"<cylinder radius="0.1" length="-1"/>"#,
+            "collision cylinder has length -1",
+        ),
+    ] {
+        let e = err(with(&format!(
+            "<collision><geometry>{geometry}</geometry></collision>"
+        )));
+        assert!(
+            e.ends_with(&format!("link 'b': {want}; expected a size above 0")),
+            "{geometry}: {e}"
+        );
+    }
 }
 
 #[test]
