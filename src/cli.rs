@@ -361,8 +361,13 @@ fn convert(a: ConvertArgs) -> Result<i32> {
     }
     // Compile it once so that a broken result is reported here, not at training time. It
     // compiles in memory, so with the absolute mesh paths; the file differs only in them.
-    let compiled = Model::compile_conversion(&a.urdf.display().to_string(), &conv)?;
-    if let Some(note) = compiled.fused_note(&conv) {
+    let source = a.urdf.display().to_string();
+    let (compiled, apart) = Model::compile_conversion_apart(&source, &conv)?;
+    let notes = [
+        compiled.fused_note(&conv),
+        crate::sim::start_contacts_note(&source, &apart),
+    ];
+    for note in notes.iter().flatten() {
         eprintln!("{note}");
     }
     let mjcf = if a.absolute_mesh_paths {
@@ -374,6 +379,7 @@ fn convert(a: ConvertArgs) -> Result<i32> {
         };
         crate::urdf::convert_file(&a.urdf, &relative)?.mjcf
     };
+    let mjcf = crate::urdf::exclude_contacts(&mjcf, &apart);
     crate::output::write_whole(&a.out, mjcf.as_bytes())?;
     eprintln!("wrote {}", a.out.display());
     Ok(0)

@@ -199,11 +199,61 @@ impl Model {
         for note in conv.notes.iter().filter(|_| urdf.show_notes) {
             eprintln!("{note}");
         }
-        let m = Self::compile_conversion(name, conv)?;
-        if let Some(note) = m.fused_note(conv).filter(|_| urdf.show_notes) {
+        let (m, excluded) = Self::compile_conversion_apart(name, conv)?;
+        let notes = [m.fused_note(conv), start_contacts_note(name, &excluded)];
+        for note in notes.iter().flatten().filter(|_| urdf.show_notes) {
             eprintln!("{note}");
         }
         Ok(m)
+    }
+
+    /// [`Model::compile_conversion`], with the collisions excluded between the links whose
+    /// collision geometry touches in the start pose (keyframe 0, else the zero pose), and
+    /// those pairs of bodies. Such overlaps come from CAD meshes that meet at a joint
+    /// (pybullet's Laikago: its thighs start inside the chassis). pybullet and Gazebo do
+    /// not collide a robot with itself by default, but MuJoCo does, and these contacts threw
+    /// the legs at 27 rad/s on the first step of every episode. A link pair that only meets
+    /// later, a leg against a leg, still collides.
+    pub fn compile_conversion_apart(
+        name: &str,
+        conv: &crate::urdf::Conversion,
+    ) -> Result<(Self, Vec<(String, String)>)> {
+        let m = Self::compile_conversion(name, conv)?;
+        let pairs = m.start_contacts()?;
+        if pairs.is_empty() {
+            return Ok((m, pairs));
+        }
+        let apart = crate::urdf::Conversion {
+            mjcf: crate::urdf::exclude_contacts(&conv.mjcf, &pairs),
+            ..conv.clone()
+        };
+        Ok((Self::compile_conversion(name, &apart)?, pairs))
+    }
+
+    /// The pairs of bodies (by name, each pair once) whose geoms touch in the start pose
+    /// (keyframe 0, else `qpos0`), the world body's aside.
+    pub fn start_contacts(&self) -> Result<Vec<(String, String)>> {
+        let mut sim = Sim::new(self)?;
+        if self.nkey() > 0 {
+            sim.data
+                .reset_keyframe(0)
+                .map_err(|e| anyhow::anyhow!("MuJoCo could not reset to keyframe 0: {e}"))?;
+        }
+        sim.forward();
+        let body = self.inner.geom_bodyid();
+        let names = self.names(ObjKind::Body);
+        let mut pairs: Vec<(usize, usize)> = Vec::new();
+        for c in sim.data.contact() {
+            let [a, b] = c.geom.map(|g| body[g as usize] as usize);
+            let pair = (a.min(b), a.max(b));
+            if pair.0 != 0 && a != b && !pairs.contains(&pair) {
+                pairs.push(pair);
+            }
+        }
+        Ok(pairs
+            .into_iter()
+            .map(|(a, b)| (names[a].clone(), names[b].clone()))
+            .collect())
     }
 
     /// One line naming the links of a conversion that MuJoCo's compiler fused into their
@@ -1061,6 +1111,22 @@ fn load_error(path: &str, vfs: Option<&mujoco_rs::wrappers::MjVfs>, e: &MjModelE
     } else {
         short
     }
+}
+
+/// One line naming the pairs of links whose collisions a conversion excludes, as
+/// [`Model::compile_conversion_apart`] found them (`None` for none).
+pub fn start_contacts_note(source: &str, pairs: &[(String, String)]) -> Option<String> {
+    let listed: Vec<String> = pairs.iter().map(|(a, b)| format!("'{a}'-'{b}'")).collect();
+    let (n, them) = match pairs.len() {
+        0 => return None,
+        1 => ("1 pair of links touches".to_string(), "its"),
+        n => (format!("{n} pairs of links touch"), "their"),
+    };
+    Some(format!(
+        "{source}: {n} in the start pose, so {them} collisions are excluded (as if \
+         they were one piece): {}",
+        listed.join(", ")
+    ))
 }
 
 fn one_line(s: &str) -> String {

@@ -243,6 +243,23 @@ pub struct Conversion {
     pub files: Vec<(&'static str, &'static [u8])>,
 }
 
+/// `mjcf`, a converted model, with the collisions between each pair of bodies in `pairs`
+/// (by name) excluded.
+pub fn exclude_contacts(mjcf: &str, pairs: &[(String, String)]) -> String {
+    let Some(end) = mjcf.rfind("</mujoco>").filter(|_| !pairs.is_empty()) else {
+        return mjcf.to_string();
+    };
+    let mut x = mjcf[..end].to_string();
+    x.push_str("  <contact>\n");
+    for (a, b) in pairs {
+        let (a, b) = (xml_escape(a), xml_escape(b));
+        x.push_str(&format!("    <exclude body1=\"{a}\" body2=\"{b}\"/>\n"));
+    }
+    x.push_str("  </contact>\n");
+    x.push_str(&mjcf[end..]);
+    x
+}
+
 /// A mesh file that a URDF names.
 enum MeshFile {
     Disk(PathBuf),

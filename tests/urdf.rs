@@ -870,6 +870,65 @@ fn a_flat_visual_mesh_loads_and_mesh_errors_name_the_file() {
 }
 
 #[test]
+fn links_that_touch_in_the_start_pose_do_not_collide_with_each_other() {
+    // Link b's collision sphere starts inside the base's box, two joints away (MuJoCo
+    // filters only parent and child): CAD meshes that meet at a joint, as in pybullet's
+    // Laikago, whose thighs start inside its chassis.
+    let b_visual = r#"<visual><geometry><sphere radius="0.03"/></geometry></visual>"#;
+    let inside = robot(JOINTS, "").replace(
+        b_visual,
+        r#"<collision><origin xyz="0 0 0.2"/><geometry><sphere radius="0.05"/></geometry></collision>"#,
+    );
+    assert_ne!(inside, robot(JOINTS, ""));
+    let c = convert(&inside).unwrap();
+    let touching = Model::compile_conversion("inline.urdf", &c).unwrap();
+    let pair = vec![("base".to_string(), "b".to_string())];
+    assert_eq!(touching.start_contacts().unwrap(), pair);
+    let (apart, excluded) = Model::compile_conversion_apart("inline.urdf", &c).unwrap();
+    assert_eq!(excluded, pair);
+    assert!(apart.start_contacts().unwrap().is_empty());
+    assert_eq!(
+        gruppo::sim::start_contacts_note("inline.urdf", &excluded).unwrap(),
+        "inline.urdf: 1 pair of links touches in the start pose, so its collisions are \
+         excluded (as if they were one piece): 'base'-'b'"
+    );
+    // With zero torques, the contact threw the slide joint on the first step; apart, the
+    // robot only falls. Loading the URDF excludes the pair as compiling it apart does.
+    let first_speed = |m: &Model| {
+        let mut sim = gruppo::sim::Sim::new(m).unwrap();
+        sim.step(10);
+        sim.qvel()[6..].iter().fold(0.0f64, |a, v| a.max(v.abs()))
+    };
+    let loaded = Model::from_urdf_str("inline.urdf", &inside, &UrdfOptions::default()).unwrap();
+    assert!(first_speed(&touching) > 1.0, "{}", first_speed(&touching));
+    assert!(first_speed(&loaded) < 1e-6, "{}", first_speed(&loaded));
+    // `convert` writes the exclusion into its MJCF, so that the file steps as the URDF does.
+    let dir = super::cli::tempdir("urdf-apart");
+    std::fs::write(dir.join("r.urdf"), &inside).unwrap();
+    let (code, _, err) = super::cli::gruppo_in(&dir, &["convert", "r.urdf", "-o", "r.xml"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("r.urdf: 1 pair of links touches in the start pose"),
+        "{err}"
+    );
+    let written = std::fs::read_to_string(dir.join("r.xml")).unwrap();
+    assert!(
+        written.contains(r#"<exclude body1="base" body2="b"/>"#),
+        "{written}"
+    );
+    let m = Model::load(&dir.join("r.xml")).unwrap();
+    assert!(m.start_contacts().unwrap().is_empty());
+    // A robot whose links start apart converts to the same MJCF as before.
+    let plain = convert(&robot(JOINTS, "")).unwrap();
+    let (_, none) = Model::compile_conversion_apart("inline.urdf", &plain).unwrap();
+    assert!(none.is_empty());
+    assert_eq!(
+        gruppo::urdf::exclude_contacts(&plain.mjcf, &none),
+        plain.mjcf
+    );
+}
+
+#[test]
 fn a_robot_on_collision_meshes_starts_just_above_the_floor() {
     // A leg whose collision mesh is a box reaching 0.2 m below the joint. The floor placement
     // took a mesh's lowest point as its origin, so this robot started 0.12 m inside the
