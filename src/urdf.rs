@@ -337,6 +337,62 @@ fn attr<'a>(tag: &'a str, name: &str) -> Option<&'a str> {
     None
 }
 
+/// urdf-rs's message on one line, without serde's `custom: ` and the XML reader's namespace
+/// table, which it prints whole with a misplaced element (`StartElement(material, {"": "",
+/// "xacro": ...})`).
+fn urdf_message(e: &urdf_rs::UrdfError) -> String {
+    let msg = e.to_string().replace('\n', " ");
+    let mut out = String::with_capacity(msg.len());
+    let mut depth = 0usize;
+    for c in msg.chars() {
+        match c {
+            '{' if out.ends_with(", ") => depth += 1,
+            '{' if depth > 0 => depth += 1,
+            '}' if depth > 0 => depth -= 1,
+            _ if depth == 0 => out.push(c),
+            _ => {}
+        }
+    }
+    // serde's prefix for a message of urdf-rs's own.
+    let out = out.replace(", ,", ",");
+    out.strip_prefix("custom: ").unwrap_or(&out).to_string()
+}
+
+/// urdf-rs's message for the first `<link>` or `<joint>` that it cannot read on its own,
+/// prefixed by the element's name: its messages name no element (`Wrong vector element
+/// count, expected 3 found 4 for [-3.14159 1.57079 0 0]`). A `<joint>` without a type is
+/// a transmission's and is not tried.
+fn invalid_element(text: &str) -> Option<String> {
+    for kind in ["link", "joint"] {
+        let open = format!("<{kind}");
+        let close = format!("</{kind}>");
+        let mut rest = text;
+        while let Some(i) = rest.find(&open) {
+            let from = &rest[i..];
+            let head_end = from.find('>')? + 1;
+            let head = &from[..head_end];
+            let whole = match (head.ends_with("/>"), from.find(&close)) {
+                (true, _) => head,
+                (false, Some(j)) => &from[..j + close.len()],
+                (false, None) => from,
+            };
+            rest = &from[head_end..];
+            if !head[open.len()..].starts_with(|c: char| c.is_whitespace() || c == '>') {
+                continue;
+            }
+            let name = attr(head, "name").unwrap_or("");
+            if kind == "joint" && attr(head, "type").is_none() {
+                continue;
+            }
+            let alone = format!("<robot name=\"r\">{whole}</robot>");
+            if let Err(e) = urdf_rs::read_from_string(&alone) {
+                return Some(format!("{kind} '{name}': {}", urdf_message(&e)));
+            }
+        }
+    }
+    None
+}
+
 /// Start tags `<name ...>` in document order.
 fn start_tags<'a>(text: &'a str, name: &str) -> Vec<&'a str> {
     let open = format!("<{name}");
@@ -418,10 +474,8 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         }
     }
     let robot = urdf_rs::read_from_string(text).map_err(|e| {
-        err(format!(
-            "invalid URDF: {}",
-            e.to_string().replace('\n', " ")
-        ))
+        let why = invalid_element(text).unwrap_or_else(|| urdf_message(&e));
+        err(format!("invalid URDF: {why}"))
     })?;
     let mut notes = Vec::new();
     let ignored: Vec<String> = IGNORED
@@ -515,6 +569,16 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         .collect();
     let root = match roots.as_slice() {
         [r] => *r,
+        [] if robot.links.is_empty() => {
+            let deformable = if start_tags(text, "deformable").is_empty() {
+                ""
+            } else {
+                " (a <deformable> is pybullet's soft body, which is not a robot)"
+            };
+            return Err(err(format!(
+                "the URDF has no <link>{deformable}; expected a robot of links and joints"
+            )));
+        }
         [] => {
             return Err(err(format!(
                 "the link graph has a cycle (every link has a parent, e.g. '{}')",

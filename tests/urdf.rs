@@ -149,6 +149,60 @@ fn bad_robots_name_the_joint_or_link() {
         let e = err(robot(&JOINTS.replace(from, to), "").replacen(from, to, 1));
         assert!(e.contains(want), "{from} -> {to}: {e}");
     }
+    // urdf-rs's messages name no element: the element it cannot read alone is named
+    // (faults as pybullet_data's own robots have them).
+    for (from, to, want) in [
+        (
+            r#"<origin xyz="0.1 0 0"/>"#,
+            r#"<origin xyz="0.1 0 0" rpy="-3.14159 1.57079 0 0"/>"#,
+            "invalid URDF: joint 'j_rev': Wrong vector element count, expected 3 found 4 for \
+             [-3.14159 1.57079 0 0]",
+        ),
+        (
+            r#"lower="-0.5""#,
+            r#"lower="-0.5.""#,
+            "invalid URDF: joint 'j_rev': invalid float literal",
+        ),
+        (
+            r#"<cylinder radius="0.02" length="0.2"/>"#,
+            r#"<plane normal="0 0 1"/>"#,
+            "invalid URDF: link 'a': unknown variant `plane`, expected one of `box`, \
+             `cylinder`, `capsule`, `sphere`, `mesh`",
+        ),
+        (
+            r#"<sphere radius="0.03"/></geometry>"#,
+            r#"<sphere radius="0.03"/><material name="grey"/></geometry>"#,
+            "invalid URDF: link 'b': Expected token XmlEvent::EndElement { name, .. }, found \
+             StartElement(material, [name -> grey])",
+        ),
+    ] {
+        let text = robot(JOINTS, "").replacen(from, to, 1);
+        assert_ne!(text, robot(JOINTS, ""), "{from}");
+        let e = err(text);
+        assert_eq!(e, format!("inline.urdf: {want}"));
+    }
+    // With a namespace declared (as xacro's output has), the reader's message held its whole
+    // namespace table.
+    let declared = robot(JOINTS, "")
+        .replace(
+            r#"<sphere radius="0.03"/></geometry>"#,
+            r#"<sphere radius="0.03"/><material name="grey"/></geometry>"#,
+        )
+        .replace(
+            r#"<robot name="r">"#,
+            r#"<robot name="r" xmlns:xacro="http://www.ros.org/wiki/xacro">"#,
+        );
+    assert_eq!(
+        err(declared),
+        "inline.urdf: invalid URDF: link 'b': Expected token XmlEvent::EndElement { name, .. }, \
+         found StartElement(material, [name -> grey])"
+    );
+    let e = err(r#"<robot name="torus"><deformable name="t"/></robot>"#.to_string());
+    assert_eq!(
+        e,
+        "inline.urdf: the URDF has no <link> (a <deformable> is pybullet's soft body, which is \
+         not a robot); expected a robot of links and joints"
+    );
     let cycle = format!(
         "{JOINTS}\n  <joint name=\"back\" type=\"fixed\"><parent link=\"b\"/><child link=\"base\"/></joint>"
     );
