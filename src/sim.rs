@@ -305,11 +305,17 @@ impl Model {
                         Some(at) => &msg[..at],
                         None => msg,
                     };
-                    match msg.rfind(", line ") {
-                        Some(at) if msg[at + 7..].bytes().all(|b| b.is_ascii_digit()) => {
-                            input_error(msg[..at].to_string())
-                        }
-                        _ => input_error(msg.to_string()),
+                    let msg = match msg.rfind(", line ") {
+                        Some(at) if msg[at + 7..].bytes().all(|b| b.is_ascii_digit()) => &msg[..at],
+                        _ => msg,
+                    };
+                    match failing_mesh(conv).filter(|_| !msg.contains("mesh '")) {
+                        Some(mesh) => input_error(msg.replacen(
+                            "model load failed: Error: ",
+                            &format!("model load failed: Error: mesh '{mesh}': "),
+                            1,
+                        )),
+                        None => input_error(msg.to_string()),
                     }
                 }
                 None => e,
@@ -1111,6 +1117,26 @@ fn load_error(path: &str, vfs: Option<&mujoco_rs::wrappers::MjVfs>, e: &MjModelE
     } else {
         short
     }
+}
+
+/// The name of the first mesh asset of a conversion that does not compile on its own (in a
+/// model of one static geom), for a failed load whose message names no mesh: MuJoCo's OBJ
+/// reader says `mesh_facenormal normal index out of bounds` and not of which file.
+fn failing_mesh(conv: &crate::urdf::Conversion) -> Option<String> {
+    conv.mjcf
+        .lines()
+        .map(str::trim)
+        .filter(|l| l.starts_with("<mesh name=\""))
+        .find_map(|asset| {
+            let name = asset["<mesh name=\"".len()..].split('"').next()?;
+            let alone = format!(
+                "<mujoco><asset>{asset}</asset><worldbody><geom type=\"mesh\" mesh=\"{name}\"/>\
+                 </worldbody></mujoco>"
+            );
+            Model::compile("mesh", &alone, &conv.files)
+                .is_err()
+                .then(|| crate::urdf::xml_unescape(name))
+        })
 }
 
 /// One line naming the pairs of links whose collisions a conversion excludes, as

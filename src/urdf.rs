@@ -102,7 +102,8 @@ fn bad_joint_numbers(j: &urdf_rs::Joint) -> Option<String> {
 /// Why a link's `<inertia>` describes no rigid body, if it does not: MuJoCo refuses a tensor
 /// whose principal moments are not all positive, or one of which exceeds the sum of the other
 /// two (unless `balanced`, when it takes their mean). A massless link's tensor is not used.
-/// Moments within 1e-9 of the boundary are left for MuJoCo's own check.
+/// A moment below 1e-15 is not positive for MuJoCo (`mjMINVAL`); sums within 1e-9 of the
+/// triangle's boundary are left for MuJoCo's own check.
 fn unphysical_inertia(link: &urdf_rs::Link, balanced: bool) -> Option<String> {
     if link.inertial.mass.value <= 0.0 {
         return None;
@@ -113,11 +114,12 @@ fn unphysical_inertia(link: &urdf_rs::Link, balanced: bool) -> Option<String> {
     );
     let mut m: Vec<f64> = tensor.symmetric_eigenvalues().iter().copied().collect();
     m.sort_by(f64::total_cmp);
-    let scale = m[2].abs().max(f64::MIN_POSITIVE);
     // Four significant digits, printed as plainly as Rust prints the rounded value.
     let sig4 = |x: f64| format!("{:.3e}", x).parse::<f64>().unwrap_or(x).to_string();
     let moments = format!("{}, {}, {}", sig4(m[0]), sig4(m[1]), sig4(m[2]));
-    if m[0] < -1e-9 * scale || m[2] <= 0.0 {
+    // A zero moment (pybullet's 1,000 random objects have `izz="0"`) reached MuJoCo, whose
+    // message spoke of its own `fullinertia`.
+    if m[0] < 1e-15 {
         return Some(format!(
             "<inertia> has principal moments {moments}; expected all of them positive"
         ));
@@ -126,7 +128,8 @@ fn unphysical_inertia(link: &urdf_rs::Link, balanced: bool) -> Option<String> {
         return Some(format!(
             "<inertia> has principal moments {moments}, and no rigid body has one above the \
              sum of the other two; correct it in the URDF, or convert with --balance-inertia \
-             (MuJoCo then gives the link the mean of the three)"
+             (the config key urdf_balance_inertia = true for train, bench, rollout, eval and \
+             replay; MuJoCo then gives the link the mean of the three)"
         ));
     }
     None

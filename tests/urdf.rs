@@ -782,7 +782,8 @@ fn an_inertia_no_rigid_body_has_is_named_or_balanced() {
         e,
         "inline.urdf: link 'a': <inertia> has principal moments 0.1, 0.1, 0.5, and no rigid \
          body has one above the sum of the other two; correct it in the URDF, or convert with \
-         --balance-inertia (MuJoCo then gives the link the mean of the three)"
+         --balance-inertia (the config key urdf_balance_inertia = true for train, bench, rollout, \
+         eval and replay; MuJoCo then gives the link the mean of the three)"
     );
     let opts = UrdfOptions {
         balance_inertia: true,
@@ -810,6 +811,20 @@ fn an_inertia_no_rigid_body_has_is_named_or_balanced() {
             .expect_err("refused")
     );
     assert!(e.contains("link 'a': <inertia> has principal moments -0.2, 0.4, 0.5; expected all of them positive"), "{e}");
+    // A zero moment (pybullet's random objects: `izz="0"`) is refused here too, where MuJoCo
+    // said "error 'inertia must have positive eigenvalues' in fullinertia".
+    let flat = unphysical.replace(
+        r#"ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.5""#,
+        r#"ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="0""#,
+    );
+    assert_ne!(flat, unphysical);
+    let e = format!("{:#}", convert(&flat).expect_err("refused"));
+    assert!(
+        e.ends_with(
+            "link 'a': <inertia> has principal moments 0, 1, 1; expected all of them positive"
+        ),
+        "{e}"
+    );
     let massless = negative.replace(
         r#"<link name="a"><inertial><mass value="1"/>"#,
         r#"<link name="a"><inertial><mass value="0"/>"#,
@@ -920,6 +935,29 @@ fn a_flat_visual_mesh_loads_and_mesh_errors_name_the_file() {
             "decal.urdf: link 'b': mesh '{}' has scale 1 0 1; expected no factor of 0",
             dir.join("decal.stl").display()
         )
+    );
+    // MuJoCo's OBJ reader names no file for a face whose normal index is out of bounds
+    // (pybullet's table_square.obj): the mesh that fails alone is named.
+    std::fs::write(
+        dir.join("bad.obj"),
+        "v 0 0 0\nv 0.1 0 0\nv 0 0.1 0\nv 0 0 0.1\nvn 0 0 1\n\
+         f 1//1 3//1 2//1\nf 1//1 2//1 4//1\nf 1//9 4//9 3//9\nf 2//1 3//1 4//1\n",
+    )
+    .unwrap();
+    std::fs::copy(
+        crate::repo("models/quadruped/meshes/head.stl"),
+        dir.join("good.stl"),
+    )
+    .unwrap();
+    let two = with(
+        r#"<visual><geometry><mesh filename="good.stl"/></geometry></visual>
+        <visual><geometry><mesh filename="bad.obj"/></geometry></visual>"#,
+    );
+    let e = format!("{:#}", load(&two).err().unwrap());
+    assert_eq!(
+        e,
+        "decal.urdf: model load failed: Error: mesh 'bad.obj': Invalid model: mesh_facenormal \
+         normal index out of bounds."
     );
 }
 
