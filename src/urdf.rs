@@ -8,7 +8,10 @@
 //!   element names stays), unless [`UrdfOptions::keep_fixed_links`]; a robot fixed to the
 //!   world keeps every link as a body;
 //!   a link without `<inertial>` weighs nothing (its collision geoms get `mass="0"`), unless
-//!   nothing in its rigid piece has mass, where MuJoCo gives it its geometry's (one note);
+//!   nothing in its rigid piece has mass, where MuJoCo gives it its geometry's (one note); a
+//!   link whose tensor is no rigid body's, in a rigid piece whose sum is one (a dummy root
+//!   or sensor frame on a fixed joint), has its piece's inertia put on the piece's top link
+//!   ([`lump_inertials`]); a `<mimic>` on a fixed joint is ignored, with one note;
 //! - revolute → hinge with range, continuous → unlimited hinge, prismatic → slide, floating
 //!   → free joint, planar → two slides and a hinge; axes, limits, `<dynamics>` damping and
 //!   friction (as `frictionloss`) are kept;
@@ -108,10 +111,18 @@ fn unphysical_inertia(link: &urdf_rs::Link, balanced: bool) -> Option<String> {
     if link.inertial.mass.value <= 0.0 {
         return None;
     }
-    let i = &link.inertial.inertia;
-    let tensor = nalgebra::Matrix3::new(
+    unphysical_tensor(&inertia_tensor(&link.inertial.inertia), balanced)
+}
+
+/// A URDF `<inertia>` as a symmetric matrix.
+fn inertia_tensor(i: &urdf_rs::Inertia) -> nalgebra::Matrix3<f64> {
+    nalgebra::Matrix3::new(
         i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz,
-    );
+    )
+}
+
+/// [`unphysical_inertia`] of a tensor.
+fn unphysical_tensor(tensor: &nalgebra::Matrix3<f64>, balanced: bool) -> Option<String> {
     let mut m: Vec<f64> = tensor.symmetric_eigenvalues().iter().copied().collect();
     m.sort_by(f64::total_cmp);
     // Four significant digits, printed as plainly as Rust prints the rounded value.
@@ -141,6 +152,10 @@ fn bad_mimic(j: &urdf_rs::Joint, joints: &HashMap<&str, &urdf_rs::Joint>) -> Opt
     use urdf_rs::JointType as T;
     let m = j.mimic.as_ref()?;
     let one_dof = |t: &T| matches!(t, T::Revolute | T::Continuous | T::Prismatic);
+    if j.joint_type == T::Fixed {
+        // A reduced model's fixed gripper keeps its <mimic> (Talos): nothing to couple.
+        return None;
+    }
     if !one_dof(&j.joint_type) {
         return Some("on a joint that is not revolute, continuous or prismatic".into());
     }
@@ -555,6 +570,23 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
             return Err(err(format!("joint '{}': <mimic> {why}", joint.name)));
         }
     }
+    let fixed_mimics: Vec<String> = robot
+        .joints
+        .iter()
+        .filter(|j| j.mimic.is_some() && j.joint_type == urdf_rs::JointType::Fixed)
+        .map(|j| format!("'{}'", j.name))
+        .collect();
+    if !fixed_mimics.is_empty() {
+        let (joints, are, their) = if fixed_mimics.len() == 1 {
+            ("joint", "is", "its")
+        } else {
+            ("joints", "are", "their")
+        };
+        notes.push(format!(
+            "{source}: {joints} {} {are} fixed, so {their} <mimic> is ignored",
+            fixed_mimics.join(", ")
+        ));
+    }
     for link in &robot.links {
         let m = link.inertial.mass.value;
         if !(m.is_finite() && m >= 0.0) {
@@ -562,9 +594,6 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
                 "link '{}': mass {m}, expected a finite value >= 0",
                 link.name
             )));
-        }
-        if let Some(why) = unphysical_inertia(link, opts.balance_inertia) {
-            return Err(err(format!("link '{}': {why}", link.name)));
         }
     }
     let roots: Vec<usize> = (0..robot.links.len())
@@ -682,7 +711,12 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
     if let Some(why) = massless_moving_piece(&robot, &link_ix, &parent_joint, base) {
         return Err(err(why));
     }
-    let massless = massless_links(&robot, &link_ix, &parent_joint, base);
+    let lumps =
+        lump_inertials(&robot, &link_ix, &parent_joint, base, opts.balance_inertia).map_err(err)?;
+    let mut massless = massless_links(&robot, &link_ix, &parent_joint, base);
+    for (l, lump) in lumps.iter().enumerate() {
+        massless[l] |= matches!(lump, Lump::Dropped);
+    }
     let inferred: Vec<&str> = (0..robot.links.len())
         .filter(|&l| {
             robot.links[l].inertial.mass.value == 0.0
@@ -731,6 +765,7 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         placeholders: Vec::new(),
         no_effort: Vec::new(),
         massless: &massless,
+        lumps: &lumps,
         geom_names: std::iter::once(floor.clone()).collect(),
         mesh_points: HashMap::new(),
     };
@@ -919,6 +954,8 @@ struct Emitter<'a> {
     no_effort: Vec<String>,
     /// The links whose collision geometry has no mass ([`massless_links`]).
     massless: &'a [bool],
+    /// Where each link's inertia goes ([`lump_inertials`]).
+    lumps: &'a [Lump],
     /// The geom names given so far.
     geom_names: std::collections::HashSet<String>,
     /// The scaled vertices of each collision mesh asset (by its `mesh_names` key), where
@@ -1105,6 +1142,118 @@ fn massless_moving_piece(
             )
         })
     })
+}
+
+/// A body's mass, centre of mass and inertia tensor about it, in its frame.
+#[derive(Debug, Clone)]
+struct Inertial {
+    mass: f64,
+    com: Vector3<f64>,
+    tensor: nalgebra::Matrix3<f64>,
+}
+
+/// Where a link's `<inertial>` goes in the MJCF.
+#[derive(Debug, Clone)]
+enum Lump {
+    /// On its own body, as the URDF gives it.
+    Own,
+    /// On its body, as the whole of its rigid piece's: it is the piece's top link.
+    Piece(Inertial),
+    /// Nowhere: it is in its piece's top link's, or its piece is fixed to the world.
+    Dropped,
+}
+
+/// Where each link's inertia goes. A link's own tensor may describe no rigid body where its
+/// rigid piece's does: robots hang dummy frames of 1e-6 kg with a singular tensor (Unitree's
+/// Go1 and B1, HyQ, ANYmal B: `ixx = ixy = ... = 1e-6`), or sensor frames with mass and no
+/// inertia (Baxter's grippers, Talos's optical frames), on fixed joints. MuJoCo refuses
+/// each such tensor, although the body it fuses them into would be sound. For those pieces
+/// the whole piece's inertia goes on its top link (the body MuJoCo fuses the others into)
+/// and none on the others; a piece fixed to the world needs none. Every other piece is
+/// written as before. A piece whose sum is not sound either is refused, naming its link.
+fn lump_inertials(
+    robot: &urdf_rs::Robot,
+    link_ix: &HashMap<&str, usize>,
+    parent_joint: &[Option<usize>],
+    base: Base,
+    balanced: bool,
+) -> std::result::Result<Vec<Lump>, String> {
+    let n = robot.links.len();
+    let top: Vec<usize> = (0..n)
+        .map(|l| piece_top(robot, link_ix, parent_joint, l))
+        .collect();
+    let mut lumps = vec![Lump::Own; n];
+    for (l, link) in robot.links.iter().enumerate() {
+        let Some(why) = unphysical_inertia(link, balanced) else {
+            continue;
+        };
+        let t = top[l];
+        if !matches!(lumps[t], Lump::Own) {
+            continue;
+        }
+        let members: Vec<usize> = (0..n).filter(|&k| top[k] == t).collect();
+        if matches!(base, Base::Fixed(w) if w == t) {
+            for &k in &members {
+                lumps[k] = Lump::Dropped;
+            }
+            continue;
+        }
+        let whole = (members.len() > 1)
+            .then(|| piece_inertial(robot, link_ix, parent_joint, t, &members))
+            .filter(|p| p.mass > 0.0 && unphysical_tensor(&p.tensor, balanced).is_none());
+        let Some(whole) = whole else {
+            return Err(format!("link '{}': {why}", link.name));
+        };
+        for &k in &members {
+            lumps[k] = Lump::Dropped;
+        }
+        lumps[t] = Lump::Piece(whole);
+    }
+    Ok(lumps)
+}
+
+/// The inertia of the links `members` of the rigid piece under link `top`, in top's frame.
+fn piece_inertial(
+    robot: &urdf_rs::Robot,
+    link_ix: &HashMap<&str, usize>,
+    parent_joint: &[Option<usize>],
+    top: usize,
+    members: &[usize],
+) -> Inertial {
+    // Each member's frame in the top's: the fixed joints' origins down from it.
+    let in_top = |mut l: usize| {
+        let mut at = Isometry3::identity();
+        while l != top {
+            let j = &robot.joints[parent_joint[l].expect("a member below the top")];
+            at = pose(&j.origin) * at;
+            l = link_ix[j.parent.link.as_str()];
+        }
+        at
+    };
+    let parts: Vec<(f64, Vector3<f64>, nalgebra::Matrix3<f64>)> = members
+        .iter()
+        .map(|&l| &robot.links[l])
+        .zip(members.iter().map(|&l| in_top(l)))
+        .filter(|(link, _)| link.inertial.mass.value > 0.0)
+        .map(|(link, frame)| {
+            let at = frame * pose(&link.inertial.origin);
+            let r = at.rotation.to_rotation_matrix();
+            let tensor =
+                r.matrix() * inertia_tensor(&link.inertial.inertia) * r.matrix().transpose();
+            (link.inertial.mass.value, at.translation.vector, tensor)
+        })
+        .collect();
+    let mass: f64 = parts.iter().map(|p| p.0).sum();
+    let com =
+        parts.iter().map(|(m, c, _)| c * *m).sum::<Vector3<f64>>() / mass.max(f64::MIN_POSITIVE);
+    let tensor = parts
+        .iter()
+        .map(|(m, c, t)| {
+            let d = c - com;
+            t + (nalgebra::Matrix3::identity() * d.norm_squared() - d * d.transpose()) * *m
+        })
+        .sum();
+    Inertial { mass, com, tensor }
 }
 
 /// How the robot meets the world.
@@ -1667,23 +1816,35 @@ impl Emitter<'_> {
             self.push_start(j, world[1]);
         }
         let inertial = &link.inertial;
-        if inertial.mass.value > 0.0 {
-            // MJCF takes `fullinertia` only in the body frame: rotate the tensor, I' = R I Rᵀ.
-            let i = &inertial.inertia;
-            let tensor = nalgebra::Matrix3::new(
-                i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz,
-            );
-            let at = pose(&inertial.origin);
-            let r = at.rotation.to_rotation_matrix();
-            let t = r.matrix() * tensor * r.matrix().transpose();
-            let p = at.translation.vector;
+        let body_inertial = match &self.lumps[l] {
+            Lump::Own if inertial.mass.value > 0.0 => {
+                // MJCF takes `fullinertia` only in the body frame: rotate the tensor,
+                // I' = R I Rᵀ.
+                let at = pose(&inertial.origin);
+                let r = at.rotation.to_rotation_matrix();
+                let tensor = inertia_tensor(&inertial.inertia);
+                Some(Inertial {
+                    mass: inertial.mass.value,
+                    com: at.translation.vector,
+                    tensor: r.matrix() * tensor * r.matrix().transpose(),
+                })
+            }
+            Lump::Piece(piece) => Some(piece.clone()),
+            Lump::Own | Lump::Dropped => None,
+        };
+        if let Some(Inertial {
+            mass,
+            com: p,
+            tensor: t,
+        }) = body_inertial
+        {
             writeln!(
                 out,
                 "{inner}<inertial pos=\"{} {} {}\" mass=\"{}\" fullinertia=\"{} {} {} {} {} {}\"/>",
                 p.x,
                 p.y,
                 p.z,
-                inertial.mass.value,
+                mass,
                 t[(0, 0)],
                 t[(1, 1)],
                 t[(2, 2)],

@@ -511,7 +511,22 @@ fn a_mimic_joint_follows_its_leader_and_has_no_actuator() {
             + r#"<joint name="weld" type="fixed"><parent link="base"/><child link="right_link"/><mimic joint="left"/></joint>"#),
         &links(&["left", "right"]),
     );
-    let e = format!("{:#}", convert(&fixed).err().unwrap());
+    // A reduced model's fixed gripper keeps its <mimic> (Talos): nothing to couple, so it is
+    // ignored with a note (it was refused).
+    let c = convert(&fixed).unwrap();
+    assert!(
+        c.notes
+            .contains(&"inline.urdf: joint 'weld' is fixed, so its <mimic> is ignored".to_string()),
+        "{:?}",
+        c.notes
+    );
+    assert!(!c.mjcf.contains("<equality>"), "{}", c.mjcf);
+    let planar = fixed.replace(
+        r#"<joint name="weld" type="fixed">"#,
+        r#"<joint name="weld" type="planar"><axis xyz="0 0 1"/>"#,
+    );
+    assert_ne!(planar, fixed);
+    let e = format!("{:#}", convert(&planar).err().unwrap());
     assert!(
         e.contains("joint 'weld': <mimic> on a joint that is not revolute"),
         "{e}"
@@ -830,6 +845,69 @@ fn an_inertia_no_rigid_body_has_is_named_or_balanced() {
         r#"<link name="a"><inertial><mass value="0"/>"#,
     );
     assert!(convert(&massless).is_ok());
+}
+
+#[test]
+fn a_singular_inertia_on_a_fixed_frame_goes_into_its_rigid_piece() {
+    // Unitree's Go1 and B1, HyQ and ANYmal B hang the robot from a root `base` of 1e-6 kg
+    // whose tensor (every entry 1e-6) is singular, with the trunk fixed below it; Baxter
+    // and Talos have sensor frames with mass and no inertia. MuJoCo refused each tensor,
+    // though the body it fuses the piece into is sound.
+    let trunk = r#"<link name="trunk"><inertial><origin xyz="0.02 0 0.01"/><mass value="3"/>
+      <inertia ixx="0.05" ixy="0.001" ixz="0" iyy="0.2" iyz="0" izz="0.2"/></inertial></link>
+  <joint name="to_trunk" type="fixed"><parent link="base"/><child link="trunk"/><origin xyz="0 0 0.03" rpy="0 0.1 0"/></joint>"#;
+    let root = r#"<inertial><origin xyz="0 0 0.1" rpy="0 0 1.5707963267948966"/><mass value="2"/>
+      <inertia ixx="0.1" ixy="0" ixz="0" iyy="0.2" iyz="0" izz="0.3"/></inertial>"#;
+    assert!(robot(JOINTS, "").contains(root));
+    let with_base = |inertial: &str| robot(JOINTS, trunk).replace(root, inertial);
+    let singular = with_base(
+        r#"<inertial><mass value="1e-6"/><inertia ixx="1e-6" ixy="1e-6" ixz="1e-6" iyy="1e-6" iyz="1e-6" izz="1e-6"/></inertial>"#,
+    );
+    // The same dummy with a sound tensor of the same size, which MuJoCo fuses itself.
+    let sound = with_base(
+        r#"<inertial><mass value="1e-6"/><inertia ixx="1e-6" ixy="0" ixz="0" iyy="1e-6" iyz="0" izz="1e-6"/></inertial>"#,
+    );
+    convert(&singular).unwrap_or_else(|e| panic!("refused: {e:#}"));
+    for keep_fixed_links in [false, true] {
+        let opts = UrdfOptions {
+            keep_fixed_links,
+            ..UrdfOptions::default()
+        };
+        let lumped = Model::from_urdf_str("inline.urdf", &singular, &opts).unwrap();
+        let fused = Model::from_urdf_str("inline.urdf", &sound, &opts).unwrap();
+        let base = |m: &Model| m.id(ObjKind::Body, "base").unwrap();
+        let (lb, fb) = (base(&lumped), base(&fused));
+        let piece = |m: &Model, b: usize| {
+            let mut mass = m.body_mass()[b];
+            if keep_fixed_links {
+                mass += m.body_mass()[m.id(ObjKind::Body, "trunk").unwrap()];
+            }
+            mass
+        };
+        assert!(
+            (piece(&lumped, lb) - 3.000001).abs() < 1e-9,
+            "{}",
+            piece(&lumped, lb)
+        );
+        assert!((piece(&fused, fb) - 3.000001).abs() < 1e-9);
+        if !keep_fixed_links {
+            // The fused body's principal moments: the same to within the dummy's 1e-6.
+            let (a, b) = (lumped.body_inertia()[lb], fused.body_inertia()[fb]);
+            for k in 0..3 {
+                assert!((a[k] - b[k]).abs() < 1e-5, "{a:?} {b:?}");
+            }
+        }
+    }
+    // A piece whose links add up to no rigid body either is still refused, by the link.
+    let flat = r#"<inertial><mass value="1"/><inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="0"/></inertial>"#;
+    let alone = robot(JOINTS, "").replace(root, flat);
+    let e = format!("{:#}", convert(&alone).expect_err("refused"));
+    assert!(
+        e.ends_with(
+            "link 'base': <inertia> has principal moments 0, 1, 1; expected all of them positive"
+        ),
+        "{e}"
+    );
 }
 
 #[test]
