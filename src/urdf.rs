@@ -11,7 +11,10 @@
 //!   nothing in its rigid piece has mass, where MuJoCo gives it its geometry's (one note); a
 //!   link whose tensor is no rigid body's, in a rigid piece whose sum is one (a dummy root
 //!   or sensor frame on a fixed joint), has its piece's inertia put on the piece's top link
-//!   ([`lump_inertials`]); a `<mimic>` on a fixed joint is ignored, with one note;
+//!   ([`lump_inertials`]); a `<mimic>` on a fixed joint is ignored, with one note; a
+//!   massless link with no geometry between two 1-DoF joints (a 2- or 3-DoF hip built as a
+//!   chain) is merged with the link below into one body holding both joints
+//!   ([`virtual_link_joint`]), one note naming them;
 //! - revolute → hinge with range, continuous → unlimited hinge, prismatic → slide, floating
 //!   → free joint, planar → two slides and a hinge; axes, limits, `<dynamics>` damping and
 //!   friction (as `frictionloss`) are kept;
@@ -708,7 +711,7 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         })
         .collect();
     let floor = unique_name("floor", |n| geom_names.contains(n));
-    if let Some(why) = massless_moving_piece(&robot, &link_ix, &parent_joint, base) {
+    if let Some(why) = massless_moving_piece(&robot, &link_ix, &parent_joint, &children, base) {
         return Err(err(why));
     }
     let lumps =
@@ -752,6 +755,8 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         materials,
         link_ix: &link_ix,
         children: &children,
+        parent_joint: &parent_joint,
+        merged: Vec::new(),
         assets: String::new(),
         mesh_names: HashMap::new(),
         files: Vec::new(),
@@ -787,6 +792,26 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
     if !conv.skipped.is_empty() {
         let note = skipped_meshes_note(source, &conv.skipped);
         conv.notes.push(note);
+    }
+    if !conv.merged.is_empty() {
+        let n = conv.merged.len();
+        let pairs: Vec<String> = conv
+            .merged
+            .iter()
+            .map(|&(v, into)| {
+                format!(
+                    "'{}' into '{}'",
+                    robot.links[v].name, robot.links[into].name
+                )
+            })
+            .collect();
+        conv.notes.push(format!(
+            "{source}: {n} massless {} between two joints {} merged with the link below, whose \
+             body holds both joints (MuJoCo refuses a moving body without mass): {}",
+            if n == 1 { "link" } else { "links" },
+            if n == 1 { "is" } else { "are" },
+            pairs.join(", ")
+        ));
     }
     if !conv.placeholders.is_empty() {
         let n = conv.placeholders.len();
@@ -932,6 +957,10 @@ struct Emitter<'a> {
     materials: HashMap<&'a str, [f64; 4]>,
     link_ix: &'a HashMap<&'a str, usize>,
     children: &'a [Vec<usize>],
+    /// Each link's joint from its parent.
+    parent_joint: &'a [Option<usize>],
+    /// (virtual link, the link whose body it was merged into), in the order written.
+    merged: Vec<(usize, usize)>,
     assets: String,
     mesh_names: HashMap<String, String>,
     files: Vec<(&'static str, &'static [u8])>,
@@ -1096,6 +1125,7 @@ fn massless_moving_piece(
     robot: &urdf_rs::Robot,
     link_ix: &HashMap<&str, usize>,
     parent_joint: &[Option<usize>],
+    children: &[Vec<usize>],
     base: Base,
 ) -> Option<String> {
     let piece_mass = piece_masses(robot, link_ix, parent_joint);
@@ -1131,7 +1161,8 @@ fn massless_moving_piece(
     }
     robot.joints.iter().find_map(|j| {
         let child = link_ix[j.child.link.as_str()];
-        (j.joint_type != urdf_rs::JointType::Fixed && weightless(child)).then(|| {
+        let merged = virtual_link_joint(robot, children, parent_joint, child).is_some();
+        (j.joint_type != urdf_rs::JointType::Fixed && weightless(child) && !merged).then(|| {
             format!(
                 "link '{}': joint '{}' moves it, but it has {}; give it an <inertial>, or make \
                  '{}' fixed",
@@ -1142,6 +1173,31 @@ fn massless_moving_piece(
             )
         })
     })
+}
+
+/// The one joint below link `l` when `l` is a virtual link between two 1-DoF joints: no
+/// mass, no geometry, on a moving joint, with one child joint, which is 1-DoF and starts at
+/// its origin. URDFs build 2- and 3-DoF hips and shoulders so (example-robot-data's human
+/// model), and MuJoCo refuses the massless body; the converter puts the child's joint and
+/// contents in `l`'s body instead, where MuJoCo's joints of one body compose as the chain's.
+fn virtual_link_joint(
+    robot: &urdf_rs::Robot,
+    children: &[Vec<usize>],
+    parent_joint: &[Option<usize>],
+    l: usize,
+) -> Option<usize> {
+    use urdf_rs::JointType as T;
+    let one_dof = |t: &T| matches!(t, T::Revolute | T::Continuous | T::Prismatic);
+    let link = &robot.links[l];
+    let bare =
+        link.inertial.mass.value == 0.0 && link.collision.is_empty() && link.visual.is_empty();
+    let on_moving = parent_joint[l].is_some_and(|j| one_dof(&robot.joints[j].joint_type));
+    let [j] = children[l].as_slice() else {
+        return None;
+    };
+    let o = &robot.joints[*j].origin;
+    let at_origin = o.xyz.0.iter().chain(&o.rpy.0).all(|v| v.abs() < 1e-12);
+    (bare && on_moving && one_dof(&robot.joints[*j].joint_type) && at_origin).then_some(*j)
 }
 
 /// A body's mass, centre of mass and inertia tensor about it, in its frame.
@@ -1759,11 +1815,32 @@ impl Emitter<'_> {
         depth: usize,
         out: &mut String,
     ) -> Result<()> {
-        self.body(l, world, joint, depth, out)?;
         let robot = self.robot;
-        for &j in &self.children[l] {
+        // Virtual links down from `l`, each with the joint below it, merged into one body
+        // named for the link at the end of the chain.
+        let mut chain = vec![(l, joint, world)];
+        while let Some(j) = virtual_link_joint(
+            robot,
+            self.children,
+            self.parent_joint,
+            chain.last().map_or(l, |c| c.0),
+        ) {
+            let (_, _, w) = chain[chain.len() - 1];
             let c = self.link_ix[robot.joints[j].child.link.as_str()];
-            self.link(c, self.child_world(world, j), Some(j), depth + 1, out)?;
+            chain.push((c, Some(j), self.child_world(w, j)));
+        }
+        let (last, _, last_world) = chain[chain.len() - 1];
+        for (k, &(link, j, w)) in chain.iter().enumerate() {
+            let tag = (k == 0).then_some(last);
+            self.body(link, tag, w, j, depth, out)?;
+        }
+        if chain.len() > 1 {
+            self.merged
+                .extend(chain[..chain.len() - 1].iter().map(|c| (c.0, last)));
+        }
+        for &j in &self.children[last] {
+            let c = self.link_ix[robot.joints[j].child.link.as_str()];
+            self.link(c, self.child_world(last_world, j), Some(j), depth + 1, out)?;
         }
         writeln!(out, "{}</body>", "  ".repeat(depth))?;
         Ok(())
@@ -1786,6 +1863,7 @@ impl Emitter<'_> {
     fn body(
         &mut self,
         l: usize,
+        tag: Option<usize>,
         world: [Isometry3<f64>; 2],
         joint: Option<usize>,
         depth: usize,
@@ -1796,19 +1874,15 @@ impl Emitter<'_> {
         let ind = "  ".repeat(depth);
         let inner = "  ".repeat(depth + 1);
         let local = joint.map_or(Isometry3::identity(), |j| pose(&robot.joints[j].origin));
-        if joint.is_none() {
-            writeln!(
-                out,
-                "{ind}<body name=\"{}\" pos=\"0 0 0\">",
-                xml_escape(&link.name)
-            )?;
-        } else {
-            writeln!(
-                out,
-                "{ind}<body name=\"{}\" {}>",
-                xml_escape(&link.name),
-                pos_quat(&local)
-            )?;
+        // `tag`: the link the opened body is named for; none for a link merged into the
+        // body a virtual link above it opened.
+        let name = tag.map(|t| xml_escape(&robot.links[t].name));
+        match (name, joint) {
+            (None, _) => {}
+            (Some(name), None) => writeln!(out, "{ind}<body name=\"{name}\" pos=\"0 0 0\">")?,
+            (Some(name), Some(_)) => {
+                writeln!(out, "{ind}<body name=\"{name}\" {}>", pos_quat(&local))?
+            }
         }
         if let Some(j) = joint {
             let j = &robot.joints[j];

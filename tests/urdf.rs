@@ -911,6 +911,96 @@ fn a_singular_inertia_on_a_fixed_frame_goes_into_its_rigid_piece() {
 }
 
 #[test]
+fn massless_links_between_two_joints_merge_into_the_body_below() {
+    // A 3-DoF hip as URDFs build it (example-robot-data's human model): two massless links
+    // with no geometry between three revolute joints. MuJoCo refused the massless bodies.
+    let hip = |virtual_inertial: &str| {
+        let joint = |name: &str, parent: &str, child: &str, axis: &str, origin: &str| {
+            format!(
+                r#"<joint name="{name}" type="revolute"><parent link="{parent}"/><child link="{child}"/>{origin}
+    <axis xyz="{axis}"/><limit lower="-2" upper="2" effort="5" velocity="3"/></joint>"#
+            )
+        };
+        let links = format!(
+            r#"<link name="v1">{virtual_inertial}</link><link name="v2">{virtual_inertial}</link>
+  <link name="thigh"><inertial><origin xyz="0 0 -0.2"/><mass value="1"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.002"/></inertial>
+    <collision><origin xyz="0 0 -0.2"/><geometry><capsule radius="0.03" length="0.3"/></geometry></collision></link>"#
+        );
+        let joints = [
+            joint(
+                "hip_z",
+                "base",
+                "v1",
+                "0 0 1",
+                r#"<origin xyz="0.1 -0.05 -0.1" rpy="0.2 0 0"/>"#,
+            ),
+            joint("hip_x", "v1", "v2", "1 0 0", ""),
+            joint("hip_y", "v2", "thigh", "0 1 0", ""),
+        ]
+        .join("\n");
+        robot(&format!("{JOINTS}\n{joints}"), &links)
+    };
+    let bare = hip("");
+    let c = convert(&bare).unwrap();
+    assert!(
+        c.notes.contains(
+            &"inline.urdf: 2 massless links between two joints are merged with the link below, \
+              whose body holds both joints (MuJoCo refuses a moving body without mass): 'v1' \
+              into 'thigh', 'v2' into 'thigh'"
+                .to_string()
+        ),
+        "{:?}",
+        c.notes
+    );
+    let merged = Model::from_urdf_str("inline.urdf", &bare, &UrdfOptions::default()).unwrap();
+    // The same chain with virtual links of 1e-9 kg, which MuJoCo takes as bodies of their own.
+    let tiny = r#"<inertial><mass value="1e-9"/><inertia ixx="1e-12" ixy="0" ixz="0" iyy="1e-12" iyz="0" izz="1e-12"/></inertial>"#;
+    let chain = Model::from_urdf_str("inline.urdf", &hip(tiny), &UrdfOptions::default()).unwrap();
+    assert_eq!(merged.nbody() + 2, chain.nbody());
+    assert_eq!(merged.names(ObjKind::Joint), chain.names(ObjKind::Joint));
+    assert_eq!(
+        merged.names(ObjKind::Actuator),
+        chain.names(ObjKind::Actuator)
+    );
+    // The thigh's pose is the chain's at any hip angles.
+    let thigh_pose = |m: &Model| {
+        let mut sim = gruppo::sim::Sim::new(m).unwrap();
+        let names = m.names(ObjKind::Joint);
+        let hip: Vec<usize> = ["hip_z", "hip_x", "hip_y"]
+            .iter()
+            .map(|n| names.iter().position(|j| j == n).unwrap())
+            .collect();
+        // qpos: the free joint's 7, then one per hinge or slide, in joint order.
+        for (&j, q) in hip.iter().zip([0.7, -0.4, 1.1]) {
+            sim.qpos_mut()[7 + j - 1] = q;
+        }
+        sim.forward();
+        let b = m.id(ObjKind::Body, "thigh").unwrap();
+        let (p, r) = (
+            &sim.xpos()[3 * b..3 * b + 3],
+            &sim.xquat()[4 * b..4 * b + 4],
+        );
+        [p.to_vec(), r.to_vec()].concat()
+    };
+    let (a, b) = (thigh_pose(&merged), thigh_pose(&chain));
+    for (x, y) in a.iter().zip(&b) {
+        assert!((x - y).abs() < 1e-9, "{a:?}\n{b:?}");
+    }
+    // A virtual link whose child joint starts away from its origin is not merged, and is
+    // refused as before.
+    let offset = bare.replace(
+        r#"<child link="v2"/>"#,
+        r#"<child link="v2"/><origin xyz="0 0 -0.01"/>"#,
+    );
+    assert_ne!(offset, bare);
+    let e = format!("{:#}", convert(&offset).expect_err("refused"));
+    assert!(
+        e.contains("link 'v1': joint 'hip_z' moves it, but it has no mass"),
+        "{e}"
+    );
+}
+
+#[test]
 fn a_visual_of_size_zero_is_skipped_and_a_collision_of_size_zero_is_named() {
     // pybullet's Laikago gives each toe a visual sphere of radius 0; MuJoCo refused the whole
     // robot with "size 0 must be positive in geom Element name 'toeFR_visual_0'".
