@@ -11,10 +11,10 @@
 //!   nothing in its rigid piece has mass, where MuJoCo gives it its geometry's (one note); a
 //!   link whose tensor is no rigid body's, in a rigid piece whose sum is one (a dummy root
 //!   or sensor frame on a fixed joint), has its piece's inertia put on the piece's top link
-//!   ([`lump_inertials`]); a `<mimic>` on a fixed joint is ignored, with one note; a
+//!   (`lump_inertials`); a `<mimic>` on a fixed joint is ignored, with one note; a
 //!   massless link with no geometry between two 1-DoF joints (a 2- or 3-DoF hip built as a
 //!   chain) is merged with the link below into one body holding both joints
-//!   ([`virtual_link_joint`]), one note naming them;
+//!   (`virtual_link_joint`), one note naming them;
 //! - revolute → hinge with range, continuous → unlimited hinge, prismatic → slide, floating
 //!   → free joint, planar → two slides and a hinge; axes, limits, `<dynamics>` damping and
 //!   friction (as `frictionloss`) are kept;
