@@ -1819,17 +1819,12 @@ impl Emitter<'_> {
         // Virtual links down from `l`, each with the joint below it, merged into one body
         // named for the link at the end of the chain.
         let mut chain = vec![(l, joint, world)];
-        while let Some(j) = virtual_link_joint(
-            robot,
-            self.children,
-            self.parent_joint,
-            chain.last().map_or(l, |c| c.0),
-        ) {
-            let (_, _, w) = chain[chain.len() - 1];
-            let c = self.link_ix[robot.joints[j].child.link.as_str()];
-            chain.push((c, Some(j), self.child_world(w, j)));
+        let (mut last, mut last_world) = (l, world);
+        while let Some(j) = virtual_link_joint(robot, self.children, self.parent_joint, last) {
+            last = self.link_ix[robot.joints[j].child.link.as_str()];
+            last_world = self.child_world(last_world, j);
+            chain.push((last, Some(j), last_world));
         }
-        let (last, _, last_world) = chain[chain.len() - 1];
         for (k, &(link, j, w)) in chain.iter().enumerate() {
             let tag = (k == 0).then_some(last);
             self.body(link, tag, w, j, depth, out)?;
