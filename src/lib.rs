@@ -7,6 +7,7 @@ pub mod adam;
 pub mod bench;
 pub mod checkpoint;
 pub mod cli;
+pub mod collada;
 pub mod config;
 pub mod crew;
 pub mod dist;

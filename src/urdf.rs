@@ -65,9 +65,10 @@
 //! What it ignores, with one summary line: `<gazebo>`, `<transmission>`,
 //! `<safety_controller>`, `<calibration>` and `<mujoco>` (compiler hints for MuJoCo's own
 //! URDF import, which this conversion sets itself); joint velocity limits (MuJoCo actuators
-//! have none); material textures. Visual meshes in formats MuJoCo cannot load (anything but STL,
-//! OBJ and MSH, e.g. `.dae`) are skipped, with one warning line naming each file and its
-//! links.
+//! have none); material textures. COLLADA (`.dae`) meshes, which MuJoCo cannot read, are read
+//! by [`crate::collada`] and written into the MJCF as vertex and face lists. Visual meshes in
+//! other formats (anything but STL, OBJ, MSH and COLLADA) are skipped, with one warning line
+//! naming each file and its links.
 use std::collections::HashMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -773,6 +774,7 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         lumps: &lumps,
         geom_names: std::iter::once(floor.clone()).collect(),
         mesh_points: HashMap::new(),
+        collada: HashMap::new(),
     };
     let mut body = String::new();
     let zero = Isometry3::identity();
@@ -990,6 +992,9 @@ struct Emitter<'a> {
     /// The scaled vertices of each collision mesh asset (by its `mesh_names` key), where
     /// they could be read.
     mesh_points: HashMap<String, Option<std::rc::Rc<Vec<Vector3<f64>>>>>,
+    /// Each COLLADA file read so far, by path, or why it could not be read.
+    collada:
+        HashMap<PathBuf, std::result::Result<std::rc::Rc<crate::collada::TriangleMesh>, String>>,
 }
 
 /// What bounds a collision geometry from below, for the floor placement.
@@ -1356,7 +1361,7 @@ fn skipped_meshes_note(source: &str, skipped: &[(String, String)]) -> String {
         .collect();
     let n = skipped.len();
     format!(
-        "warning: {source}: skipped {n} visual {} (MuJoCo loads STL, OBJ and MSH): {}",
+        "warning: {source}: skipped {n} visual {} (gruppo loads STL, OBJ, MSH and COLLADA): {}",
         if n == 1 { "mesh" } else { "meshes" },
         listed.join(", ")
     )
@@ -1577,7 +1582,7 @@ impl Emitter<'_> {
         Ok(Some((attrs, Bound::Sphere(radius))))
     }
 
-    /// [`Self::geometry`] for a mesh: `None` for a visual one MuJoCo cannot load.
+    /// [`Self::geometry`] for a mesh: `None` for a visual one that cannot be loaded.
     fn mesh(
         &mut self,
         link: &str,
@@ -1595,17 +1600,40 @@ impl Emitter<'_> {
             .and_then(|e| e.to_str())
             .map(str::to_ascii_lowercase)
             .unwrap_or_default();
-        if !["stl", "obj", "msh"].contains(&ext.as_str()) {
+        let decoded = if ext == "dae" {
+            match self.collada_mesh(&file, &path) {
+                Ok(m) => Some(m),
+                Err((why, first)) if visual => {
+                    if first {
+                        let note = format!(
+                            "warning: {}: link '{link}': skipped visual mesh '{}': {why}",
+                            self.source,
+                            path.display()
+                        );
+                        self.notes.push(note);
+                    }
+                    return Ok(None);
+                }
+                Err((why, _)) => {
+                    return Err(self.err(format!(
+                        "link '{link}': collision mesh '{}': {why}",
+                        path.display()
+                    )))
+                }
+            }
+        } else if ["stl", "obj", "msh"].contains(&ext.as_str()) {
+            None
+        } else {
             if visual {
                 self.skipped
                     .push((path.display().to_string(), link.to_string()));
                 return Ok(None);
             }
             return Err(self.err(format!(
-                "link '{link}': collision mesh '{}' is not STL, OBJ or MSH",
+                "link '{link}': collision mesh '{}' is not STL, OBJ, MSH or COLLADA",
                 path.display()
             )));
-        }
+        };
         let s = scale.as_ref().map_or([1.0; 3], |s| s.0);
         if s.contains(&0.0) {
             return Err(self.err(format!(
@@ -1628,7 +1656,7 @@ impl Emitter<'_> {
                 }
             }
             MeshFile::Embedded(name, bytes) => {
-                if !self.files.iter().any(|(n, _)| *n == name) {
+                if decoded.is_none() && !self.files.iter().any(|(n, _)| *n == name) {
                     self.files.push((name, bytes));
                 }
                 path
@@ -1652,11 +1680,15 @@ impl Emitter<'_> {
                 let n = unique_name(&file_name, |n| {
                     self.mesh_names.values().any(|taken| taken == n)
                 });
+                // A COLLADA mesh goes into the MJCF itself, since MuJoCo cannot read the file.
+                let data = match &decoded {
+                    Some(m) => m.mjcf_attributes(),
+                    None => format!("file=\"{}\"", xml_escape(&asset_file.display().to_string())),
+                };
                 let _ = writeln!(
                     self.assets,
-                    "    <mesh name=\"{}\" file=\"{}\" scale=\"{} {} {}\"{}/>",
+                    "    <mesh name=\"{}\" {data} scale=\"{} {} {}\"{}/>",
                     xml_escape(&n),
-                    xml_escape(&asset_file.display().to_string()),
                     s[0],
                     s[1],
                     s[2],
@@ -1670,11 +1702,21 @@ impl Emitter<'_> {
             Bound::Sphere(0.0)
         } else {
             let points = self.mesh_points.entry(key).or_insert_with(|| {
-                let bytes = match &file {
-                    MeshFile::Disk(p) => std::borrow::Cow::Owned(std::fs::read(p).ok()?),
-                    MeshFile::Embedded(_, b) => std::borrow::Cow::Borrowed(*b),
+                let points = match &decoded {
+                    Some(m) => m
+                        .vertices
+                        .iter()
+                        .map(|v| Vector3::from(v.map(f64::from)))
+                        .collect(),
+                    None => {
+                        let bytes = match &file {
+                            MeshFile::Disk(p) => std::borrow::Cow::Owned(std::fs::read(p).ok()?),
+                            MeshFile::Embedded(_, b) => std::borrow::Cow::Borrowed(*b),
+                        };
+                        mesh_points(&bytes, &ext)?
+                    }
                 };
-                let scaled = mesh_points(&bytes, &ext)?
+                let scaled = points
                     .into_iter()
                     .map(|p| p.component_mul(&Vector3::from(s)))
                     .collect();
@@ -1686,6 +1728,26 @@ impl Emitter<'_> {
             format!("type=\"mesh\" mesh=\"{}\"", xml_escape(&name)),
             bound,
         )))
+    }
+
+    /// The triangles of a COLLADA mesh file, each file read once; the error says why it
+    /// could not be read, and whether this is the first time it is asked for.
+    fn collada_mesh(
+        &mut self,
+        file: &MeshFile,
+        path: &Path,
+    ) -> std::result::Result<std::rc::Rc<crate::collada::TriangleMesh>, (String, bool)> {
+        if let Some(read) = self.collada.get(path) {
+            return read.clone().map_err(|why| (why, false));
+        }
+        let read = match file {
+            MeshFile::Disk(p) => std::fs::read(p).map_err(|e| format!("cannot read: {e}")),
+            MeshFile::Embedded(_, b) => Ok(b.to_vec()),
+        }
+        .and_then(|bytes| crate::collada::read(&bytes))
+        .map(std::rc::Rc::new);
+        self.collada.insert(path.to_path_buf(), read.clone());
+        read.map_err(|why| (why, true))
     }
 
     /// A name for geom `k` of its kind in `link`: the URDF's, or one made from the link's, and

@@ -286,10 +286,13 @@ fn meshes_resolve_package_paths_and_skip_unloadable_visuals() {
     std::fs::create_dir_all(pkg.join("meshes")).unwrap();
     let stl = crate::repo("models/quadruped/meshes/head.stl");
     std::fs::copy(stl, pkg.join("meshes/part.stl")).unwrap();
-    std::fs::write(pkg.join("meshes/part.dae"), "<COLLADA/>").unwrap();
+    std::fs::write(pkg.join("meshes/part.ply"), "ply").unwrap();
+    std::fs::write(pkg.join("meshes/broken.dae"), "<COLLADA>").unwrap();
     let links = r#"<link name="m"><inertial><mass value="0.5"/><inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/></inertial>
       <visual><geometry><mesh filename="package://my_pkg/meshes/part.stl"/></geometry></visual>
-      <visual><geometry><mesh filename="package://my_pkg/meshes/part.dae"/></geometry></visual></link>"#;
+      <visual><geometry><mesh filename="package://my_pkg/meshes/part.ply"/></geometry></visual>
+      <visual><geometry><mesh filename="package://my_pkg/meshes/broken.dae"/></geometry></visual>
+      <visual><geometry><mesh filename="package://my_pkg/meshes/broken.dae" scale="2 2 2"/></geometry></visual></link>"#;
     let joints = format!(
         "{JOINTS}\n  <joint name=\"jm\" type=\"continuous\"><parent link=\"b\"/><child link=\"m\"/><axis xyz=\"1 0 0\"/></joint>"
     );
@@ -304,12 +307,28 @@ fn meshes_resolve_package_paths_and_skip_unloadable_visuals() {
     assert!(
         c.notes.iter().any(|n| n
             == &format!(
-                "warning: pkg.urdf: skipped 1 visual mesh (MuJoCo loads STL, OBJ and MSH): \
-                     '{}' (link 'm')",
-                pkg.join("meshes/part.dae").display()
+                "warning: pkg.urdf: skipped 1 visual mesh (gruppo loads STL, OBJ, MSH and \
+                 COLLADA): '{}' (link 'm')",
+                pkg.join("meshes/part.ply").display()
             )),
         "{:?}",
         c.notes
+    );
+    // A COLLADA file that does not parse is skipped with one warning, however often it is
+    // used.
+    let broken: Vec<&String> = c
+        .notes
+        .iter()
+        .filter(|n| n.contains("broken.dae"))
+        .collect();
+    assert_eq!(broken.len(), 1, "{:?}", c.notes);
+    assert!(
+        broken[0].starts_with(&format!(
+            "warning: pkg.urdf: link 'm': skipped visual mesh '{}': not valid COLLADA: ",
+            pkg.join("meshes/broken.dae").display()
+        )),
+        "{}",
+        broken[0]
     );
     let m = Model::from_xml_str("pkg", &c.mjcf).unwrap();
     assert_eq!(m.nu(), 3);
@@ -362,6 +381,110 @@ fn meshes_resolve_package_paths_and_skip_unloadable_visuals() {
             .unwrap()
     );
     assert!(e.contains("gone.stl"), "{e}");
+}
+
+/// A tetrahedron in millimetres, its faces wound outwards, in a node that turns it 90° about
+/// z and then moves it 100 mm up; its `Y_UP` tag is ignored, as RViz ignores it.
+const TETRA_DAE: &str = include_str!("data/tetra_mm.dae");
+
+#[test]
+fn collada_meshes_collide_in_metres_in_their_node_frame() {
+    let dir = super::cli::tempdir("urdf-dae");
+    std::fs::write(dir.join("tetra.dae"), TETRA_DAE).unwrap();
+    let links = r#"<link name="m"><inertial><mass value="0.5"/><inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/></inertial>
+      <visual><geometry><mesh filename="tetra.dae"/></geometry></visual>
+      <collision><geometry><mesh filename="tetra.dae" scale="1 1 2"/></geometry></collision></link>"#;
+    let joints = format!(
+        "{JOINTS}\n  <joint name=\"jm\" type=\"fixed\"><parent link=\"base\"/><child link=\"m\"/><origin xyz=\"0 0 -1\"/></joint>"
+    );
+    let text = robot(&joints, links);
+    let opts = UrdfOptions {
+        keep_fixed_links: true,
+        ..Default::default()
+    };
+    let c = convert_str(&text, &dir, "dae.urdf", &opts).unwrap();
+    // The MJCF holds the mesh itself, so it compiles with no file beside it.
+    assert!(!c.mjcf.contains("file="), "{}", c.mjcf);
+    assert!(
+        c.notes.iter().all(|n| !n.contains("tetra")),
+        "{:?}",
+        c.notes
+    );
+    let m = Model::from_xml_str("dae", &c.mjcf).unwrap_or_else(|e| panic!("{e:#}"));
+    let body = m
+        .names(ObjKind::Body)
+        .iter()
+        .position(|b| b == "m")
+        .unwrap();
+    let meshes: Vec<Vec<[f64; 3]>> = m
+        .geoms()
+        .into_iter()
+        .filter(|g| g.body == body)
+        .map(|g| match g.shape {
+            gruppo::sim::GeomShape::Mesh { vertices, .. } => {
+                let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                    g.quat[0], g.quat[1], g.quat[2], g.quat[3],
+                ));
+                let mut corners: Vec<[f64; 3]> = vertices
+                    .iter()
+                    .map(|v| {
+                        let p = q * nalgebra::Vector3::from(v.map(f64::from))
+                            + nalgebra::Vector3::from(g.pos);
+                        // To the micrometre, so that rounding residues do not reorder them.
+                        p.map(|x| (x * 1e6).round() / 1e6).into()
+                    })
+                    .collect();
+                corners.sort_by(|a, b| a.partial_cmp(b).unwrap());
+                corners
+            }
+            other => panic!("{other:?}"),
+        })
+        .collect();
+    // Turned 90° about z ((x, y) -> (-y, x)), moved 0.1 m up; the collision one is scaled
+    // by 2 in z.
+    let visual = [
+        [-0.1, 0.0, 0.1],
+        [0.0, 0.0, 0.1],
+        [0.0, 0.0, 0.2],
+        [0.0, 0.1, 0.1],
+    ];
+    let collision = visual.map(|[x, y, z]| [x, y, 2.0 * z]);
+    assert_eq!(meshes.len(), 2);
+    // The converter writes a link's collision geoms before its visual ones.
+    for (got, want) in meshes.iter().zip([collision, visual]) {
+        for (g, w) in got.iter().zip(want) {
+            assert!(
+                g.iter().zip(w).all(|(a, b)| (a - b).abs() < 1e-6),
+                "{got:?} != {want:?}"
+            );
+        }
+    }
+    // The base is placed so that the robot's lowest point, the collision mesh's lowest
+    // corner (0.2 m above its link, which is 1 m below the base), starts 0.01 m above the
+    // floor.
+    let base_z = m.qpos0()[2];
+    assert!((base_z - (1.0 - 0.2 + 0.01)).abs() < 1e-6, "{base_z}");
+    // A collision mesh that does not parse is an error naming its link and file.
+    std::fs::write(
+        dir.join("bad.dae"),
+        TETRA_DAE.replace("1 2 3</p>", "1 2 7</p>"),
+    )
+    .unwrap();
+    let bad = text.replace(
+        "<mesh filename=\"tetra.dae\" scale",
+        "<mesh filename=\"bad.dae\" scale",
+    );
+    let e = format!(
+        "{:#}",
+        convert_str(&bad, &dir, "dae.urdf", &opts).err().unwrap()
+    );
+    assert_eq!(
+        e,
+        format!(
+            "dae.urdf: link 'm': collision mesh '{}': <triangles> names vertex 7 of 4",
+            dir.join("bad.dae").display()
+        )
+    );
 }
 
 #[test]
