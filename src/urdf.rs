@@ -467,7 +467,7 @@ fn non_finite_number(text: &str) -> Option<String> {
 /// Converts URDF text; `dir` resolves relative paths and `source` names it in errors.
 pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> Result<Conversion> {
     let err = |msg: String| input_error(format!("{source}: {msg}"));
-    let text = &strip_comments(text);
+    let text = &strip_elements(&strip_comments(text), "texture");
     // xacro's output keeps the `xmlns:xacro` declaration of its input, so only a macro or a
     // substitution left in the text marks a file that still needs expanding.
     if text.contains("<xacro:") || text.contains("${") || text.contains("$(") {
@@ -1365,6 +1365,37 @@ fn skipped_meshes_note(source: &str, skipped: &[(String, String)]) -> String {
         if n == 1 { "mesh" } else { "meshes" },
         listed.join(", ")
     )
+}
+
+/// The text without its `<name>` elements. For `<texture>`: urdf-rs requires a texture's
+/// `filename`, which ROS's own parser (urdfdom) does not and exporters leave out (iCub's and
+/// Romeo's `<texture />`), and no texture is drawn here.
+fn strip_elements(text: &str, name: &str) -> String {
+    let (open, close) = (format!("<{name}"), format!("</{name}>"));
+    let mut out = String::with_capacity(text.len());
+    let mut rest = text;
+    while let Some(i) = rest.find(&open) {
+        let after = &rest[i + open.len()..];
+        // `<textures>` is another element.
+        if !after.starts_with(|c: char| c.is_whitespace() || c == '/' || c == '>') {
+            out.push_str(&rest[..i + open.len()]);
+            rest = after;
+            continue;
+        }
+        // An unterminated tag is left for the URDF reader to report.
+        let Some(head_end) = after.find('>') else {
+            break;
+        };
+        out.push_str(&rest[..i]);
+        rest = match after[..head_end].ends_with('/') {
+            true => &after[head_end + 1..],
+            false => after
+                .find(&close)
+                .map_or(&after[head_end + 1..], |j| &after[j + close.len()..]),
+        };
+    }
+    out.push_str(rest);
+    out
 }
 
 /// The text with every `<!-- ... -->` comment removed.

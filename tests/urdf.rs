@@ -388,6 +388,24 @@ fn meshes_resolve_package_paths_and_skip_unloadable_visuals() {
 const TETRA_DAE: &str = include_str!("data/tetra_mm.dae");
 
 #[test]
+fn textures_are_dropped_even_without_a_file_as_ros_reads_them() {
+    // urdf-rs requires a texture's filename; urdfdom, and iCub's and Romeo's files, do not.
+    let links = r#"<link name="m"><inertial><mass value="0.5"/><inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/></inertial>
+      <visual><geometry><sphere radius="0.05"/></geometry>
+        <material name="painted"><texture /><color rgba="0.1 0.2 0.3 1"/></material></visual>
+      <visual><geometry><sphere radius="0.05"/></geometry>
+        <material name="skin"><texture filename="skin.png"></texture><color rgba="0.4 0.5 0.6 1"/></material></visual></link>"#;
+    let joints = format!(
+        "{JOINTS}\n  <joint name=\"jm\" type=\"continuous\"><parent link=\"b\"/><child link=\"m\"/><axis xyz=\"1 0 0\"/></joint>"
+    );
+    let c = convert(&robot(&joints, links)).unwrap_or_else(|e| panic!("{e:#}"));
+    for rgba in ["0.1 0.2 0.3 1", "0.4 0.5 0.6 1"] {
+        assert!(c.mjcf.contains(&format!("rgba=\"{rgba}\"")), "{}", c.mjcf);
+    }
+    assert!(!c.mjcf.contains("texture"), "{}", c.mjcf);
+}
+
+#[test]
 fn collada_meshes_collide_in_metres_in_their_node_frame() {
     let dir = super::cli::tempdir("urdf-dae");
     std::fs::write(dir.join("tetra.dae"), TETRA_DAE).unwrap();
