@@ -56,6 +56,9 @@ impl TriangleMesh {
 /// Deepest nesting of nodes followed, which also stops a node that instances itself.
 const MAX_DEPTH: usize = 64;
 
+/// Most nodes visited: nodes that instance a node twice, nested, would multiply without end.
+const MAX_NODES: usize = 100_000;
+
 /// Reads the triangles of a COLLADA file; the error says what is wrong with it.
 pub fn read(bytes: &[u8]) -> Result<TriangleMesh, String> {
     let text = std::str::from_utf8(bytes).map_err(|_| "not valid COLLADA: not UTF-8 text")?;
@@ -93,6 +96,7 @@ pub fn read(bytes: &[u8]) -> Result<TriangleMesh, String> {
             faces: Vec::new(),
         },
         index: HashMap::new(),
+        visited: 0,
     };
     let top = Matrix4::new_nonuniform_scaling(&Vector3::repeat(unit));
     let scene = child(root, "scene")
@@ -155,6 +159,8 @@ struct Reader<'a, 'i> {
     mesh: TriangleMesh,
     /// Each vertex's index in `mesh`, by its coordinates' bits.
     index: HashMap<[u32; 3], u32>,
+    /// Nodes visited so far.
+    visited: usize,
 }
 
 impl<'a, 'i> Reader<'a, 'i> {
@@ -177,6 +183,10 @@ impl<'a, 'i> Reader<'a, 'i> {
             return Err(format!(
                 "nodes nest more than {MAX_DEPTH} deep (does a node instance itself?)"
             ));
+        }
+        self.visited += 1;
+        if self.visited > MAX_NODES {
+            return Err(format!("the scene instances more than {MAX_NODES} nodes"));
         }
         let mut at = *parent;
         for t in elements(n) {
@@ -229,7 +239,11 @@ impl<'a, 'i> Reader<'a, 'i> {
             }
             let inputs: Vec<Node> = elements(prim).filter(|i| i.has_tag_name("input")).collect();
             let offset = |i: &Node| i.attribute("offset").and_then(|o| o.parse::<usize>().ok());
-            let stride = inputs.iter().filter_map(offset).max().map_or(1, |m| m + 1);
+            let stride = inputs
+                .iter()
+                .filter_map(offset)
+                .max()
+                .map_or(1, |m| m.saturating_add(1));
             let Some(vertex) = inputs
                 .iter()
                 .find(|i| i.attribute("semantic") == Some("VERTEX"))
@@ -247,7 +261,7 @@ impl<'a, 'i> Reader<'a, 'i> {
                         let q = points.get(k).ok_or_else(|| {
                             format!("<{kind}> names vertex {k} of {}", points.len())
                         })?;
-                        Ok(self.vertex(at.transform_point(q)))
+                        self.vertex(at.transform_point(q))
                     })
                     .collect()
             };
@@ -353,9 +367,9 @@ impl<'a, 'i> Reader<'a, 'i> {
         let count = attr("count", values.len().saturating_sub(start) / stride);
         let points: Vec<Point3<f64>> = (0..count)
             .map_while(|k| {
-                let at = start + k * stride;
+                let at = k.checked_mul(stride)?.checked_add(start)?;
                 values
-                    .get(at..at + 3)
+                    .get(at..at.checked_add(3)?)
                     .map(|v| Point3::new(v[0], v[1], v[2]))
             })
             .collect();
@@ -364,9 +378,15 @@ impl<'a, 'i> Reader<'a, 'i> {
         Ok(points)
     }
 
-    /// The index of a vertex in the mesh, added if it is new.
-    fn vertex(&mut self, p: Point3<f64>) -> u32 {
+    /// The index of a vertex in the mesh, added if it is new; an error if a transform took
+    /// it out of `f32`'s range.
+    fn vertex(&mut self, p: Point3<f64>) -> Result<u32, String> {
         let v = [p.x as f32, p.y as f32, p.z as f32];
+        if let Some(x) = v.iter().find(|x| !x.is_finite()) {
+            return Err(format!(
+                "a vertex is placed at coordinate {x} by its node transforms"
+            ));
+        }
         // +0 and -0 are one point.
         let key = v.map(|x| (x + 0.0).to_bits());
         let next = self.mesh.vertices.len() as u32;
@@ -374,7 +394,7 @@ impl<'a, 'i> Reader<'a, 'i> {
         if id == next {
             self.mesh.vertices.push(v);
         }
-        id
+        Ok(id)
     }
 }
 
@@ -429,6 +449,28 @@ mod tests {
             .replace("<triangles count=\"4\">", "<triangles count=\"1\">")
             .replace("0 2 1 0 1 3 0 3 2 1 2 3", "1 1 2");
         assert_eq!(read(no_faces.as_bytes()).unwrap_err(), "holds no triangles");
+    }
+
+    #[test]
+    fn a_node_that_instances_itself_or_flings_a_vertex_past_f32_is_refused() {
+        let looped = TETRA.replace(
+            "<instance_geometry url=\"#tetra\"/>",
+            "<instance_geometry url=\"#tetra\"/><node id=\"loop\"><instance_node url=\"#loop\"/></node>",
+        );
+        let e = read(looped.as_bytes()).unwrap_err();
+        assert_eq!(
+            e,
+            "nodes nest more than 64 deep (does a node instance itself?)"
+        );
+        let far = TETRA.replace(
+            "<translate>0 0 100</translate>",
+            "<translate>1e308 0 0</translate>",
+        );
+        let e = read(far.as_bytes()).unwrap_err();
+        assert_eq!(
+            e,
+            "a vertex is placed at coordinate inf by its node transforms"
+        );
     }
 
     #[test]

@@ -1,5 +1,5 @@
-//! Hostile input: generated URDF, config and MJCF-world texts must give errors, never panics
-//! or aborts.
+//! Hostile input: generated URDF, COLLADA, config and MJCF-world texts must give errors,
+//! never panics or aborts.
 //! 10,000 cases each; the counts are recorded in docs/RELIABILITY.md. Deeper runs need no
 //! edit: `GRUPPO_FUZZ_SEED=N GRUPPO_FUZZ_SCALE=K make test` runs every generated-input target
 //! (these, the checkpoint states' and the goldens') on another seed with K times the cases.
@@ -199,6 +199,49 @@ const MJCF_FRAGMENTS: &[&str] = &[
     "\u{0}",
 ];
 
+/// A COLLADA tetrahedron in millimetres in a moved and turned node.
+const SEED_DAE: &str = include_str!("data/tetra_mm.dae");
+
+/// Fragments meaningful to the COLLADA reader, to splice into its seed.
+const COLLADA_FRAGMENTS: &[&str] = &[
+    "<node>",
+    "</node>",
+    "<node id=\"part\">",
+    "<instance_node url=\"#part\"/>",
+    "<instance_geometry url=\"#tetra\"/>",
+    "<instance_geometry url=\"#nowhere\"/>",
+    "<matrix>1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1</matrix>",
+    "<matrix>0 0 0 0 0 0 0 0 0 0 0 0 0 0 0 0</matrix>",
+    "<scale>0 0 0</scale>",
+    "<scale>-1 1 1</scale>",
+    "<rotate>0 0 0 90</rotate>",
+    "<translate>1e308 0 0</translate>",
+    "<translate>nan 0 0</translate>",
+    "<unit meter=\"1e-300\"/>",
+    "<unit meter=\"0\"/>",
+    "<lookat>0 0 0 1 1 1 0 0 1</lookat>",
+    "<polylist count=\"1\"><input semantic=\"VERTEX\" source=\"#tetra-vtx\" offset=\"0\"/><vcount>4 9</vcount><p>0 1 2 3</p></polylist>",
+    "<tristrips count=\"1\"><input semantic=\"VERTEX\" source=\"#tetra-vtx\" offset=\"0\"/><p>0 1 2 3</p></tristrips>",
+    "<polygons count=\"1\"><input semantic=\"VERTEX\" source=\"#tetra-vtx\" offset=\"0\"/><ph><p>0 1 2 3</p><h>1 2 3</h></ph></polygons>",
+    "<input semantic=\"NORMAL\" source=\"#tetra-pos\" offset=\"18446744073709551615\"/>",
+    "<input semantic=\"VERTEX\" source=\"#tetra-pos\" offset=\"1\"/>",
+    "<p>",
+    "</p>",
+    " 4294967296 ",
+    " -1 ",
+    " stride=\"18446744073709551615\"",
+    " offset=\"18446744073709551614\"",
+    " count=\"99999999999999\"",
+    "1e39",
+    "\"",
+    "<",
+    ">",
+    "/>",
+    "<!DOCTYPE x [<!ENTITY a \"aaaaaaaaaa\">]>",
+    "&a;",
+    "\u{0}",
+];
+
 /// Reads `model`'s geometry as a replay draws it, binds `task` to it and, if that succeeds,
 /// steps it `steps` times with a constant action or until a step fails: errors are fine,
 /// panics and aborts are not.
@@ -336,6 +379,26 @@ proptest! {
         let xml = mutate_with(text, MJCF_FRAGMENTS, &ops);
         if let Ok(m) = gruppo::sim::Model::from_xml_str("fuzz.xml", &xml) {
             bind_and_step(task, &m, 20);
+        }
+    }
+
+    #[test]
+    fn collada_meshes_never_panic_or_abort(ops in prop::collection::vec((0usize..2000, 0usize..64, any::<bool>()), 0..6)) {
+        let text = mutate_with(SEED_DAE, COLLADA_FRAGMENTS, &ops);
+        if let Ok(mesh) = gruppo::collada::read(text.as_bytes()) {
+            // What reads also compiles in MuJoCo, or fails with an error, and falls on a floor.
+            let xml = format!(
+                "<mujoco><asset><mesh name=\"m\" {}/></asset><worldbody>\
+                 <geom type=\"plane\" size=\"5 5 1\"/><body pos=\"0 0 1\"><freejoint/>\
+                 <geom type=\"mesh\" mesh=\"m\"/></body></worldbody></mujoco>",
+                mesh.mjcf_attributes()
+            );
+            if let Ok(m) = gruppo::sim::Model::from_xml_str("fuzz.dae", &xml) {
+                let _ = m.geoms();
+                if let Ok(mut sim) = gruppo::sim::Sim::new(&m) {
+                    sim.step(20);
+                }
+            }
         }
     }
 
