@@ -308,6 +308,72 @@ fn shape(g: &Geom) -> Option<Box<dyn AsComponents>> {
     })
 }
 
+/// Most vertices a replay draws one mesh with. Every episode logs its own copy of the robot,
+/// and meshes made for rendering are large (Unitree Go1's COLLADA trunk has 174,688
+/// vertices): at full detail one Go1 episode took 9.5 MB. A larger mesh is drawn coarser
+/// ([`coarsened`]); the simulated model keeps every vertex.
+pub const REPLAY_MESH_VERTICES: usize = 4096;
+
+/// A mesh with its vertices merged in the cells of the finest grid that leaves at most
+/// `cap` of them (vertex clustering): each cell's vertices become their mean, and triangles
+/// that collapse are dropped. A mesh of `cap` vertices or fewer is returned as it is.
+pub fn coarsened(
+    vertices: &[[f32; 3]],
+    triangles: &[[u32; 3]],
+    cap: usize,
+) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
+    if vertices.len() <= cap {
+        return (vertices.to_vec(), triangles.to_vec());
+    }
+    let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+    for v in vertices {
+        for k in 0..3 {
+            lo[k] = lo[k].min(v[k]);
+            hi[k] = hi[k].max(v[k]);
+        }
+    }
+    let diagonal = (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f32>().sqrt();
+    // A surface of the box's size holds about (diagonal / cell)² cells.
+    let mut cell = diagonal / (cap as f32).sqrt();
+    loop {
+        let mut ids: std::collections::HashMap<[i64; 3], u32> = std::collections::HashMap::new();
+        let mut sums: Vec<([f64; 3], u32)> = Vec::new();
+        let members: Vec<u32> = vertices
+            .iter()
+            .map(|v| {
+                let key = [0, 1, 2].map(|k| ((v[k] - lo[k]) / cell).floor() as i64);
+                let id = *ids.entry(key).or_insert_with(|| {
+                    sums.push(([0.0; 3], 0));
+                    sums.len() as u32 - 1
+                });
+                let (sum, n) = &mut sums[id as usize];
+                for k in 0..3 {
+                    sum[k] += f64::from(v[k]);
+                }
+                *n += 1;
+                id
+            })
+            .collect();
+        if sums.len() > cap && cell.is_finite() && cell > 0.0 {
+            cell *= 1.25;
+            continue;
+        }
+        let merged = sums
+            .iter()
+            .map(|(sum, n)| sum.map(|x| (x / f64::from(*n)) as f32))
+            .collect();
+        let kept = triangles
+            .iter()
+            .filter_map(|t| {
+                let [a, b, c] = t.map(|i| members.get(i as usize).copied());
+                let (a, b, c) = (a?, b?, c?);
+                (a != b && b != c && a != c).then_some([a, b, c])
+            })
+            .collect();
+        return (merged, kept);
+    }
+}
+
 /// Names of a model's scalar series, fixed once per model.
 struct Layout {
     /// Entity path part of each body.
@@ -328,7 +394,23 @@ impl Layout {
         let geoms = model
             .geoms()
             .into_iter()
-            .map(|g| (format!("world/{}/{}", bodies[g.body], part(&g.name)), g))
+            .map(|mut g| {
+                if let GeomShape::Mesh {
+                    vertices,
+                    triangles,
+                } = &g.shape
+                {
+                    if vertices.len() > REPLAY_MESH_VERTICES {
+                        let (vertices, triangles) =
+                            coarsened(vertices, triangles, REPLAY_MESH_VERTICES);
+                        g.shape = GeomShape::Mesh {
+                            vertices,
+                            triangles,
+                        };
+                    }
+                }
+                (format!("world/{}/{}", bodies[g.body], part(&g.name)), g)
+            })
             .collect();
         let (mut qpos, mut qvel) = (Vec::new(), Vec::new());
         for (j, name) in model.names(ObjKind::Joint).iter().enumerate() {

@@ -439,3 +439,44 @@ fn a_height_field_is_drawn_where_mujoco_puts_it() {
         .collect();
     assert_eq!(&logged, vertices);
 }
+
+#[test]
+fn replays_draw_a_large_mesh_coarser_and_a_small_one_whole() {
+    // A UV sphere of radius 1 with 200 × 100 vertices.
+    let (rings, segments) = (100u32, 200u32);
+    let mut vertices = Vec::new();
+    for r in 0..rings {
+        let theta = std::f32::consts::PI * (r as f32 + 0.5) / rings as f32;
+        for k in 0..segments {
+            let phi = 2.0 * std::f32::consts::PI * k as f32 / segments as f32;
+            vertices.push([
+                theta.sin() * phi.cos(),
+                theta.sin() * phi.sin(),
+                theta.cos(),
+            ]);
+        }
+    }
+    let at = |r: u32, k: u32| r * segments + k % segments;
+    let mut triangles = Vec::new();
+    for r in 0..rings - 1 {
+        for k in 0..segments {
+            triangles.push([at(r, k), at(r + 1, k), at(r + 1, k + 1)]);
+            triangles.push([at(r, k), at(r + 1, k + 1), at(r, k + 1)]);
+        }
+    }
+    let (v, t) = gruppo::rrd::coarsened(&vertices, &triangles, 1000);
+    assert!(v.len() <= 1000 && v.len() > 250, "{}", v.len());
+    assert!(t.len() > v.len(), "{} triangles", t.len());
+    assert!(t.iter().flatten().all(|&i| (i as usize) < v.len()));
+    assert!(t.iter().all(|[a, b, c]| a != b && b != c && a != c));
+    // Each merged vertex is the mean of neighbours on the sphere, so it stays near it.
+    for p in &v {
+        let r = p.iter().map(|x| x * x).sum::<f32>().sqrt();
+        assert!((0.9..=1.0 + 1e-6).contains(&r), "{p:?} at radius {r}");
+    }
+    let (same, same_t) = gruppo::rrd::coarsened(&vertices[..900], &triangles[..10], 1000);
+    assert_eq!(
+        (same.as_slice(), same_t.as_slice()),
+        (&vertices[..900], &triangles[..10])
+    );
+}
