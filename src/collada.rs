@@ -16,42 +16,11 @@
 //! pybullet_data for a missing `<created>` date.
 
 use std::collections::HashMap;
-use std::fmt::Write as _;
 
 use nalgebra::{Matrix4, Point3, Unit, Vector3};
 use roxmltree::Node;
 
-/// A triangle mesh with each distinct vertex stored once.
-#[derive(Debug, Clone, PartialEq)]
-pub struct TriangleMesh {
-    /// Vertex positions, in the file's frame, in metres.
-    pub vertices: Vec<[f32; 3]>,
-    /// Triangles, as indices into `vertices`.
-    pub faces: Vec<[u32; 3]>,
-}
-
-impl TriangleMesh {
-    /// The `vertex` and `face` attributes of an MJCF `<mesh>` that holds this mesh.
-    pub fn mjcf_attributes(&self) -> String {
-        let mut s = String::with_capacity(24 * self.vertices.len() + 12 * self.faces.len());
-        s.push_str("vertex=\"");
-        for (k, &x) in self.vertices.iter().flatten().enumerate() {
-            let gap = if k > 0 { " " } else { "" };
-            // Plain decimals would spell out a rounding residue like 6e-18 in 24 digits.
-            let _ = if x == 0.0 || (1e-3..1e7).contains(&x.abs()) {
-                write!(s, "{gap}{x}")
-            } else {
-                write!(s, "{gap}{x:e}")
-            };
-        }
-        s.push_str("\" face=\"");
-        for (k, i) in self.faces.iter().flatten().enumerate() {
-            let _ = write!(s, "{}{i}", if k > 0 { " " } else { "" });
-        }
-        s.push('"');
-        s
-    }
-}
+use crate::mesh::{MeshBuilder, TriangleMesh};
 
 /// Deepest nesting of nodes followed, which also stops a node that instances itself.
 const MAX_DEPTH: usize = 64;
@@ -91,11 +60,7 @@ pub fn read(bytes: &[u8]) -> Result<TriangleMesh, String> {
             .filter_map(|n| Some((n.attribute("id")?, n)))
             .collect(),
         positions: HashMap::new(),
-        mesh: TriangleMesh {
-            vertices: Vec::new(),
-            faces: Vec::new(),
-        },
-        index: HashMap::new(),
+        mesh: MeshBuilder::default(),
         visited: 0,
     };
     let top = Matrix4::new_nonuniform_scaling(&Vector3::repeat(unit));
@@ -114,10 +79,7 @@ pub fn read(bytes: &[u8]) -> Result<TriangleMesh, String> {
             }
         }
     }
-    if reader.mesh.faces.is_empty() {
-        return Err("holds no triangles".into());
-    }
-    Ok(reader.mesh)
+    reader.mesh.finish()
 }
 
 fn elements<'a, 'i>(n: Node<'a, 'i>) -> impl Iterator<Item = Node<'a, 'i>> {
@@ -156,9 +118,7 @@ struct Reader<'a, 'i> {
     by_id: HashMap<&'a str, Node<'a, 'i>>,
     /// The points of each `<source>` read so far, by id.
     positions: HashMap<&'a str, std::rc::Rc<Vec<Point3<f64>>>>,
-    mesh: TriangleMesh,
-    /// Each vertex's index in `mesh`, by its coordinates' bits.
-    index: HashMap<[u32; 3], u32>,
+    mesh: MeshBuilder,
     /// Nodes visited so far.
     visited: usize,
 }
@@ -322,12 +282,8 @@ impl<'a, 'i> Reader<'a, 'i> {
             for poly in &polygons {
                 for k in 1..poly.len().saturating_sub(1) {
                     let [a, b, c] = [poly[0], poly[k], poly[k + 1]];
-                    // A triangle with a repeated corner has no area, and no normal for MuJoCo.
-                    if a != b && b != c && a != c {
-                        self.mesh
-                            .faces
-                            .push(if mirrored { [a, c, b] } else { [a, b, c] });
-                    }
+                    self.mesh
+                        .triangle(if mirrored { [a, c, b] } else { [a, b, c] });
                 }
             }
         }
@@ -381,20 +337,9 @@ impl<'a, 'i> Reader<'a, 'i> {
     /// The index of a vertex in the mesh, added if it is new; an error if a transform took
     /// it out of `f32`'s range.
     fn vertex(&mut self, p: Point3<f64>) -> Result<u32, String> {
-        let v = [p.x as f32, p.y as f32, p.z as f32];
-        if let Some(x) = v.iter().find(|x| !x.is_finite()) {
-            return Err(format!(
-                "a vertex is placed at coordinate {x} by its node transforms"
-            ));
-        }
-        // +0 and -0 are one point.
-        let key = v.map(|x| (x + 0.0).to_bits());
-        let next = self.mesh.vertices.len() as u32;
-        let id = *self.index.entry(key).or_insert(next);
-        if id == next {
-            self.mesh.vertices.push(v);
-        }
-        Ok(id)
+        self.mesh
+            .vertex([p.x, p.y, p.z])
+            .map_err(|x| format!("a vertex is placed at coordinate {x} by its node transforms"))
     }
 }
 
@@ -470,18 +415,6 @@ mod tests {
         assert_eq!(
             e,
             "a vertex is placed at coordinate inf by its node transforms"
-        );
-    }
-
-    #[test]
-    fn attributes_list_the_vertices_then_the_faces() {
-        let m = TriangleMesh {
-            vertices: vec![[0.0, 6e-18, 0.0], [1.5, 0.0, 0.0], [0.0, 1.0, -2e7]],
-            faces: vec![[0, 1, 2]],
-        };
-        assert_eq!(
-            m.mjcf_attributes(),
-            "vertex=\"0 6e-18 0 1.5 0 0 0 1 -2e7\" face=\"0 1 2\""
         );
     }
 }

@@ -16,6 +16,7 @@ pub mod error;
 pub mod eval;
 pub mod gru;
 pub mod memory;
+pub mod mesh;
 pub mod normalizer;
 pub mod output;
 pub mod plot;

@@ -65,8 +65,9 @@
 //! What it ignores, with one summary line: `<gazebo>`, `<transmission>`,
 //! `<safety_controller>`, `<calibration>` and `<mujoco>` (compiler hints for MuJoCo's own
 //! URDF import, which this conversion sets itself); joint velocity limits (MuJoCo actuators
-//! have none); material textures. COLLADA (`.dae`) meshes, which MuJoCo cannot read, are read
-//! by [`crate::collada`] and written into the MJCF as vertex and face lists. Visual meshes in
+//! have none); material textures. COLLADA (`.dae`) meshes, and STL files MuJoCo's reader
+//! refuses (ASCII, or more than 200,000 triangles), are read by [`crate::collada`] and
+//! [`crate::mesh`] and written into the MJCF as vertex and face lists. Visual meshes in
 //! other formats (anything but STL, OBJ, MSH and COLLADA) are skipped, with one warning line
 //! naming each file and its links.
 use std::collections::HashMap;
@@ -281,6 +282,10 @@ pub fn exclude_contacts(mjcf: &str, pairs: &[(String, String)]) -> String {
     x.push_str(&mjcf[end..]);
     x
 }
+
+/// A mesh file's triangles where gruppo reads it (`None` where MuJoCo does), or why it could
+/// not be read.
+type MeshRead = std::result::Result<Option<std::rc::Rc<crate::mesh::TriangleMesh>>, String>;
 
 /// A mesh file that a URDF names.
 enum MeshFile {
@@ -774,7 +779,7 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         lumps: &lumps,
         geom_names: std::iter::once(floor.clone()).collect(),
         mesh_points: HashMap::new(),
-        collada: HashMap::new(),
+        read_meshes: HashMap::new(),
     };
     let mut body = String::new();
     let zero = Isometry3::identity();
@@ -992,9 +997,9 @@ struct Emitter<'a> {
     /// The scaled vertices of each collision mesh asset (by its `mesh_names` key), where
     /// they could be read.
     mesh_points: HashMap<String, Option<std::rc::Rc<Vec<Vector3<f64>>>>>,
-    /// Each COLLADA file read so far, by path, or why it could not be read.
-    collada:
-        HashMap<PathBuf, std::result::Result<std::rc::Rc<crate::collada::TriangleMesh>, String>>,
+    /// Each COLLADA or STL file read so far, by path: its triangles where gruppo reads it
+    /// (`None` where MuJoCo does), or why it could not be read.
+    read_meshes: HashMap<PathBuf, MeshRead>,
 }
 
 /// What bounds a collision geometry from below, for the floor placement.
@@ -1631,30 +1636,7 @@ impl Emitter<'_> {
             .and_then(|e| e.to_str())
             .map(str::to_ascii_lowercase)
             .unwrap_or_default();
-        let decoded = if ext == "dae" {
-            match self.collada_mesh(&file, &path) {
-                Ok(m) => Some(m),
-                Err((why, first)) if visual => {
-                    if first {
-                        let note = format!(
-                            "warning: {}: link '{link}': skipped visual mesh '{}': {why}",
-                            self.source,
-                            path.display()
-                        );
-                        self.notes.push(note);
-                    }
-                    return Ok(None);
-                }
-                Err((why, _)) => {
-                    return Err(self.err(format!(
-                        "link '{link}': collision mesh '{}': {why}",
-                        path.display()
-                    )))
-                }
-            }
-        } else if ["stl", "obj", "msh"].contains(&ext.as_str()) {
-            None
-        } else {
+        if !["stl", "obj", "msh", "dae"].contains(&ext.as_str()) {
             if visual {
                 self.skipped
                     .push((path.display().to_string(), link.to_string()));
@@ -1664,6 +1646,26 @@ impl Emitter<'_> {
                 "link '{link}': collision mesh '{}' is not STL, OBJ, MSH or COLLADA",
                 path.display()
             )));
+        }
+        let decoded = match self.read_mesh(&file, &path, &ext) {
+            Ok(m) => m,
+            Err((why, first)) if visual => {
+                if first {
+                    let note = format!(
+                        "warning: {}: link '{link}': skipped visual mesh '{}': {why}",
+                        self.source,
+                        path.display()
+                    );
+                    self.notes.push(note);
+                }
+                return Ok(None);
+            }
+            Err((why, _)) => {
+                return Err(self.err(format!(
+                    "link '{link}': collision mesh '{}': {why}",
+                    path.display()
+                )))
+            }
         };
         let s = scale.as_ref().map_or([1.0; 3], |s| s.0);
         if s.contains(&0.0) {
@@ -1761,23 +1763,34 @@ impl Emitter<'_> {
         )))
     }
 
-    /// The triangles of a COLLADA mesh file, each file read once; the error says why it
-    /// could not be read, and whether this is the first time it is asked for.
-    fn collada_mesh(
+    /// The triangles of a mesh file that MuJoCo cannot read (COLLADA, and STL beyond its
+    /// reader: [`crate::mesh`]), each file read once; `None` for one MuJoCo reads itself. The
+    /// error says why the file could not be read, and whether this is the first time it is
+    /// asked for.
+    fn read_mesh(
         &mut self,
         file: &MeshFile,
         path: &Path,
-    ) -> std::result::Result<std::rc::Rc<crate::collada::TriangleMesh>, (String, bool)> {
-        if let Some(read) = self.collada.get(path) {
+        ext: &str,
+    ) -> std::result::Result<Option<std::rc::Rc<crate::mesh::TriangleMesh>>, (String, bool)> {
+        if ext != "dae" && ext != "stl" {
+            return Ok(None);
+        }
+        if let Some(read) = self.read_meshes.get(path) {
             return read.clone().map_err(|why| (why, false));
         }
-        let read = match file {
+        let bytes = match file {
             MeshFile::Disk(p) => std::fs::read(p).map_err(|e| format!("cannot read: {e}")),
             MeshFile::Embedded(_, b) => Ok(b.to_vec()),
-        }
-        .and_then(|bytes| crate::collada::read(&bytes))
-        .map(std::rc::Rc::new);
-        self.collada.insert(path.to_path_buf(), read.clone());
+        };
+        let read = bytes.and_then(|bytes| match ext {
+            "dae" => crate::collada::read(&bytes).map(|m| Some(std::rc::Rc::new(m))),
+            _ if crate::mesh::stl_beyond_mujoco(&bytes) => {
+                crate::mesh::read_stl(&bytes).map(|m| Some(std::rc::Rc::new(m)))
+            }
+            _ => Ok(None),
+        });
+        self.read_meshes.insert(path.to_path_buf(), read.clone());
         read.map_err(|why| (why, true))
     }
 

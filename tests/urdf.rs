@@ -406,7 +406,7 @@ fn textures_are_dropped_even_without_a_file_as_ros_reads_them() {
 }
 
 #[test]
-fn collada_meshes_collide_in_metres_in_their_node_frame() {
+fn collada_and_ascii_stl_meshes_collide_in_metres_in_their_node_frame() {
     let dir = super::cli::tempdir("urdf-dae");
     std::fs::write(dir.join("tetra.dae"), TETRA_DAE).unwrap();
     let links = r#"<link name="m"><inertial><mass value="0.5"/><inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/></inertial>
@@ -482,6 +482,32 @@ fn collada_meshes_collide_in_metres_in_their_node_frame() {
     // floor.
     let base_z = m.qpos0()[2];
     assert!((base_z - (1.0 - 0.2 + 0.01)).abs() < 1e-6, "{base_z}");
+    // An ASCII STL file, which MuJoCo's STL reader refuses, is read the same way.
+    let corners = [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]];
+    let at = [
+        [0.0, 0.0, 0.1],
+        [0.1, 0.0, 0.1],
+        [0.0, 0.1, 0.1],
+        [0.0, 0.0, 0.2],
+    ];
+    let mut ascii = String::from("solid tetra\n");
+    for t in corners {
+        ascii.push_str("facet normal 0 0 0\nouter loop\n");
+        for k in t {
+            let [x, y, z] = at[k];
+            ascii.push_str(&format!("vertex {x} {y} {z}\n"));
+        }
+        ascii.push_str("endloop\nendfacet\n");
+    }
+    std::fs::write(dir.join("tetra.stl"), ascii + "endsolid tetra\n").unwrap();
+    let stl = text.replace("tetra.dae\" scale", "tetra.stl\" scale");
+    let c = convert_str(&stl, &dir, "stl.urdf", &opts).unwrap();
+    assert!(
+        c.mjcf.contains("<mesh name=\"tetra.stl\" vertex="),
+        "{}",
+        c.mjcf
+    );
+    Model::from_xml_str("stl", &c.mjcf).unwrap_or_else(|e| panic!("{e:#}"));
     // A collision mesh that does not parse is an error naming its link and file.
     std::fs::write(
         dir.join("bad.dae"),
