@@ -773,6 +773,7 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         start: Vec::new(),
         moved: Vec::new(),
         skipped: Vec::new(),
+        missing: Vec::new(),
         placeholders: Vec::new(),
         no_effort: Vec::new(),
         massless: &massless,
@@ -797,7 +798,12 @@ pub fn convert_str(text: &str, dir: &Path, source: &str, opts: &UrdfOptions) -> 
         .min_z
         .map(|z| if z.is_finite() { 0.01 - z } else { 0.0 });
     if !conv.skipped.is_empty() {
-        let note = skipped_meshes_note(source, &conv.skipped);
+        let why = "gruppo loads STL, OBJ, MSH and COLLADA";
+        let note = skipped_meshes_note(source, &conv.skipped, why);
+        conv.notes.push(note);
+    }
+    if !conv.missing.is_empty() {
+        let note = skipped_meshes_note(source, &conv.missing, "no such file");
         conv.notes.push(note);
     }
     if !conv.merged.is_empty() {
@@ -984,6 +990,8 @@ struct Emitter<'a> {
     moved: Vec<(String, f64)>,
     /// (file, link) of each visual mesh left out for its format.
     skipped: Vec<(String, String)>,
+    /// (file, link) of each visual mesh left out because its file is missing.
+    missing: Vec<(String, String)>,
     /// The links of each visual primitive left out for a size of 0.
     placeholders: Vec<String>,
     /// The actuated joints whose URDF gives no effort limit.
@@ -1346,9 +1354,9 @@ fn unique_name(name: &str, taken: impl Fn(&str) -> bool) -> String {
         .expect("an unbounded range")
 }
 
-/// One line for every visual mesh skipped for its format, each file named once with its
-/// links: a ROS robot's `.dae` visuals would otherwise print a warning per link.
-fn skipped_meshes_note(source: &str, skipped: &[(String, String)]) -> String {
+/// One line for the visual meshes skipped for one reason (`why`), each file named once with
+/// its links: a robot's skipped visuals would otherwise print a warning per link.
+fn skipped_meshes_note(source: &str, skipped: &[(String, String)], why: &str) -> String {
     let mut files: Vec<(&str, Vec<String>)> = Vec::new();
     for (file, link) in skipped {
         let link = format!("'{link}'");
@@ -1366,7 +1374,7 @@ fn skipped_meshes_note(source: &str, skipped: &[(String, String)]) -> String {
         .collect();
     let n = skipped.len();
     format!(
-        "warning: {source}: skipped {n} visual {} (gruppo loads STL, OBJ, MSH and COLLADA): {}",
+        "warning: {source}: skipped {n} visual {} ({why}): {}",
         if n == 1 { "mesh" } else { "meshes" },
         listed.join(", ")
     )
@@ -1626,7 +1634,17 @@ impl Emitter<'_> {
         scale: &Option<urdf_rs::Vec3>,
         visual: bool,
     ) -> Result<Option<(String, Bound)>> {
-        let file = self.resolve(link, filename)?;
+        let file = match self.resolve(link, filename) {
+            Ok(f) => f,
+            // A visual file missing where its path points leaves the physics whole. An
+            // unresolved `package://` still stops the conversion: it usually means a missing
+            // --package-path, and then every mesh would go.
+            Err(_) if visual && !filename.starts_with("package://") => {
+                self.missing.push((filename.to_string(), link.to_string()));
+                return Ok(None);
+            }
+            Err(e) => return Err(e),
+        };
         let path = match &file {
             MeshFile::Disk(p) => p.clone(),
             MeshFile::Embedded(name, _) => PathBuf::from(name),

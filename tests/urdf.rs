@@ -381,6 +381,18 @@ fn meshes_resolve_package_paths_and_skip_unloadable_visuals() {
             .unwrap()
     );
     assert!(e.contains("gone.stl"), "{e}");
+    // A visual file missing at a path (not a package) is skipped with one warning: the
+    // physics is whole without it (ManiSkill's Panda files lack their visual .dae files).
+    let gone = text.replace("package://my_pkg/meshes/part.stl", "meshes/gone.dae");
+    let c = convert_str(&gone, &pkg, "pkg.urdf", &opts).unwrap_or_else(|e| panic!("{e:#}"));
+    assert!(
+        c.notes.iter().any(|n| n
+            == "warning: pkg.urdf: skipped 1 visual mesh (no such file): 'meshes/gone.dae' \
+                (link 'm')"),
+        "{:?}",
+        c.notes
+    );
+    Model::from_xml_str("pkg", &c.mjcf).unwrap_or_else(|e| panic!("{e:#}"));
 }
 
 /// A tetrahedron in millimetres, its faces wound outwards, in a node that turns it 90° about
