@@ -1031,8 +1031,8 @@ impl Bound {
     }
 }
 
-/// The vertices of a binary STL or an OBJ mesh; `None` for another format or bytes that do not
-/// parse (MuJoCo refuses an ASCII STL itself), whose lowest point is then taken as its origin.
+/// The vertices of an STL or an OBJ mesh; `None` for another format or bytes that do not
+/// parse, whose lowest point is then taken as its origin.
 fn mesh_points(bytes: &[u8], ext: &str) -> Option<Vec<Vector3<f64>>> {
     let floats = |words: &mut dyn Iterator<Item = &str>| -> Option<Vector3<f64>> {
         let mut v = [0.0; 3];
@@ -1053,27 +1053,12 @@ fn mesh_points(bytes: &[u8], ext: &str) -> Option<Vec<Vector3<f64>>> {
         points.filter(|p| !p.is_empty())
     };
     match ext {
-        "stl" => {
-            let count = bytes
-                .get(80..84)
-                .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize);
-            match count {
-                // Binary: a normal and three vertices of 3 f32 each, and 2 bytes, per triangle.
-                Some(n) if n > 0 && bytes.len() == 84 + 50 * n => Some(
-                    bytes[84..]
-                        .chunks_exact(50)
-                        .flat_map(|t| t[12..48].chunks_exact(12))
-                        .map(|v| {
-                            let f = |i: usize| {
-                                f64::from(f32::from_le_bytes([v[i], v[i + 1], v[i + 2], v[i + 3]]))
-                            };
-                            Vector3::new(f(0), f(4), f(8))
-                        })
-                        .collect(),
-                ),
-                _ => None,
-            }
-        }
+        "stl" => crate::mesh::read_stl(bytes).ok().map(|m| {
+            m.vertices
+                .iter()
+                .map(|v| Vector3::from(v.map(f64::from)))
+                .collect()
+        }),
         "obj" => obj_points(),
         _ => None,
     }
@@ -1731,7 +1716,7 @@ impl Emitter<'_> {
                 let n = unique_name(&file_name, |n| {
                     self.mesh_names.values().any(|taken| taken == n)
                 });
-                // A COLLADA mesh goes into the MJCF itself, since MuJoCo cannot read the file.
+                // A mesh gruppo read goes into the MJCF itself, since MuJoCo cannot read the file.
                 let data = match &decoded {
                     Some(m) => m.mjcf_attributes(),
                     None => format!("file=\"{}\"", xml_escape(&asset_file.display().to_string())),
@@ -1798,8 +1783,10 @@ impl Emitter<'_> {
             return read.clone().map_err(|why| (why, false));
         }
         let bytes = match file {
-            MeshFile::Disk(p) => std::fs::read(p).map_err(|e| format!("cannot read: {e}")),
-            MeshFile::Embedded(_, b) => Ok(b.to_vec()),
+            MeshFile::Disk(p) => std::fs::read(p)
+                .map(std::borrow::Cow::Owned)
+                .map_err(|e| format!("cannot read: {e}")),
+            MeshFile::Embedded(_, b) => Ok(std::borrow::Cow::Borrowed(*b)),
         };
         let read = bytes.and_then(|bytes| match ext {
             "dae" => crate::collada::read(&bytes).map(|m| Some(std::rc::Rc::new(m))),
