@@ -362,12 +362,9 @@ fn convert(a: ConvertArgs) -> Result<i32> {
     // Compile it once so that a broken result is reported here, not at training time. It
     // compiles in memory, so with the absolute mesh paths; the file differs only in them.
     let source = a.urdf.display().to_string();
-    let (compiled, apart) = Model::compile_conversion_apart(&source, &conv)?;
-    let notes = [
-        compiled.fused_note(&conv),
-        crate::sim::start_contacts_note(&source, &apart),
-    ];
-    for note in notes.iter().flatten() {
+    let (compiled, repairs) = Model::compile_conversion_apart(&source, &conv)?;
+    let notes = std::iter::once(compiled.fused_note(&conv)).chain(repairs.notes(&source));
+    for note in notes.flatten() {
         eprintln!("{note}");
     }
     let mjcf = if a.absolute_mesh_paths {
@@ -379,7 +376,7 @@ fn convert(a: ConvertArgs) -> Result<i32> {
         };
         crate::urdf::convert_file(&a.urdf, &relative)?.mjcf
     };
-    let mjcf = crate::urdf::exclude_contacts(&mjcf, &apart);
+    let mjcf = repairs.apply(&mjcf);
     crate::output::write_whole(&a.out, mjcf.as_bytes())?;
     eprintln!("wrote {}", a.out.display());
     Ok(0)

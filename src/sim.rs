@@ -199,35 +199,56 @@ impl Model {
         for note in conv.notes.iter().filter(|_| urdf.show_notes) {
             eprintln!("{note}");
         }
-        let (m, excluded) = Self::compile_conversion_apart(name, conv)?;
-        let notes = [m.fused_note(conv), start_contacts_note(name, &excluded)];
-        for note in notes.iter().flatten().filter(|_| urdf.show_notes) {
+        let (m, repairs) = Self::compile_conversion_apart(name, conv)?;
+        let notes = std::iter::once(m.fused_note(conv)).chain(repairs.notes(name));
+        for note in notes.flatten().filter(|_| urdf.show_notes) {
             eprintln!("{note}");
         }
         Ok(m)
     }
 
-    /// [`Model::compile_conversion`], with the collisions excluded between the links whose
-    /// collision geometry touches in the start pose (keyframe 0, else the zero pose), and
-    /// those pairs of bodies. Such overlaps come from CAD meshes that meet at a joint
-    /// (pybullet's Laikago: its thighs start inside the chassis). pybullet and Gazebo do
-    /// not collide a robot with itself by default, but MuJoCo does, and these contacts threw
-    /// the legs at 27 rad/s on the first step of every episode. A link pair that only meets
-    /// later, a leg against a leg, still collides.
+    /// [`Model::compile_conversion`], with two repairs, returned so that a written copy of
+    /// the MJCF can get them too ([`Repairs::apply`]):
+    /// - a collision mesh whose volume MuJoCo finds too small (a mesh wound inside out, as
+    ///   Alex's `nub.obj` is, or a tiny one) takes the inertia of its surface instead, as
+    ///   MuJoCo's message suggests. Visual meshes have it already. Other meshes are left as
+    ///   they were, so that no other robot's geom frames move;
+    /// - the collisions are excluded between the links whose collision geometry touches in
+    ///   the start pose (keyframe 0, else the zero pose). Such overlaps come from CAD meshes
+    ///   that meet at a joint (pybullet's Laikago: its thighs start inside the chassis).
+    ///   pybullet and Gazebo do not collide a robot with itself by default, but MuJoCo does,
+    ///   and these contacts threw the legs at 27 rad/s on the first step of every episode. A
+    ///   link pair that only meets later, a leg against a leg, still collides.
     pub fn compile_conversion_apart(
         name: &str,
         conv: &crate::urdf::Conversion,
-    ) -> Result<(Self, Vec<(String, String)>)> {
-        let m = Self::compile_conversion(name, conv)?;
-        let pairs = m.start_contacts()?;
-        if pairs.is_empty() {
-            return Ok((m, pairs));
-        }
-        let apart = crate::urdf::Conversion {
-            mjcf: crate::urdf::exclude_contacts(&conv.mjcf, &pairs),
-            ..conv.clone()
+    ) -> Result<(Self, Repairs)> {
+        let mut conv = conv.clone();
+        let mut repairs = Repairs::default();
+        let m = loop {
+            match Self::compile_conversion(name, &conv) {
+                Ok(m) => break m,
+                Err(e) => {
+                    let shelled = too_small_mesh(&format!("{e:#}"))
+                        .filter(|mesh| !repairs.shelled.contains(mesh))
+                        .and_then(|mesh| {
+                            let mjcf = crate::urdf::shell_inertia(&conv.mjcf, &mesh)?;
+                            Some((mesh, mjcf))
+                        });
+                    let Some((mesh, mjcf)) = shelled else {
+                        return Err(e);
+                    };
+                    conv.mjcf = mjcf;
+                    repairs.shelled.push(mesh);
+                }
+            }
         };
-        Ok((Self::compile_conversion(name, &apart)?, pairs))
+        repairs.excluded = m.start_contacts()?;
+        if repairs.excluded.is_empty() {
+            return Ok((m, repairs));
+        }
+        conv.mjcf = crate::urdf::exclude_contacts(&conv.mjcf, &repairs.excluded);
+        Ok((Self::compile_conversion(name, &conv)?, repairs))
     }
 
     /// The pairs of bodies (by name, each pair once) whose geoms touch in the start pose
@@ -1137,6 +1158,51 @@ fn failing_mesh(conv: &crate::urdf::Conversion) -> Option<String> {
                 .is_err()
                 .then(|| crate::urdf::xml_unescape(name))
         })
+}
+
+/// What compiling a converted URDF changed in its MJCF ([`Model::compile_conversion_apart`]).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Repairs {
+    /// Collision mesh assets given the inertia of their surface, their volume being too small.
+    pub shelled: Vec<String>,
+    /// Pairs of bodies touching in the start pose, whose collisions are excluded.
+    pub excluded: Vec<(String, String)>,
+}
+
+impl Repairs {
+    /// `mjcf` (the same conversion, with other mesh paths, say) with these repairs made.
+    pub fn apply(&self, mjcf: &str) -> String {
+        let shelled = self.shelled.iter().fold(mjcf.to_string(), |x, mesh| {
+            crate::urdf::shell_inertia(&x, mesh).unwrap_or(x)
+        });
+        crate::urdf::exclude_contacts(&shelled, &self.excluded)
+    }
+
+    /// One line for each kind of repair made.
+    pub fn notes(&self, source: &str) -> [Option<String>; 2] {
+        let listed: Vec<String> = self.shelled.iter().map(|m| format!("'{m}'")).collect();
+        let shelled = match listed.len() {
+            0 => None,
+            1 => Some(format!(
+                "{source}: collision mesh {} encloses too small a volume for MuJoCo (is it \
+                 inside out?), so it takes the inertia of its surface",
+                listed[0]
+            )),
+            n => Some(format!(
+                "{source}: {n} collision meshes enclose too small a volume for MuJoCo (are \
+                 they inside out?), so they take the inertia of their surface: {}",
+                listed.join(", ")
+            )),
+        };
+        [shelled, start_contacts_note(source, &self.excluded)]
+    }
+}
+
+/// The mesh MuJoCo's error names as enclosing too small a volume, if that is the error.
+fn too_small_mesh(message: &str) -> Option<String> {
+    let (_, rest) = message.split_once("mesh volume is too small: ")?;
+    let (name, _) = rest.split_once(" . Try setting inertia to shell")?;
+    Some(name.to_string())
 }
 
 /// One line naming the pairs of links whose collisions a conversion excludes, as

@@ -287,6 +287,22 @@ pub fn exclude_contacts(mjcf: &str, pairs: &[(String, String)]) -> String {
 /// not be read.
 type MeshRead = std::result::Result<Option<std::rc::Rc<crate::mesh::TriangleMesh>>, String>;
 
+/// `mjcf`, a converted model, with mesh asset `mesh` (by name) given the inertia of its
+/// surface instead of its volume; `None` if it has no such asset without an `inertia`.
+pub fn shell_inertia(mjcf: &str, mesh: &str) -> Option<String> {
+    let head = format!("    <mesh name=\"{}\" ", xml_escape(mesh));
+    let start = mjcf.find(&head)?;
+    let end = start + mjcf[start..].find("/>")?;
+    if mjcf[start..end].contains(" inertia=") {
+        return None;
+    }
+    Some(format!(
+        "{} inertia=\"shell\"{}",
+        &mjcf[..end],
+        &mjcf[end..]
+    ))
+}
+
 /// A mesh file that a URDF names.
 enum MeshFile {
     Disk(PathBuf),

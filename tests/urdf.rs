@@ -544,6 +544,54 @@ fn collada_and_ascii_stl_meshes_collide_in_metres_in_their_node_frame() {
 }
 
 #[test]
+fn a_collision_mesh_too_small_for_its_volume_takes_its_surface_inertia() {
+    // The tetrahedron at 1e-4 of its size, edges of 10 µm: MuJoCo refuses its volume.
+    let dir = super::cli::tempdir("urdf-shell");
+    std::fs::write(dir.join("tetra.dae"), TETRA_DAE).unwrap();
+    let links = r#"<link name="m"><inertial><mass value="0.5"/><inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/></inertial>
+      <collision><geometry><mesh filename="tetra.dae" scale="1e-4 1e-4 1e-4"/></geometry></collision></link>"#;
+    let joints = format!(
+        "{JOINTS}\n  <joint name=\"jm\" type=\"continuous\"><parent link=\"b\"/><child link=\"m\"/><axis xyz=\"1 0 0\"/></joint>"
+    );
+    let text = robot(&joints, links);
+    let c = convert_str(&text, &dir, "tiny.urdf", &UrdfOptions::default()).unwrap();
+    let e = format!(
+        "{:#}",
+        Model::compile_conversion("tiny.urdf", &c).err().unwrap()
+    );
+    assert!(e.contains("mesh volume is too small: tetra.dae"), "{e}");
+    let (m, repairs) = Model::compile_conversion_apart("tiny.urdf", &c).unwrap();
+    assert_eq!(repairs.shelled, vec!["tetra.dae".to_string()]);
+    assert_eq!(
+        repairs.notes("tiny.urdf")[0].as_deref(),
+        Some(
+            "tiny.urdf: collision mesh 'tetra.dae' encloses too small a volume for MuJoCo (is \
+             it inside out?), so it takes the inertia of its surface"
+        )
+    );
+    assert_eq!(m.nu(), 3);
+    // `convert` writes the repair into its MJCF; other meshes keep their volume's inertia.
+    std::fs::write(dir.join("tiny.urdf"), &text).unwrap();
+    let (code, _, err) = super::cli::gruppo_in(&dir, &["convert", "tiny.urdf", "-o", "t.xml"]);
+    assert_eq!(code, 0, "{err}");
+    let written = std::fs::read_to_string(dir.join("t.xml")).unwrap();
+    assert!(
+        written.contains("scale=\"0.0001 0.0001 0.0001\" inertia=\"shell\"/>"),
+        "{written}"
+    );
+    Model::load(&dir.join("t.xml")).unwrap();
+    let whole = convert_str(
+        &text.replace("1e-4 1e-4 1e-4", "1 1 1"),
+        &dir,
+        "t.urdf",
+        &UrdfOptions::default(),
+    )
+    .unwrap();
+    let (_, repairs) = Model::compile_conversion_apart("t.urdf", &whole).unwrap();
+    assert!(repairs.shelled.is_empty());
+}
+
+#[test]
 fn embedded_meshes_compile_with_no_file_on_disk() {
     static FILES: &[(&str, &[u8])] = &[(
         "virtual/part.stl",
@@ -1323,7 +1371,8 @@ fn links_that_touch_in_the_start_pose_do_not_collide_with_each_other() {
     let touching = Model::compile_conversion("inline.urdf", &c).unwrap();
     let pair = vec![("base".to_string(), "b".to_string())];
     assert_eq!(touching.start_contacts().unwrap(), pair);
-    let (apart, excluded) = Model::compile_conversion_apart("inline.urdf", &c).unwrap();
+    let (apart, repairs) = Model::compile_conversion_apart("inline.urdf", &c).unwrap();
+    let excluded = repairs.excluded;
     assert_eq!(excluded, pair);
     assert!(apart.start_contacts().unwrap().is_empty());
     assert_eq!(
@@ -1359,8 +1408,9 @@ fn links_that_touch_in_the_start_pose_do_not_collide_with_each_other() {
     assert!(m.start_contacts().unwrap().is_empty());
     // A robot whose links start apart converts to the same MJCF as before.
     let plain = convert(&robot(JOINTS, "")).unwrap();
-    let (_, none) = Model::compile_conversion_apart("inline.urdf", &plain).unwrap();
-    assert!(none.is_empty());
+    let (_, repairs) = Model::compile_conversion_apart("inline.urdf", &plain).unwrap();
+    assert_eq!(repairs, gruppo::sim::Repairs::default());
+    let none = repairs.excluded;
     assert_eq!(
         gruppo::urdf::exclude_contacts(&plain.mjcf, &none),
         plain.mjcf
