@@ -1155,14 +1155,14 @@ fn replay(a: ReplayArgs) -> Result<i32> {
         checkpoint: Some(ckpt.display().to_string()),
     };
     let rec = crate::rrd::create(&out, &format!("replay {}", a.run.display()), &what)?;
-    rec.send_replay_layout(a.episodes)?;
     let actor = Actor::Policy {
         policy: &loaded.policy,
         normalizer: &loaded.normalizer,
         stochastic: false,
         units: ValueUnits::of(&loaded.config),
     };
-    let mut recorder = crate::rrd::ReplayRecorder::new(&rec, a.obs);
+    let mut recorder =
+        crate::rrd::ReplayRecorder::for_replay(&rec, a.obs, a.episodes, &loaded.model)?;
     let report = evaluate_observed(
         task,
         &loaded.model,

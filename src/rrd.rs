@@ -168,43 +168,50 @@ impl Recording {
 
     /// Sends the viewer layout of a replay: one 3D view per episode (as tabs), beside the
     /// rewards, the controls, the critic's value against the return to go, and the episode
-    /// events of episode 0, on the `step` timeline.
-    pub fn send_replay_layout(&self, episodes: usize) -> Result<()> {
-        use rerun::blueprint::{
-            Blueprint, BlueprintActivation, ContainerLike, Horizontal, Spatial3DView, Tabs,
-            TextLogView, TimePanel, TimeSeriesView, Vertical,
+    /// events of episode 0, on the `step` timeline. With an `eye`, each episode's view looks
+    /// through that episode's camera.
+    fn send_replay_layout(&self, episodes: usize, eye: Option<&ReplayEye>) -> Result<()> {
+        use rerun::external::re_sdk_types::blueprint::archetypes::{
+            EyeControls3D, TimePanelBlueprint, ViewportBlueprint,
         };
-        let scenes: Vec<ContainerLike> = (0..episodes)
-            .map(|k| {
-                Spatial3DView::new(format!("episode {k}"))
-                    .with_origin(format!("episode_{k}/world"))
-                    .into()
-            })
-            .collect();
-        let plots = Vertical::new([
-            TimeSeriesView::new("reward (episode 0)")
-                .with_origin("episode_0/reward")
-                .into(),
-            TimeSeriesView::new("actions (episode 0)")
-                .with_origin("episode_0/actions")
-                .into(),
-            TimeSeriesView::new("value and return to go (episode 0)")
-                .with_origin("episode_0/value")
-                .into(),
-            TextLogView::new("events").with_origin("/").into(),
-        ]);
-        let root = Horizontal::new([Tabs::new(scenes).into(), plots.into()])
-            .with_column_shares([3.0, 2.0]);
-        Blueprint::new(root)
-            .with_time_panel(TimePanel::new().with_timeline("step"))
-            .send(
-                &self.stream,
-                BlueprintActivation {
-                    make_active: true,
-                    make_default: true,
-                },
-            )?;
-        Ok(())
+        use rerun::external::re_sdk_types::blueprint::components::{
+            ContainerKind, RootContainer, TimelineName,
+        };
+        let mut bp = BlueprintWriter::new(&self.stream)?;
+        let mut scenes = Vec::with_capacity(episodes);
+        for k in 0..episodes {
+            let view = bp.view("3D", &format!("episode {k}"), &format!("episode_{k}/world"))?;
+            if let Some(eye) = eye {
+                bp.rec.log(
+                    format!("{}/EyeControls3D", view.path),
+                    &EyeControls3D::new()
+                        .with_tracking_entity(format!("/episode_{k}/world/{}", eye.entity)),
+                )?;
+            }
+            scenes.push(view);
+        }
+        let plots = [
+            bp.view("TimeSeries", "reward (episode 0)", "episode_0/reward")?,
+            bp.view("TimeSeries", "actions (episode 0)", "episode_0/actions")?,
+            bp.view(
+                "TimeSeries",
+                "value and return to go (episode 0)",
+                "episode_0/value",
+            )?,
+            bp.view("TextLog", "events", "/")?,
+        ];
+        let tabs = bp.container(ContainerKind::Tabs, &scenes, &[])?;
+        let plots = bp.container(ContainerKind::Vertical, &plots, &[])?;
+        let root = bp.container(ContainerKind::Horizontal, &[tabs, plots], &[3.0, 2.0])?;
+        bp.rec.log(
+            "viewport",
+            &ViewportBlueprint::new().with_root_container(RootContainer(root.id)),
+        )?;
+        bp.rec.log(
+            "time_panel",
+            &TimePanelBlueprint::new().with_timeline(TimelineName("step".into())),
+        )?;
+        bp.send(&self.stream)
     }
 
     /// Logs every numeric field of a metrics record as `train/<field>` at `global_step`.
@@ -219,6 +226,188 @@ impl Recording {
             }
         }
         Ok(())
+    }
+}
+
+/// One view or container of a blueprint: its entity path and id.
+struct BlueprintItem {
+    path: String,
+    id: rerun::external::re_sdk_types::datatypes::Uuid,
+}
+
+/// Writes a blueprint's entities by hand. rerun 0.36's Rust builder keeps each view's id to
+/// itself, so nothing can be logged beside a view: its eye, for one, which Python's builder
+/// can set.
+struct BlueprintWriter {
+    rec: RecordingStream,
+    storage: rerun::sink::MemorySinkStorage,
+    items: u64,
+}
+
+impl BlueprintWriter {
+    /// A blueprint for the application of `recording`.
+    fn new(recording: &RecordingStream) -> Result<Self> {
+        let app = recording
+            .store_info()
+            .map_or_else(|| APP_ID.into(), |info| info.application_id().clone());
+        let (rec, storage) = RecordingStreamBuilder::new(app).blueprint().memory()?;
+        // The viewer reads blueprint data on this timeline.
+        rec.set_time_sequence("blueprint", 0);
+        Ok(Self {
+            rec,
+            storage,
+            items: 0,
+        })
+    }
+
+    /// A fresh id, numbered so that the same layout writes the same file.
+    fn next(&mut self, kind: &str) -> BlueprintItem {
+        self.items += 1;
+        let mut bytes = [0u8; 16];
+        bytes[..6].copy_from_slice(b"gruppo");
+        bytes[8..].copy_from_slice(&self.items.to_be_bytes());
+        // Version 4, RFC 4122 variant, as a random id would be marked.
+        bytes[6] = 0x40;
+        bytes[8] = 0x80;
+        let id = rerun::external::re_sdk_types::datatypes::Uuid { bytes };
+        BlueprintItem {
+            path: format!("{kind}/{id}"),
+            id,
+        }
+    }
+
+    /// A view of `class` named `name` that shows everything under `origin`.
+    fn view(&mut self, class: &str, name: &str, origin: &str) -> Result<BlueprintItem> {
+        use rerun::external::re_sdk_types::blueprint::archetypes::{ViewBlueprint, ViewContents};
+        let item = self.next("view");
+        self.rec.log(
+            format!("{}/ViewContents", item.path),
+            &ViewContents::new(["$origin/**"]),
+        )?;
+        self.rec.log(
+            item.path.as_str(),
+            &ViewBlueprint::new(class)
+                .with_display_name(name)
+                .with_space_origin(origin),
+        )?;
+        Ok(item)
+    }
+
+    /// A container of `kind` holding `contents`, with column shares if given.
+    fn container(
+        &mut self,
+        kind: rerun::external::re_sdk_types::blueprint::components::ContainerKind,
+        contents: &[BlueprintItem],
+        column_shares: &[f32],
+    ) -> Result<BlueprintItem> {
+        use rerun::external::re_sdk_types::blueprint::archetypes::ContainerBlueprint;
+        let item = self.next("container");
+        let mut arch =
+            ContainerBlueprint::new(kind).with_contents(contents.iter().map(|c| c.path.as_str()));
+        if !column_shares.is_empty() {
+            arch = arch.with_col_shares(column_shares.iter().copied());
+        }
+        self.rec.log(item.path.as_str(), &arch)?;
+        Ok(item)
+    }
+
+    /// Sends the blueprint through `recording` and makes it the active and default layout.
+    fn send(self, recording: &RecordingStream) -> Result<()> {
+        self.rec.flush_blocking()?;
+        let msgs = self.storage.take();
+        let Some(first) = msgs.first() else {
+            anyhow::bail!("the replay layout came out empty");
+        };
+        let activation = rerun::external::re_log_types::BlueprintActivationCommand {
+            blueprint_id: first.store_id().clone(),
+            make_active: true,
+            make_default: true,
+        };
+        recording.send_blueprint(msgs, activation);
+        Ok(())
+    }
+}
+
+/// A camera that follows a replay's robot, as MuJoCo's tracking cameras do: it keeps its
+/// offset from the robot's root in x and y, its height and its direction, and each episode's
+/// 3D view looks through it. (The viewer can follow an entity by itself, but it frames the
+/// entity's own drawn bounds, and a root body's geom is one torso a hand's width away.)
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReplayEye {
+    /// Index of the followed body.
+    pub body: usize,
+    /// Entity name of the camera under `world/`.
+    pub entity: String,
+    /// The camera's position minus the body's, after reset: beside the body and a little
+    /// above it, at four times its height (1.5–10 m), so that a humanoid and a small
+    /// quadruped both fill the view.
+    pub offset: [f32; 3],
+    /// The camera's height above the world origin, kept as the body rises and falls.
+    pub height: f32,
+    /// The camera's rotation (x, y, z, w) from its right-down-forward frame to the world.
+    pub rotation: [f32; 4],
+}
+
+impl ReplayEye {
+    /// Vertical field of view of the camera, radians.
+    pub const FOV_Y: f32 = 45.0 * std::f32::consts::PI / 180.0;
+
+    /// The eye for a model whose root travels: the body of its first free joint, or else the
+    /// first body with two or more slide joints (a planar walker). A fixed or rail-bound
+    /// model gets none; the viewer frames its whole scene well by itself.
+    pub fn of(model: &Model) -> Result<Option<Self>> {
+        use crate::sim::JointKind;
+        use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+        let bodies = (0..model.njnt()).map(|j| (model.joint_body(j), model.joint_kind(j)));
+        let mut root = bodies
+            .clone()
+            .find(|(_, kind)| *kind == JointKind::Free)
+            .map(|(b, _)| b);
+        if root.is_none() {
+            let mut slides = vec![0usize; model.nbody()];
+            root = bodies
+                .filter(|(_, kind)| *kind == JointKind::Slide)
+                .find(|&(b, _)| {
+                    slides[b] += 1;
+                    slides[b] == 2
+                })
+                .map(|(b, _)| b);
+        }
+        let Some(body) = root else { return Ok(None) };
+        let mut sim = Sim::new(model)?;
+        sim.reset();
+        sim.forward();
+        let height = sim.xpos()[3 * body + 2] as f32;
+        // From the side (robots walk along +x) and slightly in front, looking a little down.
+        let from = Vector3::new(0.35f32, -0.9, 0.25).normalize();
+        let offset = from * (4.0 * height).clamp(1.5, 10.0);
+        let forward = -from;
+        let right = forward.cross(&Vector3::z()).normalize();
+        let down = forward.cross(&right);
+        let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
+            Matrix3::from_columns(&[right, down, forward]),
+        ));
+        let names: Vec<String> = model.names(ObjKind::Body).iter().map(|n| part(n)).collect();
+        let mut entity = "eye".to_string();
+        while names.contains(&entity) {
+            entity.push('_');
+        }
+        Ok(Some(Self {
+            body,
+            entity,
+            offset: offset.into(),
+            height: height + offset.z,
+            rotation: [rotation.i, rotation.j, rotation.k, rotation.w],
+        }))
+    }
+
+    /// The camera's position when the followed body is at `body`.
+    pub fn position(&self, body: [f32; 3]) -> [f32; 3] {
+        [
+            body[0] + self.offset[0],
+            body[1] + self.offset[1],
+            self.height,
+        ]
     }
 }
 
@@ -521,6 +710,8 @@ pub struct ReplayRecorder<'r> {
     log_obs: bool,
     layout: Option<Layout>,
     episodes: BTreeMap<usize, EpisodeBuffer>,
+    /// The camera each episode's view looks through, if the layout sent one.
+    eye: Option<ReplayEye>,
 }
 
 impl<'r> ReplayRecorder<'r> {
@@ -533,7 +724,25 @@ impl<'r> ReplayRecorder<'r> {
             log_obs,
             layout: None,
             episodes: BTreeMap::new(),
+            eye: None,
         }
+    }
+
+    /// `gruppo replay`'s recorder: sends the viewer layout for `episodes` episodes of
+    /// `model` and, when the model's root travels, logs the camera that follows it in each
+    /// episode, which that episode's view looks through.
+    pub fn for_replay(
+        rec: &'r Recording,
+        log_obs: bool,
+        episodes: usize,
+        model: &Model,
+    ) -> Result<Self> {
+        let eye = ReplayEye::of(model)?;
+        rec.send_replay_layout(episodes, eye.as_ref())?;
+        Ok(Self {
+            eye,
+            ..Self::new(rec, log_obs)
+        })
     }
 
     /// Every episode goes under `prefix` (a training replay's `replays/iter_<n>`).
@@ -567,6 +776,14 @@ impl<'r> ReplayRecorder<'r> {
             let parts: [&dyn AsComponents; 2] = [&local, shape.as_ref()];
             self.rec.log_static(at.as_str(), &parts)?;
         }
+        if let Some(eye) = &self.eye {
+            // Its frustum sits inside the viewer's near plane, so it never shows.
+            self.rec.log_static(
+                format!("{root}world/{}", eye.entity),
+                &rerun::Pinhole::from_fov_and_aspect_ratio(ReplayEye::FOV_Y, 16.0 / 9.0)
+                    .with_image_plane_distance(0.001),
+            )?;
+        }
         Ok(())
     }
 
@@ -589,6 +806,17 @@ impl<'r> ReplayRecorder<'r> {
                 .with_many_quaternion(ep.quat[b].iter().copied());
             self.rec.send_columns(
                 format!("{root}world/{name}"),
+                state_times(),
+                t.columns_of_unit_batches()?,
+            )?;
+        }
+        if let Some(eye) = &self.eye {
+            let rotation = Quaternion::from_xyzw(eye.rotation);
+            let t = Transform3D::default()
+                .with_many_translation(ep.pos[eye.body].iter().map(|&p| eye.position(p)))
+                .with_many_quaternion(ep.pos[eye.body].iter().map(|_| rotation));
+            self.rec.send_columns(
+                format!("{root}world/{}", eye.entity),
                 state_times(),
                 t.columns_of_unit_batches()?,
             )?;

@@ -480,3 +480,120 @@ fn replays_draw_a_large_mesh_coarser_and_a_small_one_whole() {
         (&vertices[..900], &triangles[..10])
     );
 }
+
+#[test]
+fn a_replay_looks_through_a_camera_that_follows_each_episodes_robot() {
+    use rerun::external::re_sdk_types::blueprint::archetypes::{
+        ContainerBlueprint, EyeControls3D, ViewBlueprint,
+    };
+    use rerun::external::re_sdk_types::blueprint::components::IncludedContent;
+    let model = |t: &str| env::default_model(env::task(t).unwrap().as_ref()).unwrap();
+    let followed = |t: &str| {
+        let m = model(t);
+        rrd::ReplayEye::of(&m)
+            .unwrap()
+            .map(|e| m.names(ObjKind::Body)[e.body].clone())
+    };
+    assert_eq!(followed("cartpole"), None);
+    assert_eq!(followed("walker").as_deref(), Some("torso"));
+    assert_eq!(followed("quadruped").as_deref(), Some("trunk"));
+    let humanoid = model("humanoid");
+    let eye = rrd::ReplayEye::of(&humanoid).unwrap().unwrap();
+    assert_eq!(humanoid.names(ObjKind::Body)[eye.body], "torso");
+    assert_eq!(eye.entity, "eye");
+    // Four torso heights away (the torso starts at 1.4 m), beside it and above it, and
+    // looking straight at it: the camera's forward axis (+z) turned into the world.
+    let d = nalgebra::Vector3::from(eye.offset);
+    assert!((d.norm() - 5.6).abs() < 0.05, "{eye:?}");
+    assert!(d.y < -4.0 && d.z > 0.0, "{eye:?}");
+    assert!((eye.height - (1.4 + d.z)).abs() < 0.05, "{eye:?}");
+    let [x, y, z, w] = eye.rotation;
+    let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
+    let forward = q * nalgebra::Vector3::z();
+    assert!((forward + d.normalize()).norm() < 1e-5, "{forward:?}");
+    assert!(
+        (q * nalgebra::Vector3::x()).z.abs() < 1e-5,
+        "the camera rolls"
+    );
+
+    let dir = tempdir("rrd-layout");
+    let path = dir.join("layout.rrd");
+    let rec = rrd::create(&path, "test", &provenance("humanoid")).unwrap();
+    let mut observer = ReplayRecorder::for_replay(&rec, false, 2, &humanoid).unwrap();
+    record_observed(
+        env::task("humanoid").unwrap(),
+        &humanoid,
+        &Scripted::Random,
+        2,
+        40,
+        &mut observer,
+    )
+    .unwrap();
+    rec.finish().unwrap();
+    drop(rec);
+    let file = read(&path);
+    // The camera keeps its offset from the torso in x and y, and its height.
+    for k in 0..2 {
+        let torso = translations(&file, &format!("episode_{k}/world/torso"));
+        let camera = translations(&file, &format!("episode_{k}/world/eye"));
+        assert_eq!(torso.len(), camera.len());
+        assert!(!camera.is_empty());
+        for ((s, t), (sc, c)) in torso.iter().zip(&camera) {
+            assert_eq!(s, sc);
+            assert!((c[0] - t[0] - d.x).abs() < 1e-5 && (c[1] - t[1] - d.y).abs() < 1e-5);
+            assert_eq!(c[2], eye.height);
+        }
+        assert!(file[&format!("episode_{k}/world/eye")]
+            .iter()
+            .any(|c| c.is_static()
+                && c.components()
+                    .keys()
+                    .any(|k| k.as_str().starts_with("Pinhole"))));
+    }
+    let first = |path: &str, comp: rerun::ComponentIdentifier| -> Option<String> {
+        let chunks = file.get(path)?;
+        chunks.iter().find_map(|c| {
+            c.iter_component::<rerun::components::Text>(comp)
+                .next()
+                .map(|t| t[0].as_str().to_string())
+        })
+    };
+    // Each episode's 3D view shows that episode and looks through its camera.
+    let mut tracked = Vec::new();
+    for view in file
+        .keys()
+        .filter(|p| p.starts_with("view/") && p.matches('/').count() == 1)
+    {
+        let class = first(view, ViewBlueprint::descriptor_class_identifier().component).unwrap();
+        if class != "3D" {
+            continue;
+        }
+        let origin = first(view, ViewBlueprint::descriptor_space_origin().component).unwrap();
+        let follows = first(
+            &format!("{view}/EyeControls3D"),
+            EyeControls3D::descriptor_tracking_entity().component,
+        )
+        .unwrap_or_else(|| panic!("{view}: no eye"));
+        assert_eq!(format!("/{origin}/eye"), follows);
+        tracked.push(follows);
+    }
+    tracked.sort();
+    assert_eq!(tracked, ["/episode_0/world/eye", "/episode_1/world/eye"]);
+    // Every container holds only views and containers that were written.
+    let mut held = 0;
+    for (path, chunks) in file.iter().filter(|(p, _)| p.starts_with("container/")) {
+        for c in chunks {
+            for items in c.iter_component::<IncludedContent>(
+                ContainerBlueprint::descriptor_contents().component,
+            ) {
+                for item in items.iter() {
+                    let item = item.0.as_str().trim_start_matches('/');
+                    assert!(file.contains_key(item), "{path} holds missing {item}");
+                    held += 1;
+                }
+            }
+        }
+    }
+    // Two scenes and four panels in two containers, which the root holds.
+    assert_eq!(held, 2 + 4 + 2);
+}
