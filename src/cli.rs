@@ -1161,8 +1161,7 @@ fn replay(a: ReplayArgs) -> Result<i32> {
         stochastic: false,
         units: ValueUnits::of(&loaded.config),
     };
-    let mut recorder =
-        crate::rrd::ReplayRecorder::for_replay(&rec, a.obs, a.episodes, &loaded.model)?;
+    let mut recorder = crate::rrd::ReplayRecorder::following(&rec, a.obs, &loaded.model)?;
     let report = evaluate_observed(
         task,
         &loaded.model,
@@ -1172,6 +1171,7 @@ fn replay(a: ReplayArgs) -> Result<i32> {
         a.steps,
         &mut EpisodeProgress::new(&mut recorder, a.episodes),
     )?;
+    recorder.send_layout()?;
     rec.finish()?;
     eprintln!(
         "wrote {} ({} episode{}, mean return {:.1})",
@@ -1469,8 +1469,9 @@ fn rollout(a: RolloutArgs) -> Result<i32> {
             checkpoint: a.run.as_ref().map(|r| r.display().to_string()),
         };
         let rec = crate::rrd::create(&out, &format!("rollout {}", cfg.task), &what)?;
-        let mut observer = crate::rrd::ReplayRecorder::new(&rec, a.obs);
+        let mut observer = crate::rrd::ReplayRecorder::following(&rec, a.obs, &model)?;
         crate::regress::record_observed(task, &model, &actor, a.seed, a.steps, &mut observer)?;
+        observer.send_layout()?;
         rec.finish()?;
         eprintln!("wrote {} ({} steps)", out.display(), a.steps);
         return Ok(0);

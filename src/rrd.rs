@@ -166,54 +166,6 @@ impl Recording {
         }
     }
 
-    /// Sends the viewer layout of a replay: one 3D view per episode (as tabs), beside the
-    /// rewards, the controls, the critic's value against the return to go, and the episode
-    /// events of episode 0, on the `step` timeline. With an `eye`, each episode's view looks
-    /// through that episode's camera.
-    fn send_replay_layout(&self, episodes: usize, eye: Option<&ReplayEye>) -> Result<()> {
-        use rerun::external::re_sdk_types::blueprint::archetypes::{
-            EyeControls3D, TimePanelBlueprint, ViewportBlueprint,
-        };
-        use rerun::external::re_sdk_types::blueprint::components::{
-            ContainerKind, RootContainer, TimelineName,
-        };
-        let mut bp = BlueprintWriter::new(&self.stream)?;
-        let mut scenes = Vec::with_capacity(episodes);
-        for k in 0..episodes {
-            let view = bp.view("3D", &format!("episode {k}"), &format!("episode_{k}/world"))?;
-            if let Some(eye) = eye {
-                bp.rec.log(
-                    format!("{}/EyeControls3D", view.path),
-                    &EyeControls3D::new()
-                        .with_tracking_entity(format!("/episode_{k}/world/{}", eye.entity)),
-                )?;
-            }
-            scenes.push(view);
-        }
-        let plots = [
-            bp.view("TimeSeries", "reward (episode 0)", "episode_0/reward")?,
-            bp.view("TimeSeries", "actions (episode 0)", "episode_0/actions")?,
-            bp.view(
-                "TimeSeries",
-                "value and return to go (episode 0)",
-                "episode_0/value",
-            )?,
-            bp.view("TextLog", "events", "/")?,
-        ];
-        let tabs = bp.container(ContainerKind::Tabs, &scenes, &[])?;
-        let plots = bp.container(ContainerKind::Vertical, &plots, &[])?;
-        let root = bp.container(ContainerKind::Horizontal, &[tabs, plots], &[3.0, 2.0])?;
-        bp.rec.log(
-            "viewport",
-            &ViewportBlueprint::new().with_root_container(RootContainer(root.id)),
-        )?;
-        bp.rec.log(
-            "time_panel",
-            &TimePanelBlueprint::new().with_timeline(TimelineName("step".into())),
-        )?;
-        bp.send(&self.stream)
-    }
-
     /// Logs every numeric field of a metrics record as `train/<field>` at `global_step`.
     pub fn log_metrics(&self, global_step: u64, metrics: &impl Serialize) -> Result<()> {
         let rec = &self.stream;
@@ -227,6 +179,58 @@ impl Recording {
         }
         Ok(())
     }
+}
+
+/// Sends the viewer layout of a replay: one 3D view per episode (as tabs), beside the
+/// rewards, the controls, the critic's value against the return to go, and the episode
+/// events of episode 0, on the `step` timeline. With an `eye`, each episode's view looks
+/// through that episode's camera.
+fn send_replay_layout(
+    stream: &RecordingStream,
+    episodes: usize,
+    eye: Option<&ReplayEye>,
+) -> Result<()> {
+    use rerun::external::re_sdk_types::blueprint::archetypes::{
+        EyeControls3D, TimePanelBlueprint, ViewportBlueprint,
+    };
+    use rerun::external::re_sdk_types::blueprint::components::{
+        ContainerKind, RootContainer, TimelineName,
+    };
+    let mut bp = BlueprintWriter::new(stream)?;
+    let mut scenes = Vec::with_capacity(episodes);
+    for k in 0..episodes {
+        let view = bp.view("3D", &format!("episode {k}"), &format!("episode_{k}/world"))?;
+        if let Some(eye) = eye {
+            bp.rec.log(
+                format!("{}/EyeControls3D", view.path),
+                &EyeControls3D::new()
+                    .with_tracking_entity(format!("/episode_{k}/world/{}", eye.entity)),
+            )?;
+        }
+        scenes.push(view);
+    }
+    let plots = [
+        bp.view("TimeSeries", "reward (episode 0)", "episode_0/reward")?,
+        bp.view("TimeSeries", "actions (episode 0)", "episode_0/actions")?,
+        bp.view(
+            "TimeSeries",
+            "value and return to go (episode 0)",
+            "episode_0/value",
+        )?,
+        bp.view("TextLog", "events", "/")?,
+    ];
+    let tabs = bp.container(ContainerKind::Tabs, &scenes, &[])?;
+    let plots = bp.container(ContainerKind::Vertical, &plots, &[])?;
+    let root = bp.container(ContainerKind::Horizontal, &[tabs, plots], &[3.0, 2.0])?;
+    bp.rec.log(
+        "viewport",
+        &ViewportBlueprint::new().with_root_container(RootContainer(root.id)),
+    )?;
+    bp.rec.log(
+        "time_panel",
+        &TimePanelBlueprint::new().with_timeline(TimelineName("step".into())),
+    )?;
+    bp.send(stream)
 }
 
 /// One view or container of a blueprint: its entity path and id.
@@ -710,8 +714,10 @@ pub struct ReplayRecorder<'r> {
     log_obs: bool,
     layout: Option<Layout>,
     episodes: BTreeMap<usize, EpisodeBuffer>,
-    /// The camera each episode's view looks through, if the layout sent one.
+    /// The camera that follows the robot in each episode, if any.
     eye: Option<ReplayEye>,
+    /// One more than the highest episode number begun.
+    episodes_begun: usize,
 }
 
 impl<'r> ReplayRecorder<'r> {
@@ -725,24 +731,25 @@ impl<'r> ReplayRecorder<'r> {
             layout: None,
             episodes: BTreeMap::new(),
             eye: None,
+            episodes_begun: 0,
         }
     }
 
-    /// `gruppo replay`'s recorder: sends the viewer layout for `episodes` episodes of
-    /// `model` and, when the model's root travels, logs the camera that follows it in each
-    /// episode, which that episode's view looks through.
-    pub fn for_replay(
-        rec: &'r Recording,
-        log_obs: bool,
-        episodes: usize,
-        model: &Model,
-    ) -> Result<Self> {
-        let eye = ReplayEye::of(model)?;
-        rec.send_replay_layout(episodes, eye.as_ref())?;
+    /// Episodes under `episode_<k>/` as [`Self::new`], each followed by a camera when the
+    /// root of `model` travels; [`Self::send_layout`] then makes each episode's view look
+    /// through it.
+    pub fn following(rec: &'r Recording, log_obs: bool, model: &Model) -> Result<Self> {
         Ok(Self {
-            eye,
+            eye: ReplayEye::of(model)?,
             ..Self::new(rec, log_obs)
         })
+    }
+
+    /// Sends the viewer layout for the episodes begun so far (see
+    /// [`send_replay_layout`]); call it once, after the last.
+    pub fn send_layout(&self) -> Result<()> {
+        let episodes = self.episodes_begun.max(1);
+        send_replay_layout(self.rec, episodes, self.eye.as_ref())
     }
 
     /// Every episode goes under `prefix` (a training replay's `replays/iter_<n>`).
@@ -900,6 +907,7 @@ impl EpisodeObserver for ReplayRecorder<'_> {
             .unwrap_or_else(|| Layout::new(env.sim().model()));
         let root = self.root(k);
         self.log_scene(&root, &layout)?;
+        self.episodes_begun = self.episodes_begun.max(k + 1);
         let mut ep = EpisodeBuffer::new(&layout, env.spec().reward_terms);
         ep.push_state(0, env.sim());
         let seed = seed.map_or("continuing the previous stream".into(), |s| {

@@ -349,6 +349,18 @@ fn train_writes_curves_and_replays_and_replay_refuses_to_overwrite() {
     assert_eq!(code, 0, "{err}");
     let file = read(&out);
     assert_eq!(scalars(&file, "episode_1/reward/total").len(), 40);
+    // The layout came too: six views (two scenes, four panels), and, for a cart-pole, no
+    // camera to look through.
+    let views = file.keys().filter(|p| p.starts_with("view/"));
+    assert_eq!(
+        views
+            .clone()
+            .filter(|p| p.matches('/').count() == 1)
+            .count(),
+        6
+    );
+    assert!(views.clone().all(|p| !p.ends_with("/EyeControls3D")));
+    assert!(!file.contains_key("episode_0/world/eye"));
     // Through the command's progress observer too.
     assert_eq!(scalars(&file, "episode_1/value/critic").len(), 40);
     assert_eq!(scalars(&file, "episode_1/value/return_to_go").len(), 40);
@@ -519,7 +531,7 @@ fn a_replay_looks_through_a_camera_that_follows_each_episodes_robot() {
     let dir = tempdir("rrd-layout");
     let path = dir.join("layout.rrd");
     let rec = rrd::create(&path, "test", &provenance("humanoid")).unwrap();
-    let mut observer = ReplayRecorder::for_replay(&rec, false, 2, &humanoid).unwrap();
+    let mut observer = ReplayRecorder::following(&rec, false, &humanoid).unwrap();
     record_observed(
         env::task("humanoid").unwrap(),
         &humanoid,
@@ -529,6 +541,7 @@ fn a_replay_looks_through_a_camera_that_follows_each_episodes_robot() {
         &mut observer,
     )
     .unwrap();
+    observer.send_layout().unwrap();
     rec.finish().unwrap();
     drop(rec);
     let file = read(&path);
