@@ -334,8 +334,9 @@ impl BlueprintWriter {
 
 /// A camera that follows a replay's robot, as MuJoCo's tracking cameras do: it keeps its
 /// offset from the robot's root in x and y, its height and its direction, and each episode's
-/// 3D view looks through it. (The viewer can follow an entity by itself, but it frames the
-/// entity's own drawn bounds, and a root body's geom is one torso a hand's width away.)
+/// 3D view looks through it. (The viewer can follow an entity by itself, but only one with
+/// drawn bounds of its own, which a body entity lacks, and it sets the eye at 1.5 times
+/// their radius: for a humanoid's torso capsule, about 25 cm away.)
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReplayEye {
     /// Index of the followed body.
