@@ -182,13 +182,15 @@ impl Recording {
 }
 
 /// Sends the viewer layout of a replay: one 3D view per episode (as tabs), beside the
-/// rewards, the controls, the critic's value against the return to go, and the episode
-/// events of episode 0, on the `step` timeline. With an `eye`, each episode's view looks
+/// rewards, the controls, the critic's value against the return to go, the ground's force
+/// on each body (if the ground touched it), and the episode events of episode 0, on the
+/// `step` timeline. With an `eye`, each episode's view looks
 /// through that episode's camera.
 fn send_replay_layout(
     stream: &RecordingStream,
     episodes: usize,
     eye: Option<&ReplayEye>,
+    ground_force: bool,
 ) -> Result<()> {
     use rerun::external::re_sdk_types::blueprint::archetypes::{
         EyeControls3D, TimePanelBlueprint, ViewportBlueprint,
@@ -209,7 +211,7 @@ fn send_replay_layout(
         }
         scenes.push(view);
     }
-    let plots = [
+    let mut plots = vec![
         bp.view("TimeSeries", "reward (episode 0)", "episode_0/reward")?,
         bp.view("TimeSeries", "actions (episode 0)", "episode_0/actions")?,
         bp.view(
@@ -217,8 +219,15 @@ fn send_replay_layout(
             "value and return to go (episode 0)",
             "episode_0/value",
         )?,
-        bp.view("TextLog", "events", "/")?,
     ];
+    if ground_force {
+        plots.push(bp.view(
+            "TimeSeries",
+            "ground force on each body, N (episode 0)",
+            "episode_0/ground_force",
+        )?);
+    }
+    plots.push(bp.view("TextLog", "events", "/")?);
     let tabs = bp.container(ContainerKind::Tabs, &scenes, &[])?;
     let plots = bp.container(ContainerKind::Vertical, &plots, &[])?;
     let root = bp.container(ContainerKind::Horizontal, &[tabs, plots], &[3.0, 2.0])?;
@@ -393,10 +402,7 @@ impl ReplayEye {
             Matrix3::from_columns(&[right, down, forward]),
         ));
         let names: Vec<String> = model.names(ObjKind::Body).iter().map(|n| part(n)).collect();
-        let mut entity = "eye".to_string();
-        while names.contains(&entity) {
-            entity.push('_');
-        }
+        let entity = unused_name("eye", &names);
         Ok(Some(Self {
             body,
             entity,
@@ -580,6 +586,21 @@ struct Layout {
     qvel: Vec<String>,
     /// `actions/<actuator>`.
     actions: Vec<String>,
+    /// The geoms that count as ground ([`Model::ground_geoms`]).
+    ground: Vec<usize>,
+    /// Entity name, under `world/`, of the ground's contact forces.
+    ground_forces: String,
+    /// Arrow length per newton: 1 m for the model's whole weight.
+    force_scale: f32,
+}
+
+/// `base`, or `base` with underscores added until no body has the name.
+fn unused_name(base: &str, bodies: &[String]) -> String {
+    let mut name = base.to_string();
+    while bodies.contains(&name) {
+        name.push('_');
+    }
+    name
 }
 
 impl Layout {
@@ -630,6 +651,9 @@ impl Layout {
             .map(|n| format!("actions/{}", part(n)))
             .collect();
         Self {
+            ground: model.ground_geoms(),
+            ground_forces: unused_name("ground_forces", &bodies),
+            force_scale: (1.0 / (model.total_mass().max(1e-6) * 9.81)) as f32,
             bodies,
             geoms,
             qpos,
@@ -661,6 +685,15 @@ struct EpisodeBuffer {
     gamma: f64,
     /// Text events: (row index, level, text).
     events: Vec<(usize, &'static str, String)>,
+    /// The ground's contacts of each state row: how many, then each one's point, its force
+    /// as an arrow, the body pushed and the force's vertical part (N), flat across rows.
+    contact_counts: Vec<usize>,
+    contact_pos: Vec<[f32; 3]>,
+    contact_arrow: Vec<[f32; 3]>,
+    contact_body: Vec<usize>,
+    contact_up: Vec<f64>,
+    /// Reused by each row's contact query.
+    contacts: Vec<crate::sim::GroundContact>,
 }
 
 impl EpisodeBuffer {
@@ -680,7 +713,17 @@ impl EpisodeBuffer {
         }
     }
 
-    fn push_state(&mut self, step: i64, sim: &Sim) {
+    fn push_state(&mut self, step: i64, sim: &Sim, layout: &Layout) {
+        self.contacts.clear();
+        sim.ground_contacts(&layout.ground, &mut self.contacts);
+        self.contact_counts.push(self.contacts.len());
+        for c in &self.contacts {
+            self.contact_pos.push(c.pos.map(|x| x as f32));
+            self.contact_arrow
+                .push(c.force.map(|f| f as f32 * layout.force_scale));
+            self.contact_body.push(c.body);
+            self.contact_up.push(c.force[2]);
+        }
         self.steps.push(step);
         self.times.push(sim.time_s());
         let (xpos, xquat) = (sim.xpos(), sim.xquat());
@@ -719,6 +762,8 @@ pub struct ReplayRecorder<'r> {
     eye: Option<ReplayEye>,
     /// One more than the highest episode number begun.
     episodes_begun: usize,
+    /// Whether the ground touched the robot in episode 0, whose forces the layout plots.
+    ground_force_plotted: bool,
 }
 
 impl<'r> ReplayRecorder<'r> {
@@ -733,6 +778,7 @@ impl<'r> ReplayRecorder<'r> {
             episodes: BTreeMap::new(),
             eye: None,
             episodes_begun: 0,
+            ground_force_plotted: false,
         }
     }
 
@@ -750,7 +796,12 @@ impl<'r> ReplayRecorder<'r> {
     /// [`send_replay_layout`]); call it once, after the last.
     pub fn send_layout(&self) -> Result<()> {
         let episodes = self.episodes_begun.max(1);
-        send_replay_layout(self.rec, episodes, self.eye.as_ref())
+        send_replay_layout(
+            self.rec,
+            episodes,
+            self.eye.as_ref(),
+            self.ground_force_plotted,
+        )
     }
 
     /// Every episode goes under `prefix` (a training replay's `replays/iter_<n>`).
@@ -783,6 +834,12 @@ impl<'r> ReplayRecorder<'r> {
                 Transform3D::from_translation_rotation(g.pos.map(|x| x as f32), xyzw(g.quat));
             let parts: [&dyn AsComponents; 2] = [&local, shape.as_ref()];
             self.rec.log_static(at.as_str(), &parts)?;
+        }
+        if !layout.ground.is_empty() {
+            self.rec.log_static(
+                format!("{root}world/{}", layout.ground_forces),
+                &rerun::Arrows3D::update_fields().with_colors([Color::from_rgb(230, 90, 40)]),
+            )?;
         }
         if let Some(eye) = &self.eye {
             // Its frustum sits inside the viewer's near plane, so it never shows.
@@ -829,6 +886,16 @@ impl<'r> ReplayRecorder<'r> {
                 t.columns_of_unit_batches()?,
             )?;
         }
+        if ep.contact_counts.iter().any(|&n| n > 0) {
+            self.rec.send_columns(
+                format!("{root}world/{}", layout.ground_forces),
+                state_times(),
+                rerun::Arrows3D::update_fields()
+                    .with_vectors(ep.contact_arrow.iter().copied())
+                    .with_origins(ep.contact_pos.iter().copied())
+                    .columns(ep.contact_counts.iter().copied())?,
+            )?;
+        }
         let scalars = |path: &str, values: &[f64], state: bool| -> Result<()> {
             let cols = Scalars::new(values.iter().copied()).columns_of_unit_batches()?;
             if state {
@@ -845,6 +912,28 @@ impl<'r> ReplayRecorder<'r> {
         }
         for (path, s) in layout.qvel.iter().zip(&ep.qvel) {
             scalars(path, s, true)?;
+        }
+        // The vertical force the ground puts on each body it touched, row by row: the
+        // feet's series side by side are the gait's footfall pattern.
+        let mut touched: Vec<usize> = ep.contact_body.clone();
+        touched.sort_unstable();
+        touched.dedup();
+        for &b in &touched {
+            let mut up = Vec::with_capacity(ep.contact_counts.len());
+            let mut at = 0;
+            for &n in &ep.contact_counts {
+                let row = at..at + n;
+                up.push(
+                    ep.contact_body[row.clone()]
+                        .iter()
+                        .zip(&ep.contact_up[row])
+                        .filter(|(&cb, _)| cb == b)
+                        .map(|(_, &f)| f)
+                        .sum(),
+                );
+                at += n;
+            }
+            scalars(&format!("ground_force/{}", layout.bodies[b]), &up, true)?;
         }
         if ep.steps.len() > 1 {
             for (path, s) in layout.actions.iter().zip(&ep.actions) {
@@ -910,7 +999,7 @@ impl EpisodeObserver for ReplayRecorder<'_> {
         self.log_scene(&root, &layout)?;
         self.episodes_begun = self.episodes_begun.max(k + 1);
         let mut ep = EpisodeBuffer::new(&layout, env.spec().reward_terms);
-        ep.push_state(0, env.sim());
+        ep.push_state(0, env.sim(), &layout);
         let seed = seed.map_or("continuing the previous stream".into(), |s| {
             format!("seed {s}")
         });
@@ -930,12 +1019,13 @@ impl EpisodeObserver for ReplayRecorder<'_> {
         step: &Step,
     ) -> Result<()> {
         let log_obs = self.log_obs;
+        let layout = self.layout.as_ref().context("replay: no model layout")?;
         let ep = self
             .episodes
             .get_mut(&k)
             .context("replay: a step came before its episode began")?;
         let n = ep.steps.len() as i64;
-        ep.push_state(n, env.sim());
+        ep.push_state(n, env.sim(), layout);
         // The control each actuator received, after clipping (and after the discrete
         // action table), so that the series is in actuator units for every task.
         for (s, &u) in ep.actions.iter_mut().zip(env.sim().ctrl()) {
@@ -983,6 +1073,9 @@ impl EpisodeObserver for ReplayRecorder<'_> {
         ));
         let layout = self.layout.take().context("replay: no model layout")?;
         let root = self.root(k);
+        if k == 0 {
+            self.ground_force_plotted = ep.contact_counts.iter().any(|&n| n > 0);
+        }
         let sent = self.send(&root, ep, &layout);
         self.layout = Some(layout);
         sent

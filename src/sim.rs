@@ -853,6 +853,17 @@ pub struct Sim {
     state_len: usize,
 }
 
+/// A contact of the ground with a body, as [`Sim::ground_contacts`] finds it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GroundContact {
+    /// The body the ground pushes.
+    pub body: usize,
+    /// Contact point, world frame (midway between the two surfaces).
+    pub pos: [f64; 3],
+    /// Force of the ground on the body, world frame, N.
+    pub force: [f64; 3],
+}
+
 /// The full integration state of a simulation and its sensor readings, for exact snapshot
 /// and restore.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -1066,6 +1077,41 @@ impl Sim {
     pub fn cfrc_ext(&self) -> &[f64] {
         self.data.cfrc_ext().as_flattened()
     }
+    /// Appends to `out` each contact between one of the `ground` geoms and a geom of another
+    /// body that carries force. `mj_step` finds contacts and solves their forces before it
+    /// integrates, so after a step these are one timestep older than the state.
+    pub fn ground_contacts(&self, ground: &[usize], out: &mut Vec<GroundContact>) {
+        let body = self.model.inner.geom_bodyid();
+        for (i, c) in self.data.contact().iter().enumerate() {
+            let [g0, g1] = c.geom.map(|g| g as usize);
+            let on_second = match (ground.contains(&g0), ground.contains(&g1)) {
+                (true, false) => true,
+                (false, true) => false,
+                _ => continue,
+            };
+            if c.efc_address < 0 {
+                continue;
+            }
+            let Ok(f) = self.data.try_contact_force(i) else {
+                continue;
+            };
+            // The contact frame's rows are the normal (from geom 0 to geom 1) and two
+            // tangents; the force is the one geom 0 exerts on geom 1.
+            let fr = &c.frame;
+            let mut force: [f64; 3] =
+                std::array::from_fn(|k| f[0] * fr[k] + f[1] * fr[3 + k] + f[2] * fr[6 + k]);
+            let pushed = if on_second { g1 } else { g0 };
+            if !on_second {
+                force = force.map(|x| -x);
+            }
+            out.push(GroundContact {
+                body: body[pushed] as usize,
+                pos: c.pos,
+                force,
+            });
+        }
+    }
+
     /// Sensor readings, `[nsensordata]`.
     pub fn sensordata(&self) -> &[f64] {
         self.data.sensordata()

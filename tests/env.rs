@@ -393,3 +393,38 @@ fn the_built_in_quadruped_is_compiled_in_with_the_sha_of_its_urdf() {
     assert_eq!(m.sha256, gruppo::sim::sha256_hex(&on_disk));
     assert_eq!(m.nu(), 12);
 }
+
+#[test]
+fn ground_contacts_carry_the_weight_of_a_resting_box_and_push_it_up() {
+    use gruppo::sim::{GroundContact, Sim};
+    // A 2 kg box at rest on the floor, and a ball resting on the box: the ground holds up
+    // both (3 kg), through the box alone; the ball's contact with the box is not the ground's.
+    let m = Model::from_xml_str(
+        "box",
+        "<mujoco><worldbody><geom name='floor' type='plane' size='5 5 .1'/>\
+         <body name='box' pos='0.3 -0.2 0.1'><freejoint/>\
+         <geom type='box' size='.2 .1 .1' mass='2'/></body>\
+         <body name='ball' pos='0.3 -0.2 0.25'><freejoint/>\
+         <geom type='sphere' size='.05' mass='1'/></body>\
+         </worldbody></mujoco>",
+    )
+    .unwrap();
+    let mut sim = Sim::new(&m).unwrap();
+    sim.reset();
+    sim.step(1000);
+    let ground = m.ground_geoms();
+    let mut contacts: Vec<GroundContact> = Vec::new();
+    sim.ground_contacts(&ground, &mut contacts);
+    assert!(contacts.len() >= 4, "{contacts:?}");
+    let box_body = m.id(gruppo::sim::ObjKind::Body, "box").unwrap();
+    assert!(contacts.iter().all(|c| c.body == box_body), "{contacts:?}");
+    let total: [f64; 3] = std::array::from_fn(|k| contacts.iter().map(|c| c.force[k]).sum::<f64>());
+    let weight = 3.0 * 9.81;
+    assert!((total[2] - weight).abs() < 1e-3 * weight, "{total:?}");
+    assert!(total[0].abs() < 1e-6 && total[1].abs() < 1e-6, "{total:?}");
+    // At the box's bottom face, within its footprint.
+    for c in &contacts {
+        assert!(c.pos[2].abs() < 1e-3, "{c:?}");
+        assert!((c.pos[0] - 0.3).abs() <= 0.2 + 1e-6 && (c.pos[1] + 0.2).abs() <= 0.1 + 1e-6);
+    }
+}

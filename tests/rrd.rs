@@ -349,8 +349,8 @@ fn train_writes_curves_and_replays_and_replay_refuses_to_overwrite() {
     assert_eq!(code, 0, "{err}");
     let file = read(&out);
     assert_eq!(scalars(&file, "episode_1/reward/total").len(), 40);
-    // The layout came too: six views (two scenes, four panels), and, for a cart-pole, no
-    // camera to look through.
+    // The layout came too: six views (two scenes, four panels: no ground touches the
+    // cart-pole), and, for a cart-pole, no camera to look through.
     let views = file.keys().filter(|p| p.starts_with("view/"));
     assert_eq!(
         views
@@ -607,6 +607,70 @@ fn a_replay_looks_through_a_camera_that_follows_each_episodes_robot() {
             }
         }
     }
-    // Two scenes and four panels in two containers, which the root holds.
-    assert_eq!(held, 2 + 4 + 2);
+    // Two scenes and five panels (the ground touched the humanoid, so its forces are
+    // plotted) in two containers, which the root holds.
+    assert!(file
+        .keys()
+        .any(|p| p.starts_with("episode_0/ground_force/")));
+    assert_eq!(held, 2 + 5 + 2);
+}
+
+#[test]
+fn a_replay_draws_the_grounds_forces_and_plots_them_per_body() {
+    use rerun::Arrows3D;
+    let task = env::task("quadruped").unwrap();
+    let model = env::default_model(task.as_ref()).unwrap();
+    let dir = tempdir("rrd-forces");
+    let path = dir.join("q.rrd");
+    let rec = rrd::create(&path, "test", &provenance("quadruped")).unwrap();
+    let mut observer = ReplayRecorder::following(&rec, false, &model).unwrap();
+    let steps = 100;
+    record_observed(task, &model, &Scripted::Zero, 0, steps, &mut observer).unwrap();
+    observer.send_layout().unwrap();
+    rec.finish().unwrap();
+    drop(rec);
+    let file = read(&path);
+
+    let comp = Arrows3D::descriptor_vectors().component;
+    let arrows = &file["episode_0/world/ground_forces"];
+    let mut rows: Vec<(i64, Vec<[f32; 3]>)> = Vec::new();
+    for c in arrows {
+        let times = c
+            .iter_component_indices("step".into(), comp)
+            .map(|(t, _)| t.as_i64());
+        let values = c
+            .iter_component::<rerun::components::Vector3D>(comp)
+            .map(|v| v.iter().map(|x| x.0 .0).collect::<Vec<_>>());
+        rows.extend(times.zip(values));
+    }
+    rows.sort_by_key(|r| r.0);
+    assert_eq!(rows.len(), steps + 1);
+    // Standing on its servos, the robot ends at rest: the ground holds up its weight, and
+    // the arrows (1 m for the whole weight) sum to 1 m up.
+    let (_, last) = rows.last().unwrap();
+    assert!(last.len() >= 4, "{last:?}");
+    let up: f32 = last.iter().map(|v| v[2]).sum();
+    assert!((up - 1.0).abs() < 0.02, "{up}");
+    // Each foot's series is its own share of that force, row by row.
+    let weight = model.total_mass() * 9.81;
+    let feet: Vec<String> = file
+        .keys()
+        .filter_map(|p| p.strip_prefix("episode_0/ground_force/"))
+        .map(str::to_string)
+        .collect();
+    assert_eq!(feet.len(), 4, "{feet:?}");
+    let per_foot: Vec<Vec<(i64, f64)>> = feet
+        .iter()
+        .map(|f| scalars(&file, &format!("episode_0/ground_force/{f}")))
+        .collect();
+    for (k, (step, arrows)) in rows.iter().enumerate() {
+        let plotted: f64 = per_foot.iter().map(|s| s[k].1).sum();
+        assert_eq!(per_foot[0][k].0, *step);
+        let drawn: f64 = arrows.iter().map(|v| v[2] as f64).sum::<f64>() * weight;
+        assert!(
+            (plotted - drawn).abs() < 1e-3 * weight,
+            "step {step}: {plotted} {drawn}"
+        );
+    }
+    assert!(per_foot.iter().all(|s| s.last().unwrap().1 > 0.1 * weight));
 }
