@@ -1002,6 +1002,7 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
     let log_every = (cfg.total_steps.div_ceil(trainer.steps_per_iter()) / 20).max(1);
     let mut last: Option<Metrics> = None;
     let mut last_return: Option<f64> = None;
+    let mut replays: Vec<(u64, u64)> = Vec::new();
     while !trainer.done() {
         let m = trainer.iterate()?;
         if let Some(out) = &mut metrics_out {
@@ -1012,8 +1013,12 @@ fn train_on(a: TrainArgs, comm: Rc<dyn Comm>) -> Result<i32> {
             rec.log_metrics(m.global_step, &m)?;
             if a.replay_every.is_some_and(|k| m.iteration % k == 0) {
                 let prefix = format!("replays/iter_{}", m.iteration);
-                let mut observer = crate::rrd::ReplayRecorder::at(rec, &prefix);
+                let mut observer =
+                    crate::rrd::ReplayRecorder::training(rec, &prefix, m.global_step);
                 trainer.replay(a.replay_steps, &mut observer)?;
+                replays.push((m.iteration, m.global_step));
+                // Sent again with each replay, so that a file cut short has a layout too.
+                rec.send_training_layout(&replays, observer.eye())?;
             }
         }
         last_return = m.episode_return_mean.or(last_return);
@@ -1161,7 +1166,7 @@ fn replay(a: ReplayArgs) -> Result<i32> {
         stochastic: false,
         units: ValueUnits::of(&loaded.config),
     };
-    let mut recorder = crate::rrd::ReplayRecorder::following(&rec, a.obs, &loaded.model)?;
+    let mut recorder = crate::rrd::ReplayRecorder::following(&rec, a.obs);
     let report = evaluate_observed(
         task,
         &loaded.model,
@@ -1469,7 +1474,7 @@ fn rollout(a: RolloutArgs) -> Result<i32> {
             checkpoint: a.run.as_ref().map(|r| r.display().to_string()),
         };
         let rec = crate::rrd::create(&out, &format!("rollout {}", cfg.task), &what)?;
-        let mut observer = crate::rrd::ReplayRecorder::following(&rec, a.obs, &model)?;
+        let mut observer = crate::rrd::ReplayRecorder::following(&rec, a.obs);
         crate::regress::record_observed(task, &model, &actor, a.seed, a.steps, &mut observer)?;
         observer.send_layout()?;
         rec.finish()?;

@@ -166,6 +166,16 @@ impl Recording {
         }
     }
 
+    /// Sends a training run's viewer layout for the replays logged so far, each an
+    /// `(iteration, global_step)`, followed by `eye` (see [`send_training_layout`]).
+    pub fn send_training_layout(
+        &self,
+        replays: &[(u64, u64)],
+        eye: Option<&ReplayEye>,
+    ) -> Result<()> {
+        send_training_layout(&self.stream, replays, eye)
+    }
+
     /// Logs every numeric field of a metrics record as `train/<field>` at `global_step`.
     pub fn log_metrics(&self, global_step: u64, metrics: &impl Serialize) -> Result<()> {
         let rec = &self.stream;
@@ -192,24 +202,12 @@ fn send_replay_layout(
     eye: Option<&ReplayEye>,
     ground_force: bool,
 ) -> Result<()> {
-    use rerun::external::re_sdk_types::blueprint::archetypes::{
-        EyeControls3D, TimePanelBlueprint, ViewportBlueprint,
-    };
-    use rerun::external::re_sdk_types::blueprint::components::{
-        ContainerKind, RootContainer, TimelineName,
-    };
+    use rerun::external::re_sdk_types::blueprint::archetypes::TimePanelBlueprint;
+    use rerun::external::re_sdk_types::blueprint::components::{ContainerKind, TimelineName};
     let mut bp = BlueprintWriter::new(stream)?;
     let mut scenes = Vec::with_capacity(episodes);
     for k in 0..episodes {
-        let view = bp.view("3D", &format!("episode {k}"), &format!("episode_{k}/world"))?;
-        if let Some(eye) = eye {
-            bp.rec.log(
-                format!("{}/EyeControls3D", view.path),
-                &EyeControls3D::new()
-                    .with_tracking_entity(format!("/episode_{k}/world/{}", eye.entity)),
-            )?;
-        }
-        scenes.push(view);
+        scenes.push(bp.scene(&format!("episode {k}"), &format!("episode_{k}/world"), eye)?);
     }
     let mut plots = vec![
         bp.view("TimeSeries", "reward (episode 0)", "episode_0/reward")?,
@@ -231,15 +229,58 @@ fn send_replay_layout(
     let tabs = bp.container(ContainerKind::Tabs, &scenes, &[])?;
     let plots = bp.container(ContainerKind::Vertical, &plots, &[])?;
     let root = bp.container(ContainerKind::Horizontal, &[tabs, plots], &[3.0, 2.0])?;
-    bp.rec.log(
-        "viewport",
-        &ViewportBlueprint::new().with_root_container(RootContainer(root.id)),
-    )?;
-    bp.rec.log(
-        "time_panel",
-        &TimePanelBlueprint::new().with_timeline(TimelineName("step".into())),
-    )?;
-    bp.send(stream)
+    bp.send(
+        stream,
+        &root,
+        TimePanelBlueprint::new().with_timeline(TimelineName("step".into())),
+    )
+}
+
+/// Sends the viewer layout of a training run's file: one 3D view per replay so far (as tabs),
+/// each looking through its following camera if any, beside the episode return and the
+/// losses. The time panel starts paused on `global_step`, where the curves are and each
+/// replay, from its training step on, shows its last pose; on `step` the replays play. (A rerun view cannot choose its own timeline: rerun issue #6828.)
+fn send_training_layout(
+    stream: &RecordingStream,
+    replays: &[(u64, u64)],
+    eye: Option<&ReplayEye>,
+) -> Result<()> {
+    use rerun::external::re_sdk_types::blueprint::archetypes::TimePanelBlueprint;
+    use rerun::external::re_sdk_types::blueprint::components::{
+        ContainerKind, PlayState, TimelineName,
+    };
+    let mut bp = BlueprintWriter::new(stream)?;
+    let mut scenes = Vec::with_capacity(replays.len());
+    for &(iteration, step) in replays {
+        scenes.push(bp.scene(
+            &format!("iteration {iteration}, at step {step} (plays on `step`)"),
+            &format!("replays/iter_{iteration}/world"),
+            eye,
+        )?);
+    }
+    let plots = [
+        bp.view("TimeSeries", "episode return", "train/episode_return_mean")?,
+        bp.view_of(
+            "TimeSeries",
+            "policy and value loss",
+            "train",
+            &["+ $origin/policy_loss", "+ $origin/value_loss"],
+        )?,
+    ];
+    let plots = bp.container(ContainerKind::Vertical, &plots, &[])?;
+    let root = if scenes.is_empty() {
+        plots
+    } else {
+        let tabs = bp.container(ContainerKind::Tabs, &scenes, &[])?;
+        bp.container(ContainerKind::Horizontal, &[tabs, plots], &[3.0, 2.0])?
+    };
+    bp.send(
+        stream,
+        &root,
+        TimePanelBlueprint::new()
+            .with_timeline(TimelineName("global_step".into()))
+            .with_play_state(PlayState::Paused),
+    )
 }
 
 /// One view or container of a blueprint: its entity path and id.
@@ -254,7 +295,6 @@ struct BlueprintItem {
 struct BlueprintWriter {
     rec: RecordingStream,
     storage: rerun::sink::MemorySinkStorage,
-    items: u64,
 }
 
 impl BlueprintWriter {
@@ -266,23 +306,15 @@ impl BlueprintWriter {
         let (rec, storage) = RecordingStreamBuilder::new(app).blueprint().memory()?;
         // The viewer reads blueprint data on this timeline.
         rec.set_time_sequence("blueprint", 0);
-        Ok(Self {
-            rec,
-            storage,
-            items: 0,
-        })
+        Ok(Self { rec, storage })
     }
 
-    /// A fresh id, numbered so that the same layout writes the same file.
+    /// A fresh id. Random, as rerun's own builder makes them: the viewer keeps each view's
+    /// state by its id across the layouts it is sent (a training run sends one per replay,
+    /// and files of one application share their layouts), so a number reused for a view of
+    /// another kind broke it ("Failed to downcast view's state").
     fn next(&mut self, kind: &str) -> BlueprintItem {
-        self.items += 1;
-        let mut bytes = [0u8; 16];
-        bytes[..6].copy_from_slice(b"gruppo");
-        bytes[8..].copy_from_slice(&self.items.to_be_bytes());
-        // Version 4, RFC 4122 variant, as a random id would be marked.
-        bytes[6] = 0x40;
-        bytes[8] = 0x80;
-        let id = rerun::external::re_sdk_types::datatypes::Uuid { bytes };
+        let id = rerun::external::re_sdk_types::datatypes::Uuid::random();
         BlueprintItem {
             path: format!("{kind}/{id}"),
             id,
@@ -291,11 +323,23 @@ impl BlueprintWriter {
 
     /// A view of `class` named `name` that shows everything under `origin`.
     fn view(&mut self, class: &str, name: &str, origin: &str) -> Result<BlueprintItem> {
+        self.view_of(class, name, origin, &["$origin/**"])
+    }
+
+    /// A view of `class` named `name` at `origin` that shows what the `queries` (rerun's
+    /// entity query expressions) take.
+    fn view_of(
+        &mut self,
+        class: &str,
+        name: &str,
+        origin: &str,
+        queries: &[&str],
+    ) -> Result<BlueprintItem> {
         use rerun::external::re_sdk_types::blueprint::archetypes::{ViewBlueprint, ViewContents};
         let item = self.next("view");
         self.rec.log(
             format!("{}/ViewContents", item.path),
-            &ViewContents::new(["$origin/**"]),
+            &ViewContents::new(queries.iter().copied()),
         )?;
         self.rec.log(
             item.path.as_str(),
@@ -324,8 +368,40 @@ impl BlueprintWriter {
         Ok(item)
     }
 
-    /// Sends the blueprint through `recording` and makes it the active and default layout.
-    fn send(self, recording: &RecordingStream) -> Result<()> {
+    /// A 3D view of everything under `origin`, looking through the episode's camera if
+    /// there is one.
+    fn scene(
+        &mut self,
+        name: &str,
+        origin: &str,
+        eye: Option<&ReplayEye>,
+    ) -> Result<BlueprintItem> {
+        use rerun::external::re_sdk_types::blueprint::archetypes::EyeControls3D;
+        let view = self.view("3D", name, origin)?;
+        if let Some(eye) = eye {
+            self.rec.log(
+                format!("{}/EyeControls3D", view.path),
+                &EyeControls3D::new().with_tracking_entity(format!("/{origin}/{}", eye.entity)),
+            )?;
+        }
+        Ok(view)
+    }
+
+    /// Sends the blueprint, with `root` as the whole viewport and `time_panel`'s settings,
+    /// through `recording`, and makes it the active and default layout.
+    fn send(
+        self,
+        recording: &RecordingStream,
+        root: &BlueprintItem,
+        time_panel: rerun::external::re_sdk_types::blueprint::archetypes::TimePanelBlueprint,
+    ) -> Result<()> {
+        use rerun::external::re_sdk_types::blueprint::archetypes::ViewportBlueprint;
+        use rerun::external::re_sdk_types::blueprint::components::RootContainer;
+        self.rec.log(
+            "viewport",
+            &ViewportBlueprint::new().with_root_container(RootContainer(root.id)),
+        )?;
+        self.rec.log("time_panel", &time_panel)?;
         self.rec.flush_blocking()?;
         let msgs = self.storage.take();
         let Some(first) = msgs.first() else {
@@ -764,6 +840,10 @@ pub struct ReplayRecorder<'r> {
     episodes_begun: usize,
     /// Whether the ground touched the robot in episode 0, whose forces the layout plots.
     ground_force_plotted: bool,
+    /// Whether episodes get a following camera ([`ReplayEye`]), found at the first.
+    follow: bool,
+    /// A training replay's `global_step`, which its 3D scene is logged at too.
+    global_step: Option<i64>,
 }
 
 impl<'r> ReplayRecorder<'r> {
@@ -779,17 +859,35 @@ impl<'r> ReplayRecorder<'r> {
             eye: None,
             episodes_begun: 0,
             ground_force_plotted: false,
+            follow: false,
+            global_step: None,
         }
     }
 
     /// Episodes under `episode_<k>/` as [`Self::new`], each followed by a camera when the
-    /// root of `model` travels; [`Self::send_layout`] then makes each episode's view look
+    /// model's root travels; [`Self::send_layout`] then makes each episode's view look
     /// through it.
-    pub fn following(rec: &'r Recording, log_obs: bool, model: &Model) -> Result<Self> {
-        Ok(Self {
-            eye: ReplayEye::of(model)?,
+    pub fn following(rec: &'r Recording, log_obs: bool) -> Self {
+        Self {
+            follow: true,
             ..Self::new(rec, log_obs)
-        })
+        }
+    }
+
+    /// A training replay: its episode under `prefix` (`replays/iter_<n>`), with the
+    /// following camera, and its 3D scene at `global_step` too, so that the training
+    /// layout ([`Recording::send_training_layout`]) shows it beside the curves.
+    pub fn training(rec: &'r Recording, prefix: &str, global_step: u64) -> Self {
+        Self {
+            follow: true,
+            global_step: Some(global_step as i64),
+            ..Self::at(rec, prefix)
+        }
+    }
+
+    /// The camera this recorder's episodes are followed by, once the first has begun.
+    pub fn eye(&self) -> Option<&ReplayEye> {
+        self.eye.as_ref()
     }
 
     /// Sends the viewer layout for the episodes begun so far (see
@@ -821,10 +919,37 @@ impl<'r> ReplayRecorder<'r> {
         }
     }
 
+    /// Logs what does not move in an episode: static in a replay; in a training replay at
+    /// its first row instead (step 0 and its `global_step`), so that on the `global_step`
+    /// timeline nothing of a replay shows before it was made.
+    fn log_fixed(&self, path: &str, parts: &dyn AsComponents) -> Result<()> {
+        let Some(g) = self.global_step else {
+            self.rec.log_static(path, parts)?;
+            return Ok(());
+        };
+        let columns = parts
+            .as_serialized_batches()
+            .into_iter()
+            .map(|b| {
+                let n = b.array.len();
+                b.partitioned([n])
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        self.rec.send_columns(
+            path,
+            [
+                TimeColumn::new_sequence("step", [0]),
+                TimeColumn::new_sequence("global_step", [g]),
+            ],
+            columns,
+        )?;
+        Ok(())
+    }
+
     fn log_scene(&self, root: &str, layout: &Layout) -> Result<()> {
         // MuJoCo is z-up.
-        self.rec.log_static(
-            format!("{root}world"),
+        self.log_fixed(
+            &format!("{root}world"),
             &rerun::ViewCoordinates::RIGHT_HAND_Z_UP(),
         )?;
         for (path, g) in &layout.geoms {
@@ -833,18 +958,18 @@ impl<'r> ReplayRecorder<'r> {
             let local =
                 Transform3D::from_translation_rotation(g.pos.map(|x| x as f32), xyzw(g.quat));
             let parts: [&dyn AsComponents; 2] = [&local, shape.as_ref()];
-            self.rec.log_static(at.as_str(), &parts)?;
+            self.log_fixed(&at, &parts)?;
         }
         if !layout.ground.is_empty() {
-            self.rec.log_static(
-                format!("{root}world/{}", layout.ground_forces),
+            self.log_fixed(
+                &format!("{root}world/{}", layout.ground_forces),
                 &rerun::Arrows3D::update_fields().with_colors([Color::from_rgb(230, 90, 40)]),
             )?;
         }
         if let Some(eye) = &self.eye {
             // Its frustum sits inside the viewer's near plane, so it never shows.
-            self.rec.log_static(
-                format!("{root}world/{}", eye.entity),
+            self.log_fixed(
+                &format!("{root}world/{}", eye.entity),
                 &rerun::Pinhole::from_fov_and_aspect_ratio(ReplayEye::FOV_Y, 16.0 / 9.0)
                     .with_image_plane_distance(0.001),
             )?;
@@ -865,13 +990,25 @@ impl<'r> ReplayRecorder<'r> {
                 TimeColumn::new_duration_secs("sim_time", ep.times[1..].iter().copied()),
             ]
         };
+        // The 3D scene's rows, and for a training replay each at its training step as well:
+        // on that timeline the scene holds the episode's last pose.
+        let scene_times = || {
+            let mut t = state_times().to_vec();
+            if let Some(g) = self.global_step {
+                t.push(TimeColumn::new_sequence(
+                    "global_step",
+                    std::iter::repeat_n(g, ep.steps.len()),
+                ));
+            }
+            t
+        };
         for (b, name) in layout.bodies.iter().enumerate() {
             let t = Transform3D::default()
                 .with_many_translation(ep.pos[b].iter().copied())
                 .with_many_quaternion(ep.quat[b].iter().copied());
             self.rec.send_columns(
                 format!("{root}world/{name}"),
-                state_times(),
+                scene_times(),
                 t.columns_of_unit_batches()?,
             )?;
         }
@@ -882,14 +1019,14 @@ impl<'r> ReplayRecorder<'r> {
                 .with_many_quaternion(ep.pos[eye.body].iter().map(|_| rotation));
             self.rec.send_columns(
                 format!("{root}world/{}", eye.entity),
-                state_times(),
+                scene_times(),
                 t.columns_of_unit_batches()?,
             )?;
         }
         if ep.contact_counts.iter().any(|&n| n > 0) {
             self.rec.send_columns(
                 format!("{root}world/{}", layout.ground_forces),
-                state_times(),
+                scene_times(),
                 rerun::Arrows3D::update_fields()
                     .with_vectors(ep.contact_arrow.iter().copied())
                     .with_origins(ep.contact_pos.iter().copied())
@@ -995,6 +1132,9 @@ impl EpisodeObserver for ReplayRecorder<'_> {
             .layout
             .take()
             .unwrap_or_else(|| Layout::new(env.sim().model()));
+        if self.follow && self.eye.is_none() {
+            self.eye = ReplayEye::of(env.sim().model())?;
+        }
         let root = self.root(k);
         self.log_scene(&root, &layout)?;
         self.episodes_begun = self.episodes_begun.max(k + 1);

@@ -331,7 +331,39 @@ fn train_writes_curves_and_replays_and_replay_refuses_to_overwrite() {
         // One value per action: the state rows but the last.
         let values = scalars(&file, &format!("replays/iter_{i}/value/critic"));
         assert_eq!(values.len(), poses.len() - 1, "iter {i}");
+        // The scene is at the iteration's training step too, for the layout's curves.
+        let at = rows::<rerun::components::Translation3D, _>(
+            &file,
+            &format!("replays/iter_{i}/world/pole"),
+            "global_step",
+            Transform3D::descriptor_translation().component,
+            |t| t.0 .0,
+        );
+        assert_eq!(at.len(), poses.len());
+        assert!(at.iter().all(|r| r.0 == losses[i - 1].0), "iter {i}");
     }
+    // The training layout has a 3D view of each replay, beside the curves.
+    let class = rerun::external::re_sdk_types::blueprint::archetypes::ViewBlueprint::descriptor_class_identifier().component;
+    let origin = rerun::external::re_sdk_types::blueprint::archetypes::ViewBlueprint::descriptor_space_origin().component;
+    let text = |path: &str, comp| {
+        file[path].iter().find_map(|c| {
+            c.iter_component::<rerun::components::Text>(comp)
+                .next()
+                .map(|t| t[0].as_str().to_string())
+        })
+    };
+    let mut scenes: Vec<String> = file
+        .keys()
+        .filter(|p| p.starts_with("view/") && p.matches('/').count() == 1)
+        .filter(|p| text(p, class).as_deref() == Some("3D"))
+        .filter_map(|p| text(p, origin))
+        .collect();
+    scenes.sort();
+    scenes.dedup();
+    let expected: Vec<String> = (1..=iters)
+        .map(|i| format!("replays/iter_{i}/world"))
+        .collect();
+    assert_eq!(scenes, expected);
 
     let out = dir.join("replay.rrd");
     let o = out.to_str().unwrap();
@@ -531,7 +563,7 @@ fn a_replay_looks_through_a_camera_that_follows_each_episodes_robot() {
     let dir = tempdir("rrd-layout");
     let path = dir.join("layout.rrd");
     let rec = rrd::create(&path, "test", &provenance("humanoid")).unwrap();
-    let mut observer = ReplayRecorder::following(&rec, false, &humanoid).unwrap();
+    let mut observer = ReplayRecorder::following(&rec, false);
     record_observed(
         env::task("humanoid").unwrap(),
         &humanoid,
@@ -623,7 +655,7 @@ fn a_replay_draws_the_grounds_forces_and_plots_them_per_body() {
     let dir = tempdir("rrd-forces");
     let path = dir.join("q.rrd");
     let rec = rrd::create(&path, "test", &provenance("quadruped")).unwrap();
-    let mut observer = ReplayRecorder::following(&rec, false, &model).unwrap();
+    let mut observer = ReplayRecorder::following(&rec, false);
     let steps = 100;
     record_observed(task, &model, &Scripted::Zero, 0, steps, &mut observer).unwrap();
     observer.send_layout().unwrap();
