@@ -22,6 +22,9 @@ use crate::sim::{Geom, GeomShape, Model, ObjKind, Sim};
 /// Application id of every recording gruppo writes.
 pub const APP_ID: &str = "gruppo";
 
+/// Longest arrow a contact force is drawn with, metres (twice the robot's weight).
+const MAX_FORCE_ARROW: f32 = 1.0;
+
 /// Half-extent used to draw an infinite plane, metres.
 const INFINITE_PLANE_HALF: f32 = 10.0;
 
@@ -666,7 +669,7 @@ struct Layout {
     ground: Vec<usize>,
     /// Entity name, under `world/`, of the ground's contact forces.
     ground_forces: String,
-    /// Arrow length per newton: 1 m for the model's whole weight.
+    /// Arrow length per newton: 0.5 m for the model's whole weight.
     force_scale: f32,
 }
 
@@ -729,7 +732,7 @@ impl Layout {
         Self {
             ground: model.ground_geoms(),
             ground_forces: unused_name("ground_forces", &bodies),
-            force_scale: (1.0 / (model.total_mass().max(1e-6) * 9.81)) as f32,
+            force_scale: (0.5 / (model.total_mass().max(1e-6) * 9.81)) as f32,
             bodies,
             geoms,
             qpos,
@@ -795,8 +798,16 @@ impl EpisodeBuffer {
         self.contact_counts.push(self.contacts.len());
         for c in &self.contacts {
             self.contact_pos.push(c.pos.map(|x| x as f32));
-            self.contact_arrow
-                .push(c.force.map(|f| f as f32 * layout.force_scale));
+            let arrow = c.force.map(|f| f as f32 * layout.force_scale);
+            // A landing can push with several times the weight for a step; longer arrows
+            // would fill the view.
+            let len = arrow.iter().map(|x| x * x).sum::<f32>().sqrt();
+            let fit = if len > MAX_FORCE_ARROW {
+                MAX_FORCE_ARROW / len
+            } else {
+                1.0
+            };
+            self.contact_arrow.push(arrow.map(|x| x * fit));
             self.contact_body.push(c.body);
             self.contact_up.push(c.force[2]);
         }

@@ -678,11 +678,11 @@ fn a_replay_draws_the_grounds_forces_and_plots_them_per_body() {
     rows.sort_by_key(|r| r.0);
     assert_eq!(rows.len(), steps + 1);
     // Standing on its servos, the robot ends at rest: the ground holds up its weight, and
-    // the arrows (1 m for the whole weight) sum to 1 m up.
+    // the arrows (0.5 m for the whole weight) sum to 0.5 m up.
     let (_, last) = rows.last().unwrap();
     assert!(last.len() >= 4, "{last:?}");
     let up: f32 = last.iter().map(|v| v[2]).sum();
-    assert!((up - 1.0).abs() < 0.02, "{up}");
+    assert!((up - 0.5).abs() < 0.01, "{up}");
     // Each foot's series is its own share of that force, row by row.
     let weight = model.total_mass() * 9.81;
     let feet: Vec<String> = file
@@ -695,14 +695,22 @@ fn a_replay_draws_the_grounds_forces_and_plots_them_per_body() {
         .iter()
         .map(|f| scalars(&file, &format!("episode_0/ground_force/{f}")))
         .collect();
+    let length = |v: &[f32; 3]| v.iter().map(|x| x * x).sum::<f32>().sqrt();
+    let mut compared = 0;
     for (k, (step, arrows)) in rows.iter().enumerate() {
         let plotted: f64 = per_foot.iter().map(|s| s[k].1).sum();
         assert_eq!(per_foot[0][k].0, *step);
-        let drawn: f64 = arrows.iter().map(|v| v[2] as f64).sum::<f64>() * weight;
+        assert!(arrows.iter().all(|v| length(v) <= 1.0 + 1e-6), "{arrows:?}");
+        if arrows.iter().any(|v| length(v) > 0.999) {
+            continue; // cut to the longest arrow drawn
+        }
+        compared += 1;
+        let drawn: f64 = arrows.iter().map(|v| v[2] as f64).sum::<f64>() * 2.0 * weight;
         assert!(
             (plotted - drawn).abs() < 1e-3 * weight,
             "step {step}: {plotted} {drawn}"
         );
     }
+    assert!(compared > steps / 2, "{compared}");
     assert!(per_foot.iter().all(|s| s.last().unwrap().1 > 0.1 * weight));
 }
