@@ -1083,6 +1083,10 @@ impl Sim {
     pub fn ground_contacts(&self, ground: &[usize], out: &mut Vec<GroundContact>) {
         let body = self.model.inner.geom_bodyid();
         for (i, c) in self.data.contact().iter().enumerate() {
+            // A flex's contacts name no geom (-1).
+            if c.geom.iter().any(|&g| g < 0) {
+                continue;
+            }
             let [g0, g1] = c.geom.map(|g| g as usize);
             let on_second = match (ground.contains(&g0), ground.contains(&g1)) {
                 (true, false) => true,

@@ -428,3 +428,26 @@ fn ground_contacts_carry_the_weight_of_a_resting_box_and_push_it_up() {
         assert!((c.pos[0] - 0.3).abs() <= 0.2 + 1e-6 && (c.pos[1] + 0.2).abs() <= 0.1 + 1e-6);
     }
 }
+
+#[test]
+fn ground_contacts_skip_a_flex_touching_the_floor() {
+    use gruppo::sim::{GroundContact, Sim};
+    // A cloth (a flex, whose contacts name no geom) lying on the floor beside a box.
+    let m = Model::from_xml_str(
+        "cloth",
+        "<mujoco><worldbody><geom name='floor' type='plane' size='5 5 .1'/>\
+         <flexcomp name='cloth' type='grid' count='4 4 1' spacing='.05 .05 .05' \
+         pos='0 0 .05' radius='.01' dim='2' mass='.1'><edge equality='true'/></flexcomp>\
+         <body name='box' pos='1 0 .1'><freejoint/><geom type='box' size='.1 .1 .1'/></body>\
+         </worldbody></mujoco>",
+    )
+    .unwrap();
+    let mut sim = Sim::new(&m).unwrap();
+    sim.reset();
+    sim.step(300);
+    let mut contacts: Vec<GroundContact> = Vec::new();
+    sim.ground_contacts(&m.ground_geoms(), &mut contacts);
+    let box_body = m.id(gruppo::sim::ObjKind::Body, "box").unwrap();
+    assert!(!contacts.is_empty());
+    assert!(contacts.iter().all(|c| c.body == box_body), "{contacts:?}");
+}
