@@ -255,6 +255,11 @@ fn bind_and_step(task: &str, model: &gruppo::sim::Model, steps: usize) {
                 break;
             }
         }
+        // What a replay reads of it: the ground's contacts, and the camera's start.
+        let mut contacts = Vec::new();
+        e.sim()
+            .ground_contacts(&model.ground_geoms(), &mut contacts);
+        let _ = gruppo::rrd::ReplayEye::of(model);
     }
 }
 
