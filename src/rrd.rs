@@ -20,7 +20,7 @@ use crate::eval::{EpisodeEnd, EpisodeObserver};
 use crate::sim::{Geom, GeomShape, Model, ObjKind, Sim};
 
 mod layout;
-use layout::{send_replay_layout, send_training_layout};
+use layout::{send_replay_layout, send_training_layout, Episode0Series};
 
 /// Application id of every recording gruppo writes.
 pub const APP_ID: &str = "gruppo";
@@ -626,8 +626,8 @@ pub struct ReplayRecorder<'r> {
     eye: Option<ReplayEye>,
     /// One more than the highest episode number begun.
     episodes_begun: usize,
-    /// Whether the ground touched the robot in episode 0, whose forces the layout plots.
-    ground_force_plotted: bool,
+    /// The optional series episode 0 has, which the layout plots.
+    episode0: Episode0Series,
     /// Whether episodes get a following camera ([`ReplayEye`]), found at the first.
     follow: bool,
     /// A training replay's `global_step`, which its 3D scene is logged at too.
@@ -646,7 +646,7 @@ impl<'r> ReplayRecorder<'r> {
             episodes: BTreeMap::new(),
             eye: None,
             episodes_begun: 0,
-            ground_force_plotted: false,
+            episode0: Episode0Series::default(),
             follow: false,
             global_step: None,
         }
@@ -682,12 +682,7 @@ impl<'r> ReplayRecorder<'r> {
     /// [`send_replay_layout`]); call it once, after the last.
     pub fn send_layout(&self) -> Result<()> {
         let episodes = self.episodes_begun.max(1);
-        send_replay_layout(
-            self.rec,
-            episodes,
-            self.eye.as_ref(),
-            self.ground_force_plotted,
-        )
+        send_replay_layout(self.rec, episodes, self.eye.as_ref(), self.episode0)
     }
 
     /// Every episode goes under `prefix` (a training replay's `replays/iter_<n>`).
@@ -1002,7 +997,10 @@ impl EpisodeObserver for ReplayRecorder<'_> {
         let layout = self.layout.take().context("replay: no model layout")?;
         let root = self.root(k);
         if k == 0 {
-            self.ground_force_plotted = ep.contact_counts.iter().any(|&n| n > 0);
+            self.episode0 = Episode0Series {
+                value: !ep.values.is_empty(),
+                ground_force: ep.contact_counts.iter().any(|&n| n > 0),
+            };
         }
         let sent = self.send(&root, ep, &layout);
         self.layout = Some(layout);

@@ -639,12 +639,14 @@ fn a_replay_looks_through_a_camera_that_follows_each_episodes_robot() {
             }
         }
     }
-    // Two scenes and five panels (the ground touched the humanoid, so its forces are
-    // plotted) in two containers, which the root holds.
+    // Two scenes and four panels in two containers, which the root holds: the ground
+    // touched the humanoid, so its forces are plotted; random actions have no critic, so no
+    // value is.
     assert!(file
         .keys()
         .any(|p| p.starts_with("episode_0/ground_force/")));
-    assert_eq!(held, 2 + 5 + 2);
+    assert!(!file.keys().any(|p| p.starts_with("episode_0/value/")));
+    assert_eq!(held, 2 + 4 + 2);
 }
 
 #[test]

@@ -6,16 +6,24 @@ use rerun::{RecordingStream, RecordingStreamBuilder};
 
 use super::{ReplayEye, APP_ID};
 
+/// Which of the optional series episode 0 of a replay has, for the layout to plot.
+#[derive(Debug, Clone, Copy, Default)]
+pub(super) struct Episode0Series {
+    /// The critic's value (a policy acted, not a baseline).
+    pub value: bool,
+    /// The ground's force on a body (the ground touched the robot).
+    pub ground_force: bool,
+}
+
 /// Sends the viewer layout of a replay: one 3D view per episode (as tabs), beside the
-/// rewards, the controls, the critic's value against the return to go, the ground's force
-/// on each body (if the ground touched it), and the episode events of episode 0, on the
-/// `step` timeline. With an `eye`, each episode's view looks
-/// through that episode's camera.
+/// rewards, the controls, the critic's value against the return to go and the ground's force
+/// on each body (those of them episode 0 has), and the episode events of episode 0, on the
+/// `step` timeline. With an `eye`, each episode's view looks through that episode's camera.
 pub(super) fn send_replay_layout(
     stream: &RecordingStream,
     episodes: usize,
     eye: Option<&ReplayEye>,
-    ground_force: bool,
+    has: Episode0Series,
 ) -> Result<()> {
     use rerun::external::re_sdk_types::blueprint::archetypes::TimePanelBlueprint;
     use rerun::external::re_sdk_types::blueprint::components::{ContainerKind, TimelineName};
@@ -27,13 +35,15 @@ pub(super) fn send_replay_layout(
     let mut plots = vec![
         bp.view("TimeSeries", "reward (episode 0)", "episode_0/reward")?,
         bp.view("TimeSeries", "actions (episode 0)", "episode_0/actions")?,
-        bp.view(
+    ];
+    if has.value {
+        plots.push(bp.view(
             "TimeSeries",
             "value and return to go (episode 0)",
             "episode_0/value",
-        )?,
-    ];
-    if ground_force {
+        )?);
+    }
+    if has.ground_force {
         plots.push(bp.view(
             "TimeSeries",
             "ground force on each body, N (episode 0)",
