@@ -64,7 +64,8 @@ pub(super) fn send_replay_layout(
 /// Sends the viewer layout of a training run's file: one 3D view per replay so far (as tabs),
 /// each looking through its following camera if any, beside the episode return and the
 /// losses. The time panel starts paused on `global_step`, where the curves are and each
-/// replay, from its training step on, shows its last pose; on `step` the replays play. (A rerun view cannot choose its own timeline: rerun issue #6828.)
+/// replay, from its training step on, shows its last pose; on `step` the replays play. (A
+/// rerun view cannot choose its own timeline: rerun issue #6828.)
 pub(super) fn send_training_layout(
     stream: &RecordingStream,
     replays: &[(u64, u64)],
