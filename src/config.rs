@@ -116,6 +116,20 @@ pub struct Config {
     /// in [0, 10] (0 = exact sensors; unused by other tasks).
     #[serde(default)]
     pub sensor_noise: f64,
+    /// `[lo, hi]` of the forward velocity `quadruped-command` draws its commands from, in
+    /// m/s in the base's heading frame (unused by other tasks).
+    #[serde(default = "default_command_vx")]
+    pub command_vx: [f64; 2],
+    /// `[lo, hi]` of the commanded lateral velocity (m/s, heading frame, left positive).
+    #[serde(default = "default_command_vy")]
+    pub command_vy: [f64; 2],
+    /// `[lo, hi]` of the commanded yaw rate (rad/s, counter-clockwise positive).
+    #[serde(default = "default_command_yaw_rate")]
+    pub command_yaw_rate: [f64; 2],
+    /// Env steps between two command draws within a `quadruped-command` episode (at least 1;
+    /// an episode also draws one at its reset).
+    #[serde(default = "default_command_every")]
+    pub command_every: u32,
     /// Track of the `racetrack` tasks (unused by other tasks).
     #[serde(default)]
     pub track: crate::env::Track,
@@ -218,6 +232,22 @@ fn default_target_velocity() -> f64 {
     1.0
 }
 
+fn default_command_vx() -> [f64; 2] {
+    crate::env::DEFAULT_COMMAND_RANGES[0]
+}
+
+fn default_command_vy() -> [f64; 2] {
+    crate::env::DEFAULT_COMMAND_RANGES[1]
+}
+
+fn default_command_yaw_rate() -> [f64; 2] {
+    crate::env::DEFAULT_COMMAND_RANGES[2]
+}
+
+fn default_command_every() -> u32 {
+    crate::env::DEFAULT_COMMAND_EVERY
+}
+
 /// The servo stiffness `urdf_kp` and `gruppo convert --kp` default to.
 pub const DEFAULT_URDF_KP: f64 = 50.0;
 
@@ -246,6 +276,9 @@ pub const MAX_LOG_STD: f64 = 20.0;
 
 /// The largest forward speed `target_velocity` accepts either way, in m/s.
 pub const MAX_TARGET_VELOCITY: f64 = 10.0;
+
+/// The largest commanded yaw rate accepted either way, in rad/s.
+pub const MAX_COMMAND_YAW_RATE: f64 = 10.0;
 
 /// The largest `sensor_noise` accepted.
 pub const MAX_SENSOR_NOISE: f64 = 10.0;
@@ -283,6 +316,7 @@ pub fn builtin_config_text(task: &str) -> Option<&'static str> {
         "walker" => Some(include_str!("../assets/configs/walker.toml")),
         "quadruped" => Some(include_str!("../assets/configs/quadruped.toml")),
         "quadruped-pomdp" => Some(include_str!("../assets/configs/quadruped-pomdp.toml")),
+        "quadruped-command" => Some(include_str!("../assets/configs/quadruped-command.toml")),
         "racetrack" => Some(include_str!("../assets/configs/racetrack.toml")),
         "racetrack-continuous" => Some(include_str!("../assets/configs/racetrack-continuous.toml")),
         _ => None,
@@ -459,6 +493,10 @@ pub fn known_keys() -> Vec<&'static str> {
         "reset_noise_scale",
         "target_velocity",
         "sensor_noise",
+        "command_vx",
+        "command_vy",
+        "command_yaw_rate",
+        "command_every",
         "track",
         "track_seed",
         "urdf_actuator",
@@ -508,6 +546,8 @@ impl Config {
             reset_noise_scale: self.reset_noise_scale,
             target_velocity: self.target_velocity,
             sensor_noise: self.sensor_noise,
+            command_ranges: [self.command_vx, self.command_vy, self.command_yaw_rate],
+            command_every: self.command_every,
             track: self.track,
             track_seed: self.track_seed,
         }
@@ -604,6 +644,30 @@ impl Config {
                 &format!("a forward speed in [-{MAX_TARGET_VELOCITY}, {MAX_TARGET_VELOCITY}] m/s"),
                 shown(self.target_velocity),
             );
+        }
+        // The same bounds as target_velocity's, for the same reason; lo > hi is a typo
+        // that would otherwise draw from the swapped range without a word.
+        let command_keys = [
+            ("command_vx", self.command_vx, MAX_TARGET_VELOCITY, "m/s"),
+            ("command_vy", self.command_vy, MAX_TARGET_VELOCITY, "m/s"),
+            (
+                "command_yaw_rate",
+                self.command_yaw_rate,
+                MAX_COMMAND_YAW_RATE,
+                "rad/s",
+            ),
+        ];
+        for (key, [lo, hi], max, unit) in command_keys {
+            if !((-max..=max).contains(&lo) && (-max..=max).contains(&hi) && lo <= hi) {
+                return bad(
+                    key,
+                    &format!("[lo, hi] with -{max} <= lo <= hi <= {max} ({unit})"),
+                    format!("[{}, {}]", shown(lo), shown(hi)),
+                );
+            }
+        }
+        if self.command_every == 0 {
+            return bad("command_every", "at least 1 (env steps)", "0".to_string());
         }
         // The standard deviation of the noise on every observed value: past that, the
         // observations carry no signal, and huge ones failed later on a NaN action.

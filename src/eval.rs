@@ -93,6 +93,13 @@ pub struct EvalReport {
     /// Locomotion tasks: mean over episodes of the per-episode mean forward (x) velocity, m/s.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mean_forward_velocity: Option<f64>,
+    /// `quadruped-command`: mean over episodes of the per-episode mean distance between the
+    /// commanded and the achieved velocity (heading frame), m/s.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mean_lin_vel_error: Option<f64>,
+    /// `quadruped-command`: the same for the yaw rate's absolute error, rad/s.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mean_yaw_rate_error: Option<f64>,
     /// Race-track tasks: fraction of episodes that reached the finish line.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub success_rate: Option<f64>,
@@ -164,12 +171,16 @@ impl EpisodeObserver for NoObserver {
     }
 }
 
+/// The info terms whose per-episode means eval reports (as `mean_forward_velocity`,
+/// `mean_lin_vel_error` and `mean_yaw_rate_error`), for the tasks that have them.
+const EPISODE_MEANS: [&str; 3] = ["x_velocity", "lin_vel_error", "yaw_rate_error"];
+
 /// Per-episode bookkeeping of one evaluation.
 struct Tally {
     results: Vec<Option<(f64, u32, bool)>>,
     starts: Vec<bool>,
-    has_velocity: bool,
-    vel_sum: Vec<f64>,
+    /// Per episode, the sum of each of [`EPISODE_MEANS`] the task reports.
+    sums: [Option<Vec<f64>>; 3],
     has_success: bool,
     successes: usize,
 }
@@ -190,8 +201,10 @@ impl Tally {
             }
             let st = venv.last_step(e);
             self.starts[e] = st.terminated || st.truncated;
-            if self.has_velocity {
-                self.vel_sum[e] += venv.env(e).info("x_velocity").unwrap_or(0.0);
+            for (name, sums) in EPISODE_MEANS.iter().zip(&mut self.sums) {
+                if let Some(s) = sums {
+                    s[e] += venv.env(e).info(name).unwrap_or(0.0);
+                }
             }
             let obs = &venv.obs[e * d..(e + 1) * d];
             observer.step(e, venv.env(e), &actions[e * a..(e + 1) * a], obs, &st)?;
@@ -255,8 +268,7 @@ pub fn evaluate_observed(
     let mut tally = Tally {
         results: vec![None; b],
         starts: vec![true; b],
-        has_velocity: spec.info_terms.contains(&"x_velocity"),
-        vel_sum: vec![0.0f64; b],
+        sums: EPISODE_MEANS.map(|t| spec.info_terms.contains(&t).then(|| vec![0.0f64; b])),
         has_success: spec.info_terms.contains(&"finished"),
         successes: 0,
     };
@@ -349,12 +361,14 @@ pub fn evaluate_observed(
         venv.step(&actions)?;
         tally.record_step(&venv, &actions, observer)?;
     }
-    let has_velocity = tally.has_velocity;
     let success_rate = tally.has_success.then(|| tally.successes as f64 / b as f64);
-    let vel_sum = tally.vel_sum;
-    let done: Vec<(f64, u32, bool)> = tally.results.into_iter().flatten().collect();
+    let done: Vec<(f64, u32, bool)> = tally.results.iter().flatten().copied().collect();
     let returns: Vec<f64> = done.iter().map(|r| r.0).collect();
     let n = b as f64;
+    let per_episode_mean = |sums: &Option<Vec<f64>>| {
+        sums.as_ref()
+            .map(|s| done.iter().zip(s).map(|(r, v)| v / r.1 as f64).sum::<f64>() / n)
+    };
     let mean = returns.iter().sum::<f64>() / n;
     let var = returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n;
     Ok(EvalReport {
@@ -367,13 +381,9 @@ pub fn evaluate_observed(
         mean_length: done.iter().map(|r| r.1 as f64).sum::<f64>() / n,
         terminated_frac: done.iter().filter(|r| r.2).count() as f64 / n,
         seed,
-        mean_forward_velocity: has_velocity.then(|| {
-            done.iter()
-                .zip(&vel_sum)
-                .map(|(r, v)| v / r.1 as f64)
-                .sum::<f64>()
-                / n
-        }),
+        mean_forward_velocity: per_episode_mean(&tally.sums[0]),
+        mean_lin_vel_error: per_episode_mean(&tally.sums[1]),
+        mean_yaw_rate_error: per_episode_mean(&tally.sums[2]),
         success_rate,
         returns,
     })

@@ -534,6 +534,8 @@ struct EpisodeBuffer {
     actions: Vec<Vec<f64>>,
     /// `total`, then each reward term of the task.
     rewards: Vec<(&'static str, Vec<f64>)>,
+    /// The task's info terms (velocities, a command and its errors, ...).
+    info: Vec<(&'static str, Vec<f64>)>,
     obs: Vec<Vec<f64>>,
     /// The critic's value of each state an action was picked in (state rows 0, 1, ...), in
     /// reward units, and the discount it is of; empty for a baseline actor.
@@ -553,13 +555,14 @@ struct EpisodeBuffer {
 }
 
 impl EpisodeBuffer {
-    fn new(layout: &Layout, reward_terms: &[&'static str]) -> Self {
+    fn new(layout: &Layout, spec: &crate::env::TaskSpec) -> Self {
         let n = layout.bodies.len();
         Self {
             rewards: std::iter::once("total")
-                .chain(reward_terms.iter().copied())
+                .chain(spec.reward_terms.iter().copied())
                 .map(|t| (t, Vec::new()))
                 .collect(),
+            info: spec.info_terms.iter().map(|&t| (t, Vec::new())).collect(),
             pos: vec![Vec::new(); n],
             quat: vec![Vec::new(); n],
             qpos: vec![Vec::new(); layout.qpos.len()],
@@ -862,6 +865,9 @@ impl<'r> ReplayRecorder<'r> {
             for (term, s) in &ep.rewards {
                 scalars(&format!("reward/{term}"), s, false)?;
             }
+            for (term, s) in &ep.info {
+                scalars(&format!("info/{term}"), s, false)?;
+            }
             for (i, s) in ep.obs.iter().enumerate() {
                 scalars(&format!("obs/{i}"), s, false)?;
             }
@@ -921,7 +927,7 @@ impl EpisodeObserver for ReplayRecorder<'_> {
         let root = self.root(k);
         self.log_scene(&root, &layout)?;
         self.episodes_begun = self.episodes_begun.max(k + 1);
-        let mut ep = EpisodeBuffer::new(&layout, env.spec().reward_terms);
+        let mut ep = EpisodeBuffer::new(&layout, env.spec());
         ep.push_state(0, env.sim(), &layout);
         let seed = seed.map_or("continuing the previous stream".into(), |s| {
             format!("seed {s}")
@@ -956,6 +962,9 @@ impl EpisodeObserver for ReplayRecorder<'_> {
         }
         ep.rewards[0].1.push(step.reward);
         for ((_, s), &v) in ep.rewards[1..].iter_mut().zip(env.reward_values()) {
+            s.push(v);
+        }
+        for ((_, s), (_, v)) in ep.info.iter_mut().zip(env.info_terms()) {
             s.push(v);
         }
         if log_obs {
@@ -999,6 +1008,7 @@ impl EpisodeObserver for ReplayRecorder<'_> {
         if k == 0 {
             self.episode0 = Episode0Series {
                 value: !ep.values.is_empty(),
+                info: !ep.info.is_empty(),
                 ground_force: ep.contact_counts.iter().any(|&n| n > 0),
             };
         }

@@ -1538,3 +1538,48 @@ fn urdf_package_paths_resolve_a_model_urdf_and_stay_with_its_run() {
         r#"config key 'urdf_package_paths' = [.., "assets", ..]: expected a list of "NAME=DIR" entries"#,
     );
 }
+
+#[test]
+fn eval_reports_how_closely_a_commanded_quadruped_tracks_a_fixed_command() {
+    // The zero policy holds its standing pose, so it misses a 0.5 m/s forward command by
+    // about 0.5 m/s and a zero yaw-rate command by almost nothing.
+    let (code, out, err) = gruppo(&[
+        "eval",
+        "--task",
+        "quadruped-command",
+        "--policy",
+        "zero",
+        "--episodes",
+        "2",
+        "--set",
+        "command_vx=[0.5, 0.5]",
+        "--set",
+        "command_vy=[0, 0]",
+        "--set",
+        "command_yaw_rate=[0, 0]",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    let lin = v["mean_lin_vel_error"].as_f64().unwrap();
+    let yaw = v["mean_yaw_rate_error"].as_f64().unwrap();
+    assert!((lin - 0.5).abs() < 0.05, "{v}");
+    assert!(yaw < 0.05, "{v}");
+    assert_eq!(v["terminated_frac"], 0.0, "{v}");
+    assert!(v.get("mean_forward_velocity").is_none(), "{v}");
+    // The forward-velocity task reports its velocity and no command errors.
+    let (code, out, err) = gruppo(&[
+        "eval",
+        "--task",
+        "quadruped",
+        "--policy",
+        "zero",
+        "--episodes",
+        "1",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert!(v["mean_forward_velocity"].is_f64(), "{v}");
+    assert!(v.get("mean_lin_vel_error").is_none(), "{v}");
+}

@@ -57,6 +57,23 @@ fn set_overrides_and_rejects_bad_values() {
         "{e}"
     );
     assert!(b().set("target_velocity=-10").unwrap().build("t").is_ok());
+    // A command range is [lo, hi] within the same bounds; a swapped one is a typo.
+    let e = err(b().set("command_vx=[1.0, 0.5]").unwrap().build("t"));
+    assert!(
+        e.contains("'command_vx' = [1, 0.5]: expected [lo, hi] with -10 <= lo <= hi <= 10 (m/s)"),
+        "{e}"
+    );
+    let e = err(b().set("command_yaw_rate=[-20, 0]").unwrap().build("t"));
+    assert!(e.contains("'command_yaw_rate' = [-20, 0]"), "{e}");
+    let e = err(b().set("command_vy=[0]").unwrap().build("t"));
+    assert!(e.contains("command_vy"), "{e}");
+    let e = err(b().set("command_every=0").unwrap().build("t"));
+    assert!(
+        e.contains("'command_every' = 0: expected at least 1"),
+        "{e}"
+    );
+    let cfg = b().set("command_vy=[0, 0]").unwrap().build("t").unwrap();
+    assert_eq!(cfg.task_params().command_ranges[1], [0.0, 0.0]);
     for key in ["reset_noise_scale", "sensor_noise"] {
         let e = err(b().set(&format!("{key}=1e300")).unwrap().build("t"));
         assert!(

@@ -294,6 +294,8 @@ fn sensor_noise_is_gaussian_and_a_restore_observes_the_same_noise() {
             reset_noise_scale: 0.01,
             target_velocity: 1.0,
             sensor_noise: sd,
+            command_ranges: env::DEFAULT_COMMAND_RANGES,
+            command_every: env::DEFAULT_COMMAND_EVERY,
             track: Default::default(),
             track_seed: 0,
         };
@@ -450,4 +452,128 @@ fn ground_contacts_skip_a_flex_touching_the_floor() {
     let box_body = m.id(gruppo::sim::ObjKind::Body, "box").unwrap();
     assert!(!contacts.is_empty());
     assert!(contacts.iter().all(|c| c.body == box_body), "{contacts:?}");
+}
+
+fn commanded(ranges: [[f64; 2]; 3], every: u32) -> Env {
+    let p = env::TaskParams {
+        reset_noise_scale: 0.01,
+        target_velocity: 1.0,
+        sensor_noise: 0.0,
+        command_ranges: ranges,
+        command_every: every,
+        track: Default::default(),
+        track_seed: 0,
+    };
+    let t = env::task_with("quadruped-command", p).unwrap();
+    let m = env::default_model(t.as_ref()).unwrap();
+    Env::new(t, &m).unwrap()
+}
+
+fn tail_as_f64(obs: &[f32]) -> Vec<f64> {
+    obs[obs.len() - 3..].iter().map(|&x| x as f64).collect()
+}
+
+#[test]
+fn a_commanded_quadruped_draws_its_command_in_range_and_redraws_it_on_schedule() {
+    let ranges = [[-0.5, 1.0], [-0.5, 0.5], [-1.0, 1.0]];
+    let mut e = commanded(ranges, 7);
+    assert_eq!(e.spec().obs_dim, 46 + 3);
+    // Drawn per reset, over the whole of each range.
+    let draws: Vec<Vec<f64>> = (0..40)
+        .map(|seed| {
+            e.reset(Some(seed));
+            e.command().to_vec()
+        })
+        .collect();
+    for (i, [lo, hi]) in ranges.into_iter().enumerate() {
+        let xs: Vec<f64> = draws.iter().map(|c| c[i]).collect();
+        let (min, max) = xs
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
+        assert!(lo <= min && max <= hi, "{i}: {min} {max}");
+        assert!(max - min > 0.7 * (hi - lo), "{i}: {min} {max}");
+    }
+    // Observed as the last three values (f32), redrawn every 7 steps and only then; a step
+    // is scored under the command that held during it.
+    let obs = e.reset(Some(3));
+    let mut cmd = e.command().to_vec();
+    assert_eq!(
+        tail_as_f64(&obs),
+        cmd.iter().map(|&c| c as f32 as f64).collect::<Vec<_>>()
+    );
+    for k in 1..=21u32 {
+        let t = e.step(&[0.0; 12]).unwrap();
+        assert!(!t.terminated && !t.truncated);
+        let scored: Vec<f64> = ["command_forward", "command_lateral", "command_yaw_rate"]
+            .iter()
+            .map(|n| e.info(n).unwrap())
+            .collect();
+        assert_eq!(scored, cmd, "step {k}");
+        if k % 7 == 0 {
+            assert_ne!(e.command(), &cmd[..], "step {k}");
+            cmd = e.command().to_vec();
+        } else {
+            assert_eq!(e.command(), &cmd[..], "step {k}");
+        }
+        let tail = tail_as_f64(&t.obs);
+        assert_eq!(
+            tail,
+            cmd.iter().map(|&c| c as f32 as f64).collect::<Vec<_>>()
+        );
+        // The tracking terms are legged_gym's kernels of the reported errors.
+        let info = |n: &str| e.info(n).unwrap();
+        let lin = ((info("forward_velocity") - scored[0]).powi(2)
+            + (info("lateral_velocity") - scored[1]).powi(2))
+        .sqrt();
+        assert!((info("lin_vel_error") - lin).abs() < 1e-12);
+        let terms: std::collections::BTreeMap<_, _> = t.info.into_iter().collect();
+        let yaw_err = info("yaw_rate_error");
+        assert!((yaw_err - (info("yaw_rate") - scored[2]).abs()).abs() < 1e-12);
+        assert!((terms["tracking_lin"] - (-lin * lin / 0.25).exp()).abs() < 1e-12);
+        assert!((terms["tracking_yaw"] - 0.5 * (-yaw_err * yaw_err / 0.25).exp()).abs() < 1e-12);
+    }
+    // A range of one value is that command exactly.
+    let mut fixed = commanded([[0.3, 0.3], [0.0, 0.0], [-0.2, -0.2]], 5);
+    fixed.reset(Some(1));
+    for _ in 0..6 {
+        fixed.step(&[0.0; 12]).unwrap();
+    }
+    assert_eq!(fixed.command(), &[0.3, 0.0, -0.2]);
+}
+
+#[test]
+fn a_restored_commanded_env_keeps_its_command_and_redraws_the_same_next() {
+    let ranges = env::DEFAULT_COMMAND_RANGES;
+    let mut e = commanded(ranges, 4);
+    let mut obs = e.reset(Some(11));
+    for k in 0..6 {
+        obs = e.step(&action(&obs, k, 12)).unwrap().obs;
+    }
+    let snap = e.snapshot();
+    let run = |env: &mut Env, first: Vec<f32>| {
+        let mut o = first;
+        let mut out = Vec::new();
+        for k in 0..10 {
+            o = env.step(&action(&o, k, 12)).unwrap().obs;
+            out.push((o.clone(), env.command().to_vec()));
+        }
+        out
+    };
+    let cont = run(&mut e, obs.clone());
+    let mut f = commanded(ranges, 4);
+    let mut o = vec![0.0; 49];
+    f.restore(&snap, &mut o).unwrap();
+    assert_eq!(o, obs);
+    assert_eq!(run(&mut f, o.clone()), cont);
+    // Three redraws happened in those ten steps (at episode steps 8, 12 and 16).
+    let commands: std::collections::BTreeSet<String> =
+        cont.iter().map(|(_, c)| format!("{c:?}")).collect();
+    assert_eq!(commands.len(), 4, "{commands:?}");
+    // A snapshot of a task without a command does not restore into one with a command.
+    let plain = make_env("quadruped").snapshot();
+    let e2 = format!("{:#}", f.restore(&plain, &mut o).unwrap_err());
+    assert!(
+        e2.contains("command of 0 values") && e2.contains("follows 3"),
+        "{e2}"
+    );
 }

@@ -12,6 +12,8 @@ fn racetrack(task: &str, track: Track) -> Env {
         reset_noise_scale: 0.0,
         target_velocity: 1.0,
         sensor_noise: 0.0,
+        command_ranges: env::DEFAULT_COMMAND_RANGES,
+        command_every: env::DEFAULT_COMMAND_EVERY,
         track,
         track_seed: 0,
     };

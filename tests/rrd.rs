@@ -639,14 +639,24 @@ fn a_replay_looks_through_a_camera_that_follows_each_episodes_robot() {
             }
         }
     }
-    // Two scenes and four panels in two containers, which the root holds: the ground
-    // touched the humanoid, so its forces are plotted; random actions have no critic, so no
-    // value is.
+    // Two scenes and five panels in two containers, which the root holds: the ground
+    // touched the humanoid, so its forces are plotted, and so is its info term (the forward
+    // velocity); random actions have no critic, so no value is.
     assert!(file
         .keys()
         .any(|p| p.starts_with("episode_0/ground_force/")));
     assert!(!file.keys().any(|p| p.starts_with("episode_0/value/")));
-    assert_eq!(held, 2 + 4 + 2);
+    assert_eq!(
+        scalars(&file, "episode_0/info/x_velocity").len(),
+        scalars(&file, "episode_0/reward/total").len()
+    );
+    let origins: Vec<String> = file
+        .keys()
+        .filter(|p| p.starts_with("view/") && p.matches('/').count() == 1)
+        .filter_map(|v| first(v, ViewBlueprint::descriptor_space_origin().component))
+        .collect();
+    assert!(origins.iter().any(|o| o == "episode_0/info"), "{origins:?}");
+    assert_eq!(held, 2 + 5 + 2);
 }
 
 #[test]
@@ -715,4 +725,49 @@ fn a_replay_draws_the_grounds_forces_and_plots_them_per_body() {
     }
     assert!(compared > steps / 2, "{compared}");
     assert!(per_foot.iter().all(|s| s.last().unwrap().1 > 0.1 * weight));
+}
+
+#[test]
+fn a_commanded_replay_plots_the_command_that_held_at_each_step() {
+    let params = gruppo::config::ConfigBuilder::for_task("quadruped-command")
+        .unwrap()
+        .set("command_every=5")
+        .unwrap()
+        .build("t")
+        .unwrap()
+        .task_params();
+    let task = env::task_with("quadruped-command", params).unwrap();
+    let model = env::default_model(task.as_ref()).unwrap();
+    let dir = tempdir("rrd-command");
+    let path = dir.join("c.rrd");
+    let rec = rrd::create(&path, "test", &provenance("quadruped-command")).unwrap();
+    let mut observer = ReplayRecorder::following(&rec, false);
+    let steps =
+        record_observed(task.clone(), &model, &Scripted::Zero, 4, 12, &mut observer).unwrap();
+    observer.send_layout().unwrap();
+    rec.finish().unwrap();
+    drop(rec);
+    let file = read(&path);
+    // The commands an env with the same seed follows: one per five steps.
+    let mut e = Env::new(task, &model).unwrap();
+    e.reset(Some(4));
+    let mut held = Vec::new();
+    for _ in 0..steps.len() {
+        held.push(e.command()[0]);
+        e.step(&[0.0; 12]).unwrap();
+    }
+    let plotted: Vec<f64> = scalars(&file, "episode_0/info/command_forward")
+        .into_iter()
+        .map(|(_, v)| v)
+        .collect();
+    assert_eq!(plotted, held);
+    assert_eq!(plotted[0], plotted[4]);
+    assert_ne!(plotted[4], plotted[5]);
+    for term in ["forward_velocity", "yaw_rate", "lin_vel_error"] {
+        assert_eq!(
+            scalars(&file, &format!("episode_0/info/{term}")).len(),
+            12,
+            "{term}"
+        );
+    }
 }

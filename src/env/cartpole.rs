@@ -5,7 +5,7 @@ use std::sync::Arc;
 use anyhow::Result;
 use rand_chacha::ChaCha8Rng;
 
-use super::{all_finite, expect_sizes, noisy_reset, Task, TaskSpec};
+use super::{all_finite, expect_sizes, noisy_reset, StepInput, Task, TaskSpec};
 use crate::sim::{Model, Sim};
 
 const CARTPOLE_XML: &str = include_str!("../../models/cartpole.xml");
@@ -179,7 +179,7 @@ impl Task for CartPole {
         &self,
         sim: &Sim,
         _before: &[f64; 3],
-        _action: &[f32],
+        _step: StepInput,
         terms: &mut [f64],
     ) -> (f64, bool) {
         let (q, v) = (sim.qpos(), sim.qvel());

@@ -5,7 +5,7 @@ use std::sync::Arc;
 use anyhow::Result;
 use rand_chacha::ChaCha8Rng;
 
-use super::{all_finite, expect_sizes, noisy_reset, Task, TaskParams, TaskSpec};
+use super::{all_finite, expect_sizes, noisy_reset, StepInput, Task, TaskParams, TaskSpec};
 use crate::sim::{Model, Sim};
 
 const HUMANOID_XML: &str = include_str!("../../models/humanoid.xml");
@@ -215,9 +215,10 @@ impl Task for Locomotion {
         &self,
         sim: &Sim,
         before: &[f64; 3],
-        action: &[f32],
+        step: StepInput,
         terms: &mut [f64],
     ) -> (f64, bool) {
+        let action = step.action;
         let dt = sim.model().timestep_s() * self.spec.frame_skip as f64;
         let ctrl_sq: f64 = action.iter().map(|&a| (a as f64) * (a as f64)).sum();
         let (q, v) = (sim.qpos(), sim.qvel());

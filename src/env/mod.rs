@@ -6,6 +6,7 @@ mod locomotion;
 mod quadruped;
 mod racetrack;
 
+pub use quadruped::{DEFAULT_COMMAND_EVERY, DEFAULT_COMMAND_RANGES};
 pub use racetrack::Track;
 
 use std::sync::Arc;
@@ -66,6 +67,11 @@ pub struct TaskParams {
     /// Standard deviation of Gaussian noise added to every observed value (`quadruped`
     /// tasks; 0 = exact sensors).
     pub sensor_noise: f64,
+    /// Ranges `[lo, hi]` the `quadruped-command` task draws its commands from: forward and
+    /// lateral velocity in the base's heading frame (m/s), and yaw rate (rad/s).
+    pub command_ranges: [[f64; 2]; 3],
+    /// Env steps between two command draws within an episode.
+    pub command_every: u32,
 }
 
 /// Task logic: how a simulation is reset, observed and rewarded. Stateless, shared by all envs.
@@ -79,8 +85,21 @@ pub trait Task: Send + Sync {
     }
     /// Puts the simulation into a fresh initial state, drawing any noise from `rng`.
     fn reset(&self, sim: &mut Sim, rng: &mut ChaCha8Rng);
-    /// Writes the observation (length `obs_dim`).
+    /// Writes the observation: all `obs_dim` values but the last [`Task::command_dim`], which
+    /// [`Env`] fills with the episode's command.
     fn observe(&self, sim: &Sim, obs: &mut [f32]);
+    /// Size of the command an episode follows (a velocity to track, say); 0 for none. The
+    /// command is observed as the observation's last values and scored by [`Task::reward`].
+    fn command_dim(&self) -> usize {
+        0
+    }
+    /// Draws a command (length [`Task::command_dim`]) at each reset and every
+    /// [`Task::command_every`] steps.
+    fn draw_command(&self, _rng: &mut ChaCha8Rng, _command: &mut [f64]) {}
+    /// Env steps between two command draws within an episode.
+    fn command_every(&self) -> u32 {
+        u32::MAX
+    }
     /// Records what the reward needs from the state before the step (e.g. the centre of mass).
     fn pre_step(&self, _sim: &Sim) -> [f64; 3] {
         [0.0; 3]
@@ -103,16 +122,26 @@ pub trait Task: Send + Sync {
     fn apply_action(&self, _sim: &mut Sim, _action: &[f32]) {}
     /// Runs after the physics steps, before scoring and observing (e.g. to update sensors).
     fn after_step(&self, _sim: &mut Sim) {}
-    /// Scores the step just taken from `action` (as given, before clipping): writes each
-    /// reward term, then each info term, and returns the total reward and whether the episode
-    /// terminated (a terminal state, not a time limit).
+    /// Scores the step just taken from `action` (as given, before clipping) under the
+    /// command that held during it: writes each reward term, then each info term, and
+    /// returns the total reward and whether the episode terminated (a terminal state, not a
+    /// time limit).
     fn reward(
         &self,
         sim: &Sim,
         before: &[f64; 3],
-        action: &[f32],
+        step: StepInput,
         terms: &mut [f64],
     ) -> (f64, bool);
+}
+
+/// What the agent asked for in the step being scored.
+#[derive(Debug, Clone, Copy)]
+pub struct StepInput<'a> {
+    /// The action as given, before clipping.
+    pub action: &'a [f32],
+    /// The episode's command during the step (empty for tasks without one).
+    pub command: &'a [f64],
 }
 
 /// Outcome of one env step.
@@ -160,6 +189,9 @@ pub struct EnvState {
     /// since its last reset: a restore replays that timestep (see [`Sim::before_last_step`]).
     #[serde(default)]
     pub before_last_step: Option<SimState>,
+    /// The command the episode follows (empty for tasks without one).
+    #[serde(default)]
+    pub command: Vec<f64>,
 }
 
 /// The names of all tasks, in the order `gruppo tasks` lists them.
@@ -299,6 +331,7 @@ pub struct Env {
     elapsed: u32,
     ctrl_range: Vec<[f64; 2]>,
     terms: Vec<f64>,
+    command: Vec<f64>,
 }
 
 impl Env {
@@ -306,6 +339,7 @@ impl Env {
     pub fn new(task: Arc<dyn Task>, model: &Model) -> Result<Self> {
         check_model(task.as_ref(), model)?;
         let nterms = task.spec().reward_terms.len() + task.spec().info_terms.len();
+        let command_dim = task.command_dim();
         Ok(Self {
             sim: Sim::new(model)?,
             ctrl_range: model.ctrl_range(),
@@ -314,6 +348,7 @@ impl Env {
             noise_key: 0,
             elapsed: 0,
             terms: vec![0.0; nterms],
+            command: vec![0.0; command_dim],
         })
     }
 
@@ -338,21 +373,34 @@ impl Env {
         if self.task.sensor_noise() > 0.0 {
             self.noise_key = self.rng.random();
         }
+        if !self.command.is_empty() {
+            self.task.draw_command(&mut self.rng, &mut self.command);
+        }
         self.observe(obs);
     }
 
-    /// The task's observation, plus sensor noise when the task has any.
+    /// The task's observation, plus sensor noise when the task has any, then the command
+    /// (exact: it is given, not sensed).
     fn observe(&self, obs: &mut [f32]) {
-        self.task.observe(&self.sim, obs);
+        let (sensed, command) = obs.split_at_mut(obs.len() - self.command.len());
+        self.task.observe(&self.sim, sensed);
         let sd = self.task.sensor_noise();
         if sd > 0.0 {
             let key = crate::vec_env::derive_seed(self.noise_key, self.elapsed as u64);
             let mut rng = ChaCha8Rng::seed_from_u64(key);
-            for x in obs.iter_mut() {
+            for x in sensed.iter_mut() {
                 let z: f64 = rand_distr::StandardNormal.sample(&mut rng);
                 *x += (sd * z) as f32;
             }
         }
+        for (o, &c) in command.iter_mut().zip(&self.command) {
+            *o = c as f32;
+        }
+    }
+
+    /// The command the episode follows now (empty for tasks without one).
+    pub fn command(&self) -> &[f64] {
+        &self.command
     }
 
     /// [`Env::reset_into`] returning an owned observation.
@@ -408,11 +456,22 @@ impl Env {
         self.sim.rne_post_constraint();
         self.task.after_step(&mut self.sim);
         self.elapsed += 1;
-        let (reward, terminated) = self
-            .task
-            .reward(&self.sim, &before, action, &mut self.terms);
-        self.observe(obs);
+        let input = StepInput {
+            action,
+            command: &self.command,
+        };
+        let (reward, terminated) = self.task.reward(&self.sim, &before, input, &mut self.terms);
         let truncated = sim_reset || (!terminated && self.elapsed >= spec.max_steps);
+        // A new command for the steps ahead, seen in this observation; an episode that ends
+        // here draws its next one at the reset instead.
+        if !self.command.is_empty()
+            && !terminated
+            && !truncated
+            && self.elapsed.is_multiple_of(self.task.command_every())
+        {
+            self.task.draw_command(&mut self.rng, &mut self.command);
+        }
+        self.observe(obs);
         Ok(Step {
             reward,
             terminated: terminated && !sim_reset,
@@ -480,11 +539,20 @@ impl Env {
             rng: self.rng.clone(),
             noise_key: self.noise_key,
             before_last_step: self.sim.before_last_step(),
+            command: self.command.clone(),
         }
     }
 
     /// Restores a snapshot and writes the observation of the restored state.
     pub fn restore(&mut self, state: &EnvState, obs: &mut [f32]) -> Result<()> {
+        if state.command.len() != self.command.len() {
+            return Err(input_error(format!(
+                "env state has a command of {} values; task '{}' follows {}",
+                state.command.len(),
+                self.spec().name,
+                self.command.len()
+            )));
+        }
         // The last timestep again, then what `step_into` does after the physics, so that
         // forces, contacts and sensors are as the uninterrupted run left them. If that does
         // not land on the saved state (a snapshot of an older gruppo, or one taken after the
@@ -501,6 +569,7 @@ impl Env {
         if !replayed {
             self.sim.restore(&state.sim)?;
         }
+        self.command.copy_from_slice(&state.command);
         self.elapsed = state.elapsed;
         self.rng = state.rng.clone();
         self.noise_key = state.noise_key;

@@ -1,12 +1,15 @@
-//! `quadruped`: forward-velocity tracking for a legged robot with a free base, and
-//! `quadruped-pomdp` (IMU orientation and joint angles only). Joint order, the base body, the
-//! IMU and the nominal height come from the model, so `--model` works on other legged robots.
+//! `quadruped`: forward-velocity tracking for a legged robot with a free base,
+//! `quadruped-pomdp` (IMU orientation and joint angles only), and `quadruped-command`
+//! (a velocity and yaw-rate command drawn per episode, as legged_gym trains steerable gaits).
+//! Joint order, the base body, the IMU and the nominal height come from the model, so
+//! `--model` works on other legged robots.
 use std::sync::{Arc, OnceLock};
 
 use anyhow::Result;
+use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
-use super::{all_finite, uniform, Task, TaskParams, TaskSpec};
+use super::{all_finite, uniform, StepInput, Task, TaskParams, TaskSpec};
 use crate::error::input_error;
 use crate::sim::{JointKind, Model, Sim};
 use crate::urdf::{ActuatorKind, UrdfOptions};
@@ -24,6 +27,11 @@ const BUILTIN_KP: f64 = 40.0;
 const FRAME_SKIP: usize = 10;
 /// Width of the velocity-tracking kernel exp(−err² / σ²).
 const TRACKING_SIGMA_SQ: f64 = 1.0;
+/// The commanded task's kernel width, legged_gym's (`tracking_sigma`): narrower, since a
+/// command near zero must be told apart from a slow walk.
+const COMMAND_SIGMA_SQ: f64 = 0.25;
+/// Weight of yaw-rate tracking against linear tracking (legged_gym's 0.5 / 1.0).
+const YAW_TRACKING_WEIGHT: f64 = 0.5;
 const UPRIGHT_WEIGHT: f64 = 0.5;
 const TORQUE_WEIGHT: f64 = 2e-5;
 const JOINT_ACC_WEIGHT: f64 = 2.5e-7;
@@ -50,20 +58,59 @@ struct Layout {
     ground: Vec<usize>,
 }
 
+/// The commands a `quadruped-command` episode draws.
+#[derive(Debug, Clone, Copy)]
+struct Commands {
+    /// `[lo, hi]` of forward velocity, lateral velocity (m/s, heading frame) and yaw rate
+    /// (rad/s).
+    ranges: [[f64; 2]; 3],
+    /// Env steps between draws.
+    every: u32,
+}
+
 struct Quadruped {
     default_spec: TaskSpec,
     positions_only: bool,
     reset_noise: f64,
     target_velocity: f64,
     sensor_noise: f64,
+    commands: Option<Commands>,
     layout: OnceLock<Layout>,
 }
 
 const TERMS: &[&str] = &["tracking", "upright", "torque", "joint_acc"];
+const COMMAND_TERMS: &[&str] = &[
+    "tracking_lin",
+    "tracking_yaw",
+    "upright",
+    "torque",
+    "joint_acc",
+];
+const COMMAND_INFO: &[&str] = &[
+    "forward_velocity",
+    "lateral_velocity",
+    "yaw_rate",
+    "command_forward",
+    "command_lateral",
+    "command_yaw_rate",
+    "lin_vel_error",
+    "yaw_rate_error",
+];
+/// Values of the command: forward velocity, lateral velocity, yaw rate.
+const COMMAND_DIM: usize = 3;
+/// The built-in command ranges (also `Config`'s defaults).
+pub const DEFAULT_COMMAND_RANGES: [[f64; 2]; 3] = [[-0.5, 1.0], [-0.5, 0.5], [-1.0, 1.0]];
+/// Env steps between command draws by default: 10 s at the 50 Hz control rate, as in
+/// legged_gym.
+pub const DEFAULT_COMMAND_EVERY: u32 = 500;
 
 /// The quadruped tasks, in listing order.
 pub(super) fn all(params: Option<TaskParams>) -> Vec<Arc<dyn Task>> {
-    let make = |name, description, positions_only, obs_dim| -> Arc<dyn Task> {
+    let commands = Commands {
+        ranges: params.map_or(DEFAULT_COMMAND_RANGES, |p| p.command_ranges),
+        every: params.map_or(DEFAULT_COMMAND_EVERY, |p| p.command_every),
+    };
+    let make = |name, description, positions_only, commanded: bool, obs_dim| -> Arc<dyn Task> {
         Arc::new(Quadruped {
             default_spec: TaskSpec {
                 name,
@@ -72,14 +119,19 @@ pub(super) fn all(params: Option<TaskParams>) -> Vec<Arc<dyn Task>> {
                 act_dim: 12,
                 max_steps: 1000,
                 frame_skip: FRAME_SKIP,
-                reward_terms: TERMS,
-                info_terms: &["x_velocity"],
+                reward_terms: if commanded { COMMAND_TERMS } else { TERMS },
+                info_terms: if commanded {
+                    COMMAND_INFO
+                } else {
+                    &["x_velocity"]
+                },
                 discrete_ctrl: &[],
             },
             positions_only,
             reset_noise: params.map_or(0.01, |p| p.reset_noise_scale),
             target_velocity: params.map_or(1.0, |p| p.target_velocity),
             sensor_noise: params.map_or(0.0, |p| p.sensor_noise),
+            commands: commanded.then_some(commands),
             layout: OnceLock::new(),
         })
     };
@@ -88,13 +140,22 @@ pub(super) fn all(params: Option<TaskParams>) -> Vec<Arc<dyn Task>> {
             "quadruped",
             "legged robot with a free base tracking a forward velocity (URDF quadruped by default)",
             false,
+            false,
             10 + 3 * 12,
         ),
         make(
             "quadruped-pomdp",
             "quadruped observing only the IMU orientation and the joint angles",
             true,
+            false,
             4 + 12,
+        ),
+        make(
+            "quadruped-command",
+            "quadruped tracking a forward, lateral and yaw-rate command drawn per episode",
+            false,
+            true,
+            10 + 3 * 12 + COMMAND_DIM,
         ),
     ]
 }
@@ -170,7 +231,7 @@ impl Quadruped {
             4 + n
         } else {
             10 + 3 * n
-        };
+        } + self.command_dim();
         Ok(Layout {
             spec,
             base_qpos,
@@ -207,6 +268,22 @@ impl Quadruped {
 /// World z of the body's z axis for a unit quaternion (w, x, y, z): 1 upright, 0 on its side.
 fn up_z(q: &[f64]) -> f64 {
     1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2])
+}
+
+/// Heading of a unit quaternion (w, x, y, z): the yaw of its z-y-x Euler angles, in (−π, π].
+fn yaw(q: &[f64]) -> f64 {
+    (2.0 * (q[0] * q[3] + q[1] * q[2])).atan2(1.0 - 2.0 * (q[2] * q[2] + q[3] * q[3]))
+}
+
+/// The base's motion over one step of `dt` seconds: forward and lateral velocity in its
+/// heading frame (at the step's middle heading) and yaw rate, from the base's x, y and yaw
+/// before and after.
+fn heading_motion(before: &[f64; 3], after: [f64; 3], dt: f64) -> [f64; 3] {
+    let turn = (after[2] - before[2] + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+        - std::f64::consts::PI;
+    let (s, c) = (before[2] + 0.5 * turn).sin_cos();
+    let (vx, vy) = ((after[0] - before[0]) / dt, (after[1] - before[1]) / dt);
+    [c * vx + s * vy, -s * vx + c * vy, turn / dt]
 }
 
 impl Task for Quadruped {
@@ -253,6 +330,26 @@ impl Task for Quadruped {
         self.sensor_noise
     }
 
+    fn command_dim(&self) -> usize {
+        if self.commands.is_some() {
+            COMMAND_DIM
+        } else {
+            0
+        }
+    }
+
+    fn draw_command(&self, rng: &mut ChaCha8Rng, command: &mut [f64]) {
+        if let Some(c) = &self.commands {
+            for (x, [lo, hi]) in command.iter_mut().zip(c.ranges) {
+                *x = lo + (hi - lo) * rng.random::<f64>();
+            }
+        }
+    }
+
+    fn command_every(&self) -> u32 {
+        self.commands.map_or(u32::MAX, |c| c.every)
+    }
+
     fn observe(&self, sim: &Sim, obs: &mut [f32]) {
         let l = self.layout();
         let imu = self.imu(sim);
@@ -274,17 +371,18 @@ impl Task for Quadruped {
         sim.ctrl().iter().for_each(|&x| put(x));
     }
 
+    /// The base's x, y and heading.
     fn pre_step(&self, sim: &Sim) -> [f64; 3] {
         let b = self.layout().base_qpos;
         let q = sim.qpos();
-        [q[b], q[b + 1], q[b + 2]]
+        [q[b], q[b + 1], yaw(&q[b + 3..b + 7])]
     }
 
     fn reward(
         &self,
         sim: &Sim,
         before: &[f64; 3],
-        _action: &[f32],
+        step: StepInput,
         terms: &mut [f64],
     ) -> (f64, bool) {
         let l = self.layout();
@@ -293,8 +391,38 @@ impl Task for Quadruped {
         let b = l.base_qpos;
         let vx = (q[b] - before[0]) / dt;
         let vy = (q[b + 1] - before[1]) / dt;
-        let err_sq = (vx - self.target_velocity).powi(2) + vy * vy;
-        let tracking = (-err_sq / TRACKING_SIGMA_SQ).exp();
+        // The forward task's two terms, or the commanded task's linear and yaw tracking
+        // (which also report the motion in the heading frame and its errors).
+        let (track, info): ([f64; 2], [f64; 8]) = match step.command {
+            &[fwd, side, turn] => {
+                let m = heading_motion(before, [q[b], q[b + 1], yaw(&q[b + 3..b + 7])], dt);
+                let lin_sq = (m[0] - fwd).powi(2) + (m[1] - side).powi(2);
+                let yaw_sq = (m[2] - turn).powi(2);
+                (
+                    [
+                        (-lin_sq / COMMAND_SIGMA_SQ).exp(),
+                        YAW_TRACKING_WEIGHT * (-yaw_sq / COMMAND_SIGMA_SQ).exp(),
+                    ],
+                    [
+                        m[0],
+                        m[1],
+                        m[2],
+                        fwd,
+                        side,
+                        turn,
+                        lin_sq.sqrt(),
+                        yaw_sq.sqrt(),
+                    ],
+                )
+            }
+            _ => {
+                let err_sq = (vx - self.target_velocity).powi(2) + vy * vy;
+                (
+                    [(-err_sq / TRACKING_SIGMA_SQ).exp(), 0.0],
+                    [vx, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                )
+            }
+        };
         let up = up_z(&q[b + 3..b + 7]);
         let upright = UPRIGHT_WEIGHT * up.max(0.0);
         let fq = sim.qfrc_actuator();
@@ -308,8 +436,13 @@ impl Task for Quadruped {
         let finite = all_finite(q) && all_finite(v);
         let height = height_above_ground(sim, &l.ground, &q[b..]);
         let fallen = !finite || height < FALL_HEIGHT_FRACTION * l.nominal_height || up < FALL_UP_Z;
-        terms.copy_from_slice(&[tracking, upright, torque, joint_acc, vx]);
-        let r = tracking + upright + torque + joint_acc;
+        let r = track[0] + track[1] + upright + torque + joint_acc;
+        if self.commands.is_some() {
+            terms[..5].copy_from_slice(&[track[0], track[1], upright, torque, joint_acc]);
+            terms[5..].copy_from_slice(&info);
+        } else {
+            terms.copy_from_slice(&[track[0], upright, torque, joint_acc, info[0]]);
+        }
         (if r.is_finite() { r } else { 0.0 }, fallen)
     }
 }
@@ -319,4 +452,30 @@ impl Task for Quadruped {
 fn height_above_ground(sim: &Sim, ground: &[usize], xyz: &[f64]) -> f64 {
     sim.distance_down(ground, [xyz[0], xyz[1], xyz[2]])
         .unwrap_or(xyz[2])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{heading_motion, yaw};
+    use std::f64::consts::{FRAC_PI_2, PI};
+
+    fn close(a: [f64; 3], b: [f64; 3]) -> bool {
+        a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-9)
+    }
+
+    #[test]
+    fn motion_is_measured_in_the_heading_frame_across_the_yaw_wrap() {
+        // Facing +y, moving +y is forward; moving −x is to the left.
+        let m = heading_motion(&[0.0, 0.0, FRAC_PI_2], [0.0, 0.1, FRAC_PI_2], 0.1);
+        assert!(close(m, [1.0, 0.0, 0.0]), "{m:?}");
+        let m = heading_motion(&[1.0, 2.0, FRAC_PI_2], [0.95, 2.0, FRAC_PI_2], 0.1);
+        assert!(close(m, [0.0, 0.5, 0.0]), "{m:?}");
+        // Turning left through ±π is a small positive yaw rate, not a full turn back.
+        let m = heading_motion(&[0.0, 0.0, PI - 0.01], [0.0, 0.0, -PI + 0.01], 0.1);
+        assert!(close(m, [0.0, 0.0, 0.2]), "{m:?}");
+        // A quaternion turned 90° about z has that heading.
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        assert!((yaw(&[h, 0.0, 0.0, h]) - FRAC_PI_2).abs() < 1e-12);
+        assert!(yaw(&[1.0, 0.0, 0.0, 0.0]).abs() < 1e-12);
+    }
 }

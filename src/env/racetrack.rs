@@ -11,7 +11,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::{uniform, Task, TaskParams, TaskSpec};
+use super::{uniform, StepInput, Task, TaskParams, TaskSpec};
 use crate::error::input_error;
 use crate::sim::{Model, Sim};
 
@@ -350,7 +350,7 @@ impl Task for RaceTrack {
         obs[RAYS + 1] = ((th - self.line.heading(sim.qpos()[X])) / THETA_MAX) as f32;
     }
 
-    fn reward(&self, sim: &Sim, _: &[f64; 3], _: &[f32], terms: &mut [f64]) -> (f64, bool) {
+    fn reward(&self, sim: &Sim, _: &[f64; 3], _: StepInput, terms: &mut [f64]) -> (f64, bool) {
         let q = sim.qpos();
         let finished = q[X] >= self.line.x_end()
             && self.line.offset(self.line.x_end(), q[Y]).abs() <= HALF_WIDTH;

@@ -13,11 +13,13 @@ pub(super) struct Episode0Series {
     pub value: bool,
     /// The ground's force on a body (the ground touched the robot).
     pub ground_force: bool,
+    /// The task's info terms (a velocity, a command and its errors).
+    pub info: bool,
 }
 
 /// Sends the viewer layout of a replay: one 3D view per episode (as tabs), beside the
-/// rewards, the controls, the critic's value against the return to go and the ground's force
-/// on each body (those of them episode 0 has), and the episode events of episode 0, on the
+/// rewards, the controls, the critic's value against the return to go, the task's info terms
+/// and the ground's force on each body (those of them episode 0 has), and the episode events of episode 0, on the
 /// `step` timeline. With an `eye`, each episode's view looks through that episode's camera.
 pub(super) fn send_replay_layout(
     stream: &RecordingStream,
@@ -42,6 +44,9 @@ pub(super) fn send_replay_layout(
             "value and return to go (episode 0)",
             "episode_0/value",
         )?);
+    }
+    if has.info {
+        plots.push(bp.view("TimeSeries", "task info (episode 0)", "episode_0/info")?);
     }
     if has.ground_force {
         plots.push(bp.view(
