@@ -520,7 +520,7 @@ fn a_commanded_quadruped_draws_its_command_in_range_and_redraws_it_on_schedule()
             tail,
             cmd.iter().map(|&c| c as f32 as f64).collect::<Vec<_>>()
         );
-        // The tracking terms are legged_gym's kernels of the reported errors.
+        // The tracking terms are kernels (σ² = 1) of the reported errors.
         let info = |n: &str| e.info(n).unwrap();
         let lin = ((info("forward_velocity") - scored[0]).powi(2)
             + (info("lateral_velocity") - scored[1]).powi(2))
@@ -529,8 +529,8 @@ fn a_commanded_quadruped_draws_its_command_in_range_and_redraws_it_on_schedule()
         let terms: std::collections::BTreeMap<_, _> = t.info.into_iter().collect();
         let yaw_err = info("yaw_rate_error");
         assert!((yaw_err - (info("yaw_rate") - scored[2]).abs()).abs() < 1e-12);
-        assert!((terms["tracking_lin"] - (-lin * lin / 0.25).exp()).abs() < 1e-12);
-        assert!((terms["tracking_yaw"] - 0.5 * (-yaw_err * yaw_err / 0.25).exp()).abs() < 1e-12);
+        assert!((terms["tracking_lin"] - (-lin * lin).exp()).abs() < 1e-12);
+        assert!((terms["tracking_yaw"] - 0.5 * (-yaw_err * yaw_err).exp()).abs() < 1e-12);
     }
     // A range of one value is that command exactly.
     let mut fixed = commanded([[0.3, 0.3], [0.0, 0.0], [-0.2, -0.2]], 5);

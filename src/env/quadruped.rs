@@ -27,9 +27,9 @@ const BUILTIN_KP: f64 = 40.0;
 const FRAME_SKIP: usize = 10;
 /// Width of the velocity-tracking kernel exp(−err² / σ²).
 const TRACKING_SIGMA_SQ: f64 = 1.0;
-/// The commanded task's kernel width, legged_gym's (`tracking_sigma`): narrower, since a
-/// command near zero must be told apart from a slow walk.
-const COMMAND_SIGMA_SQ: f64 = 0.25;
+/// The commanded task's kernel width: the forward task's. legged_gym's narrower 0.25 kept
+/// the robot standing for longer and tracked worse at 5M steps (docs/BENCHMARKS.md).
+const COMMAND_SIGMA_SQ: f64 = 1.0;
 /// Weight of yaw-rate tracking against linear tracking (legged_gym's 0.5 / 1.0).
 const YAW_TRACKING_WEIGHT: f64 = 0.5;
 const UPRIGHT_WEIGHT: f64 = 0.5;
