@@ -28,7 +28,8 @@ const FRAME_SKIP: usize = 10;
 /// Width of the velocity-tracking kernel exp(−err² / σ²).
 const TRACKING_SIGMA_SQ: f64 = 1.0;
 /// The commanded task's kernel width: the forward task's. legged_gym's narrower 0.25 kept
-/// the robot standing for longer and tracked worse at 5M steps (docs/BENCHMARKS.md).
+/// the robot standing for longer, and had twice the yaw-rate error at 5M steps
+/// (docs/BENCHMARKS.md).
 const COMMAND_SIGMA_SQ: f64 = 1.0;
 /// Weight of yaw-rate tracking against linear tracking (legged_gym's 0.5 / 1.0).
 const YAW_TRACKING_WEIGHT: f64 = 0.5;
