@@ -455,6 +455,10 @@ struct ReplayArgs {
     /// Also log each observation coordinate as obs/<i>.
     #[arg(long)]
     obs: bool,
+    /// Override one config value of the run (repeatable), as `eval --set` does: a fixed
+    /// command, say.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
     /// Model file to use instead of the one the run trained on.
     #[arg(long)]
     model: Option<PathBuf>,
@@ -1140,7 +1144,7 @@ fn replay(a: ReplayArgs) -> Result<i32> {
         return Err(input_error("--steps must be at least 1"));
     }
     let loaded =
-        checkpoint::load_run_policy(&a.run, a.checkpoint.as_deref(), &[], a.model.as_deref())?;
+        checkpoint::load_run_policy(&a.run, a.checkpoint.as_deref(), &a.set, a.model.as_deref())?;
     let task = env::task_with(&loaded.config.task, loaded.config.task_params())?;
     let ckpt = loaded.checkpoint.clone();
     let ckpt_name = ckpt

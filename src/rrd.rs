@@ -446,6 +446,8 @@ struct Layout {
     ground: Vec<usize>,
     /// Entity name, under `world/`, of the ground's contact forces.
     ground_forces: String,
+    /// Entity name, under `world/`, of a commanded velocity and the actual one.
+    command: String,
     /// Arrow length per newton: 0.5 m for the model's whole weight.
     force_scale: f32,
 }
@@ -509,6 +511,7 @@ impl Layout {
         Self {
             ground: model.ground_geoms(),
             ground_forces: unused_name("ground_forces", &bodies),
+            command: unused_name("command", &bodies),
             force_scale: (0.5 / (model.total_mass().max(1e-6) * 9.81)) as f32,
             bodies,
             geoms,
@@ -552,6 +555,10 @@ struct EpisodeBuffer {
     contact_up: Vec<f64>,
     /// Reused by each row's contact query.
     contacts: Vec<crate::sim::GroundContact>,
+    /// Per state row, for a task whose command is a velocity: where its arrows start, and
+    /// the commanded then the actual velocity (two per row).
+    command_origin: Vec<[f32; 3]>,
+    command_arrows: Vec<[f32; 3]>,
 }
 
 impl EpisodeBuffer {
@@ -569,6 +576,14 @@ impl EpisodeBuffer {
             qvel: vec![Vec::new(); layout.qvel.len()],
             actions: vec![Vec::new(); layout.actions.len()],
             ..Default::default()
+        }
+    }
+
+    fn push_command(&mut self, env: &Env) {
+        if let Some(c) = env.command_velocities() {
+            self.command_origin.push(c.origin.map(|x| x as f32));
+            self.command_arrows.push(c.commanded.map(|x| x as f32));
+            self.command_arrows.push(c.actual.map(|x| x as f32));
         }
     }
 
@@ -819,6 +834,20 @@ impl<'r> ReplayRecorder<'r> {
                     .columns(ep.contact_counts.iter().copied())?,
             )?;
         }
+        if !ep.command_origin.is_empty() && ep.command_origin.len() == ep.steps.len() {
+            // Green for the command, blue for the motion, as a user reads a steering replay.
+            let colors = [[40, 200, 60, 255], [50, 120, 255, 255]];
+            let origins = ep.command_origin.iter().flat_map(|&o| [o, o]);
+            self.rec.send_columns(
+                format!("{root}world/{}", layout.command),
+                scene_times(),
+                rerun::Arrows3D::update_fields()
+                    .with_vectors(ep.command_arrows.iter().copied())
+                    .with_origins(origins)
+                    .with_colors(ep.command_origin.iter().flat_map(|_| colors))
+                    .columns(std::iter::repeat_n(2, ep.command_origin.len()))?,
+            )?;
+        }
         let scalars = |path: &str, values: &[f64], state: bool| -> Result<()> {
             let cols = Scalars::new(values.iter().copied()).columns_of_unit_batches()?;
             if state {
@@ -929,6 +958,7 @@ impl EpisodeObserver for ReplayRecorder<'_> {
         self.episodes_begun = self.episodes_begun.max(k + 1);
         let mut ep = EpisodeBuffer::new(&layout, env.spec());
         ep.push_state(0, env.sim(), &layout);
+        ep.push_command(env);
         let seed = seed.map_or("continuing the previous stream".into(), |s| {
             format!("seed {s}")
         });
@@ -955,6 +985,7 @@ impl EpisodeObserver for ReplayRecorder<'_> {
             .context("replay: a step came before its episode began")?;
         let n = ep.steps.len() as i64;
         ep.push_state(n, env.sim(), layout);
+        ep.push_command(env);
         // The control each actuator received, after clipping (and after the discrete
         // action table), so that the series is in actuator units for every task.
         for (s, &u) in ep.actions.iter_mut().zip(env.sim().ctrl()) {

@@ -49,6 +49,23 @@ fn scalars_on(
 }
 
 /// `(step, translation)` rows of an entity's transform.
+/// The arrows of each `step` row of an `Arrows3D` entity, in step order.
+fn arrows(file: &BTreeMap<String, Vec<Chunk>>, path: &str) -> Vec<(i64, Vec<[f32; 3]>)> {
+    let comp = rerun::Arrows3D::descriptor_vectors().component;
+    let mut rows: Vec<(i64, Vec<[f32; 3]>)> = Vec::new();
+    for c in &file[path] {
+        let times = c
+            .iter_component_indices("step".into(), comp)
+            .map(|(t, _)| t.as_i64());
+        let values = c
+            .iter_component::<rerun::components::Vector3D>(comp)
+            .map(|v| v.iter().map(|x| x.0 .0).collect::<Vec<_>>());
+        rows.extend(times.zip(values));
+    }
+    rows.sort_by_key(|r| r.0);
+    rows
+}
+
 fn translations(file: &BTreeMap<String, Vec<Chunk>>, path: &str) -> Vec<(i64, [f32; 3])> {
     let comp = Transform3D::descriptor_translation().component;
     rows::<rerun::components::Translation3D, _>(file, path, "step", comp, |t| t.0 .0)
@@ -401,6 +418,32 @@ fn train_writes_curves_and_replays_and_replay_refuses_to_overwrite() {
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("already exists"), "{err}");
     assert_eq!(std::fs::read(&out).unwrap(), before);
+    // `--set` overrides the run's config as eval's does: without reset noise every joint
+    // starts at exactly 0, where the run's own noise moved them.
+    let starts = |file: &BTreeMap<String, Vec<Chunk>>| -> Vec<f64> {
+        file.keys()
+            .filter(|p| p.starts_with("episode_0/joints/") && p.ends_with("/qpos"))
+            .map(|p| scalars(file, p)[0].1)
+            .collect()
+    };
+    assert!(starts(&file).iter().all(|&q| q != 0.0));
+    let exact = dir.join("exact.rrd");
+    let set = [
+        "replay",
+        "--run",
+        r,
+        "--steps",
+        "5",
+        "-o",
+        exact.to_str().unwrap(),
+    ];
+    let (code, err) = gruppo(&[&set[..], &["--set", "reset_noise_scale=0"]].concat());
+    assert_eq!(code, 0, "{err}");
+    let q0 = starts(&read(&exact));
+    assert!(q0.len() == 2 && q0.iter().all(|&q| q == 0.0), "{q0:?}");
+    let (code, err) = gruppo(&[&set[..], &["--force", "--set", "nope=1"]].concat());
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("unknown key 'nope'"), "{err}");
 }
 
 #[test]
@@ -661,7 +704,6 @@ fn a_replay_looks_through_a_camera_that_follows_each_episodes_robot() {
 
 #[test]
 fn a_replay_draws_the_grounds_forces_and_plots_them_per_body() {
-    use rerun::Arrows3D;
     let task = env::task("quadruped").unwrap();
     let model = env::default_model(task.as_ref()).unwrap();
     let dir = tempdir("rrd-forces");
@@ -675,19 +717,7 @@ fn a_replay_draws_the_grounds_forces_and_plots_them_per_body() {
     drop(rec);
     let file = read(&path);
 
-    let comp = Arrows3D::descriptor_vectors().component;
-    let arrows = &file["episode_0/world/ground_forces"];
-    let mut rows: Vec<(i64, Vec<[f32; 3]>)> = Vec::new();
-    for c in arrows {
-        let times = c
-            .iter_component_indices("step".into(), comp)
-            .map(|(t, _)| t.as_i64());
-        let values = c
-            .iter_component::<rerun::components::Vector3D>(comp)
-            .map(|v| v.iter().map(|x| x.0 .0).collect::<Vec<_>>());
-        rows.extend(times.zip(values));
-    }
-    rows.sort_by_key(|r| r.0);
+    let rows = arrows(&file, "episode_0/world/ground_forces");
     assert_eq!(rows.len(), steps + 1);
     // Standing on its servos, the robot ends at rest: the ground holds up its weight, and
     // the arrows (0.5 m for the whole weight) sum to 0.5 m up.
@@ -748,14 +778,34 @@ fn a_commanded_replay_plots_the_command_that_held_at_each_step() {
     rec.finish().unwrap();
     drop(rec);
     let file = read(&path);
-    // The commands an env with the same seed follows: one per five steps.
+    // The commands an env with the same seed follows: one per five steps; and the arrows
+    // drawn at each state row, the command's then the motion's.
     let mut e = Env::new(task, &model).unwrap();
     e.reset(Some(4));
     let mut held = Vec::new();
+    let mut drawn = vec![(e.command().to_vec(), e.command_velocities().unwrap())];
     for _ in 0..steps.len() {
         held.push(e.command()[0]);
         e.step(&[0.0; 12]).unwrap();
+        let d = e.command_velocities().unwrap();
+        // The motion arrow is the base's horizontal velocity (its free joint's first dofs).
+        assert_eq!(d.actual, [e.sim().qvel()[0], e.sim().qvel()[1], 0.0]);
+        drawn.push((e.command().to_vec(), d));
     }
+    let rows = arrows(&file, "episode_0/world/command");
+    assert_eq!(rows.len(), steps.len() + 1);
+    for ((_, row), (_, d)) in rows.iter().zip(&drawn) {
+        assert_eq!(row, &[d.commanded, d.actual].map(|v| v.map(|x| x as f32)));
+    }
+    // The base starts facing +x, so the first command arrow is the command itself; at every
+    // row it is as long as the commanded planar speed, whatever the heading.
+    let (c0, d0) = &drawn[0];
+    assert!((d0.commanded[0] - c0[0]).abs() < 1e-9 && (d0.commanded[1] - c0[1]).abs() < 1e-9);
+    for (c, d) in &drawn {
+        let speed = d.commanded[0].hypot(d.commanded[1]);
+        assert!((speed - c[0].hypot(c[1])).abs() < 1e-9 && d.commanded[2] == 0.0);
+    }
+
     let plotted: Vec<f64> = scalars(&file, "episode_0/info/command_forward")
         .into_iter()
         .map(|(_, v)| v)

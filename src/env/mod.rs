@@ -100,6 +100,11 @@ pub trait Task: Send + Sync {
     fn command_every(&self) -> u32 {
         u32::MAX
     }
+    /// For a task whose command is a velocity of the robot: where to draw it, and the
+    /// commanded and the actual velocity, in world coordinates (replays draw them).
+    fn command_velocities(&self, _sim: &Sim, _command: &[f64]) -> Option<CommandVelocities> {
+        None
+    }
     /// Records what the reward needs from the state before the step (e.g. the centre of mass).
     fn pre_step(&self, _sim: &Sim) -> [f64; 3] {
         [0.0; 3]
@@ -133,6 +138,17 @@ pub trait Task: Send + Sync {
         step: StepInput,
         terms: &mut [f64],
     ) -> (f64, bool);
+}
+
+/// A commanded velocity beside the one achieved, in world coordinates (m/s).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CommandVelocities {
+    /// The point the two start from (above the robot's base).
+    pub origin: [f64; 3],
+    /// The velocity the command asks for.
+    pub commanded: [f64; 3],
+    /// The velocity the robot has.
+    pub actual: [f64; 3],
 }
 
 /// What the agent asked for in the step being scored.
@@ -401,6 +417,11 @@ impl Env {
     /// The command the episode follows now (empty for tasks without one).
     pub fn command(&self) -> &[f64] {
         &self.command
+    }
+
+    /// The commanded and the actual velocity now, for a task whose command is a velocity.
+    pub fn command_velocities(&self) -> Option<CommandVelocities> {
+        self.task.command_velocities(&self.sim, &self.command)
     }
 
     /// [`Env::reset_into`] returning an owned observation.

@@ -9,7 +9,7 @@ use anyhow::Result;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
-use super::{all_finite, uniform, StepInput, Task, TaskParams, TaskSpec};
+use super::{all_finite, uniform, CommandVelocities, StepInput, Task, TaskParams, TaskSpec};
 use crate::error::input_error;
 use crate::sim::{JointKind, Model, Sim};
 use crate::urdf::{ActuatorKind, UrdfOptions};
@@ -349,6 +349,24 @@ impl Task for Quadruped {
 
     fn command_every(&self) -> u32 {
         self.commands.map_or(u32::MAX, |c| c.every)
+    }
+
+    /// Both in the ground plane: the command's heading-frame velocity turned by the base's
+    /// heading, and the base's horizontal velocity; drawn from half the base's nominal height
+    /// above it, so that they clear the body.
+    fn command_velocities(&self, sim: &Sim, command: &[f64]) -> Option<CommandVelocities> {
+        let &[fwd, side, _] = command else {
+            return None;
+        };
+        let l = self.layout();
+        let (q, v) = (sim.qpos(), sim.qvel());
+        let b = l.base_qpos;
+        let (s, c) = yaw(&q[b + 3..b + 7]).sin_cos();
+        Some(CommandVelocities {
+            origin: [q[b], q[b + 1], q[b + 2] + 0.5 * l.nominal_height],
+            commanded: [c * fwd - s * side, s * fwd + c * side, 0.0],
+            actual: [v[l.base_qvel], v[l.base_qvel + 1], 0.0],
+        })
     }
 
     fn observe(&self, sim: &Sim, obs: &mut [f32]) {
