@@ -995,7 +995,7 @@ impl EpisodeObserver for ReplayRecorder<'_> {
         for ((_, s), &v) in ep.rewards[1..].iter_mut().zip(env.reward_values()) {
             s.push(v);
         }
-        for ((_, s), (_, v)) in ep.info.iter_mut().zip(env.info_terms()) {
+        for ((_, s), &v) in ep.info.iter_mut().zip(env.info_values()) {
             s.push(v);
         }
         if log_obs {

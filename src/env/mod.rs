@@ -529,6 +529,11 @@ impl Env {
         &self.terms[..self.spec().reward_terms.len()]
     }
 
+    /// The info values of the last step, in the order of [`TaskSpec::info_terms`].
+    pub fn info_values(&self) -> &[f64] {
+        &self.terms[self.spec().reward_terms.len()..]
+    }
+
     /// The named info values (diagnostics such as `x_velocity`) of the last step.
     pub fn info_terms(&self) -> Vec<(&'static str, f64)> {
         let n = self.spec().reward_terms.len();
