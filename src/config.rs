@@ -130,6 +130,21 @@ pub struct Config {
     /// an episode also draws one at its reset).
     #[serde(default = "default_command_every")]
     pub command_every: u32,
+    /// `[lo, hi]` of the factor on every contact's sliding friction, drawn per episode
+    /// (`quadruped` tasks; `[1, 1]` = the model's own).
+    #[serde(default = "default_friction_scale")]
+    pub friction_scale: [f64; 2],
+    /// `[lo, hi]` of the mass added to the floating base per episode, in kg (`quadruped`
+    /// tasks; `[0, 0]` = none).
+    #[serde(default)]
+    pub added_mass: [f64; 2],
+    /// Env steps between two pushes of the base within an episode (`quadruped` tasks;
+    /// 0 = no pushes).
+    #[serde(default)]
+    pub push_every: u32,
+    /// A push sets each horizontal component of the base's velocity to U(±this), in m/s.
+    #[serde(default = "default_push_velocity")]
+    pub push_velocity: f64,
     /// Track of the `racetrack` tasks (unused by other tasks).
     #[serde(default)]
     pub track: crate::env::Track,
@@ -248,6 +263,14 @@ fn default_command_every() -> u32 {
     crate::env::DEFAULT_COMMAND_EVERY
 }
 
+fn default_friction_scale() -> [f64; 2] {
+    crate::env::Randomisation::NONE.friction_scale
+}
+
+fn default_push_velocity() -> f64 {
+    crate::env::Randomisation::NONE.push_velocity
+}
+
 /// The servo stiffness `urdf_kp` and `gruppo convert --kp` default to.
 pub const DEFAULT_URDF_KP: f64 = 50.0;
 
@@ -282,6 +305,15 @@ pub const MAX_COMMAND_YAW_RATE: f64 = 10.0;
 
 /// The largest `sensor_noise` accepted.
 pub const MAX_SENSOR_NOISE: f64 = 10.0;
+
+/// The largest factor `friction_scale` accepts.
+pub const MAX_FRICTION_SCALE: f64 = 10.0;
+
+/// The largest mass `added_mass` accepts either way, in kg.
+pub const MAX_ADDED_MASS: f64 = 1000.0;
+
+/// The largest `push_velocity` accepted, in m/s.
+pub const MAX_PUSH_VELOCITY: f64 = 10.0;
 
 fn default_update_threads() -> usize {
     1
@@ -497,6 +529,10 @@ pub fn known_keys() -> Vec<&'static str> {
         "command_vy",
         "command_yaw_rate",
         "command_every",
+        "friction_scale",
+        "added_mass",
+        "push_every",
+        "push_velocity",
         "track",
         "track_seed",
         "urdf_actuator",
@@ -548,6 +584,12 @@ impl Config {
             sensor_noise: self.sensor_noise,
             command_ranges: [self.command_vx, self.command_vy, self.command_yaw_rate],
             command_every: self.command_every,
+            randomisation: crate::env::Randomisation {
+                friction_scale: self.friction_scale,
+                added_mass: self.added_mass,
+                push_every: self.push_every,
+                push_velocity: self.push_velocity,
+            },
             track: self.track,
             track_seed: self.track_seed,
         }
@@ -611,6 +653,60 @@ impl Config {
         self.total_steps.div_ceil(self.steps_per_iter())
     }
 
+    /// The domain-randomisation keys: ranges with lo <= hi, and no key away from its
+    /// default for a task that does not randomise.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
+    fn validate_randomisation(&self) -> Result<()> {
+        let bad = |key: &str, want: &str, got: String| {
+            Err(input_error(format!(
+                "config key '{key}' = {got}: expected {want}"
+            )))
+        };
+        let pair = |[lo, hi]: [f64; 2]| format!("[{}, {}]", shown(lo), shown(hi));
+        let [lo, hi] = self.friction_scale;
+        // A factor of 0 leaves no friction to walk on; past 10 the contacts stick.
+        if !(lo > 0.0 && lo <= hi && hi <= MAX_FRICTION_SCALE) {
+            return bad(
+                "friction_scale",
+                &format!(
+                    "[lo, hi] with 0 < lo <= hi <= {MAX_FRICTION_SCALE} (a factor on friction)"
+                ),
+                pair(self.friction_scale),
+            );
+        }
+        let [lo, hi] = self.added_mass;
+        if !(-MAX_ADDED_MASS <= lo && lo <= hi && hi <= MAX_ADDED_MASS) {
+            return bad(
+                "added_mass",
+                &format!("[lo, hi] with -{MAX_ADDED_MASS} <= lo <= hi <= {MAX_ADDED_MASS} (kg)"),
+                pair(self.added_mass),
+            );
+        }
+        if !(0.0..=MAX_PUSH_VELOCITY).contains(&self.push_velocity) {
+            return bad(
+                "push_velocity",
+                &format!("a speed in [0, {MAX_PUSH_VELOCITY}] m/s"),
+                shown(self.push_velocity),
+            );
+        }
+        let r = self.task_params().randomisation;
+        if r.any() && !self.task.starts_with("quadruped") {
+            let (key, got) = if r.friction_scale != crate::env::Randomisation::NONE.friction_scale {
+                ("friction_scale", pair(r.friction_scale))
+            } else if r.added_mass != crate::env::Randomisation::NONE.added_mass {
+                ("added_mass", pair(r.added_mass))
+            } else {
+                ("push_every", r.push_every.to_string())
+            };
+            return Err(input_error(format!(
+                "config key '{key}' = {got}: task '{}' does not randomise its physics; only \
+                 the quadruped tasks do",
+                self.task
+            )));
+        }
+        Ok(())
+    }
+
     /// Checks every range and divisibility rule; the error names the key and what is valid.
     // `!(x > 0.0)` is deliberate: it also rejects NaN.
     #[allow(clippy::neg_cmp_op_on_partial_ord)]
@@ -669,6 +765,7 @@ impl Config {
         if self.command_every == 0 {
             return bad("command_every", "at least 1 (env steps)", "0".to_string());
         }
+        self.validate_randomisation()?;
         // The standard deviation of the noise on every observed value: past that, the
         // observations carry no signal, and huge ones failed later on a NaN action.
         if !(0.0..=MAX_SENSOR_NOISE).contains(&self.sensor_noise) {

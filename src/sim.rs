@@ -516,6 +516,10 @@ impl Model {
     pub fn body_mass(&self) -> &[f64] {
         self.inner.body_mass()
     }
+    /// Each geom's (sliding, torsional, rolling) friction.
+    pub fn geom_friction(&self) -> &[[f64; 3]] {
+        self.inner.geom_friction()
+    }
     /// Principal moments of inertia of each body, world first.
     pub fn body_inertia(&self) -> &[[f64; 3]] {
         self.inner.body_inertia()
@@ -762,6 +766,18 @@ impl Model {
         self.inner.jnt_bodyid()[j] as usize
     }
 
+    /// The floating base: the body of the first free joint and that joint's qvel address
+    /// (its world-frame linear velocity, then its angular one), if the model has one.
+    pub fn free_base(&self) -> Option<(usize, usize)> {
+        let j = (0..self.njnt()).find(|&j| self.joint_kind(j) == JointKind::Free)?;
+        Some((self.joint_body(j), self.joint_addr(j).1))
+    }
+
+    /// Name of body `b` (`body_<b>` when it has none).
+    pub fn body_name(&self, b: usize) -> String {
+        self.object_name(ObjKind::Body.mj(), "body", b)
+    }
+
     /// Address and width of a named sensor in `sensordata`.
     pub fn sensor(&self, name: &str) -> Option<(usize, usize)> {
         let id = self.id(ObjKind::Sensor, name)?;
@@ -851,6 +867,9 @@ pub struct Sim {
     before_last: Vec<f64>,
     /// Values in one integration state of this model (`mj_stateSize`), asked once.
     state_len: usize,
+    /// Whether `data` runs a copy of the model with changed physics ([`Sim::set_physics`])
+    /// rather than the shared one.
+    own_physics: bool,
 }
 
 /// A contact of the ground with a body, as [`Sim::ground_contacts`] finds it.
@@ -879,7 +898,55 @@ impl Sim {
             model: model.clone(),
             before_last: Vec::new(),
             state_len: model.inner.state_size(STATE_SPEC),
+            own_physics: false,
         })
+    }
+
+    /// Runs the model with every contact's sliding friction times `friction_scale` and
+    /// `added_mass` kg on `body` (its inertia kept), from the nominal values each time, so
+    /// that an env can draw new physics per episode. Nominal values go back to the shared
+    /// model; other values use this simulation's own copy, made once. [`Sim::model`] stays
+    /// the nominal model.
+    pub fn set_physics(&mut self, friction_scale: f64, (body, added_mass): (usize, f64)) {
+        let nominal = friction_scale == 1.0 && added_mass == 0.0;
+        if nominal && !self.own_physics {
+            return;
+        }
+        let base = &self.model.inner;
+        // SAFETY (both swaps): the models are the shared one and copies of it with only
+        // friction and mass values changed, so every size and index table is equal.
+        let mut own = unsafe { self.data.swap_model_unchecked(base.clone()) };
+        self.own_physics = !nominal;
+        if nominal {
+            return;
+        }
+        // The copy `data` held is shared with nothing, so this edits it in place.
+        let m = Arc::make_mut(&mut own);
+        for (f, b) in m.geom_friction_mut().iter_mut().zip(base.geom_friction()) {
+            f[0] = b[0] * friction_scale;
+        }
+        for (f, b) in m.pair_friction_mut().iter_mut().zip(base.pair_friction()) {
+            f[0] = b[0] * friction_scale;
+            f[1] = b[1] * friction_scale;
+        }
+        m.body_mass_mut().copy_from_slice(base.body_mass());
+        m.body_mass_mut()[body] += added_mass;
+        // The constants the compiler derived from the masses (subtree masses, the inverse
+        // weights the constraint solver scales its softness by) follow the new mass.
+        if let Ok(mut scratch) = MjData::try_new(&mut *m) {
+            scratch.set_const();
+        }
+        unsafe { self.data.swap_model_unchecked(own) };
+    }
+
+    /// The mass of each body as this simulation runs it (see [`Sim::set_physics`]).
+    pub fn body_mass(&self) -> &[f64] {
+        self.data.model().body_mass()
+    }
+
+    /// Each geom's (sliding, torsional, rolling) friction as this simulation runs it.
+    pub fn geom_friction(&self) -> &[[f64; 3]] {
+        self.data.model().geom_friction()
     }
 
     /// The model this simulation runs.

@@ -206,3 +206,54 @@ fn no_float_key_takes_nan_and_only_limits_take_infinity() {
         }
     }
 }
+
+#[test]
+fn randomisation_keys_are_ranges_and_only_the_quadruped_tasks_take_them() {
+    let b = |task: &str| ConfigBuilder::for_task(task).unwrap();
+    let err = |r: anyhow::Result<gruppo::config::Config>| format!("{:#}", r.err().unwrap());
+    let q = || b("quadruped");
+    let e = err(q().set("friction_scale=[0, 1]").unwrap().build("t"));
+    assert!(
+        e.contains("'friction_scale' = [0, 1]: expected [lo, hi] with 0 < lo <= hi <= 10"),
+        "{e}"
+    );
+    let e = err(q().set("friction_scale=[1.2, 0.8]").unwrap().build("t"));
+    assert!(e.contains("'friction_scale' = [1.2, 0.8]"), "{e}");
+    let e = err(q().set("added_mass=[2, 1]").unwrap().build("t"));
+    assert!(
+        e.contains("'added_mass' = [2, 1]: expected [lo, hi] with -1000 <= lo <= hi <= 1000 (kg)"),
+        "{e}"
+    );
+    let e = err(q().set("push_velocity=-1").unwrap().build("t"));
+    assert!(
+        e.contains("'push_velocity' = -1: expected a speed in [0, 10] m/s"),
+        "{e}"
+    );
+    let cfg = q()
+        .set("friction_scale=[0.5, 1.25]")
+        .unwrap()
+        .set("added_mass=[-1, 1]")
+        .unwrap()
+        .set("push_every=750")
+        .unwrap()
+        .build("t")
+        .unwrap();
+    let r = cfg.task_params().randomisation;
+    assert_eq!(
+        (
+            r.friction_scale,
+            r.added_mass,
+            r.push_every,
+            r.push_velocity
+        ),
+        ([0.5, 1.25], [-1.0, 1.0], 750, 1.0)
+    );
+    // A task that would ignore them refuses them, rather than train without a word.
+    let e = err(b("humanoid").set("push_every=100").unwrap().build("t"));
+    assert!(
+        e.contains("'push_every' = 100: task 'humanoid' does not randomise its physics"),
+        "{e}"
+    );
+    let e = err(b("cartpole").set("added_mass=[0, 1]").unwrap().build("t"));
+    assert!(e.contains("'added_mass' = [0, 1]: task 'cartpole'"), "{e}");
+}

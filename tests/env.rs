@@ -292,12 +292,8 @@ fn sensor_noise_is_gaussian_and_a_restore_observes_the_same_noise() {
     let task = |sd| {
         let p = env::TaskParams {
             reset_noise_scale: 0.01,
-            target_velocity: 1.0,
             sensor_noise: sd,
-            command_ranges: env::DEFAULT_COMMAND_RANGES,
-            command_every: env::DEFAULT_COMMAND_EVERY,
-            track: Default::default(),
-            track_seed: 0,
+            ..Default::default()
         };
         env::task_with("quadruped-pomdp", p).unwrap()
     };
@@ -457,12 +453,9 @@ fn ground_contacts_skip_a_flex_touching_the_floor() {
 fn commanded(ranges: [[f64; 2]; 3], every: u32) -> Env {
     let p = env::TaskParams {
         reset_noise_scale: 0.01,
-        target_velocity: 1.0,
-        sensor_noise: 0.0,
         command_ranges: ranges,
         command_every: every,
-        track: Default::default(),
-        track_seed: 0,
+        ..Default::default()
     };
     let t = env::task_with("quadruped-command", p).unwrap();
     let m = env::default_model(t.as_ref()).unwrap();
@@ -575,5 +568,221 @@ fn a_restored_commanded_env_keeps_its_command_and_redraws_the_same_next() {
     assert!(
         e2.contains("command of 0 values") && e2.contains("follows 3"),
         "{e2}"
+    );
+}
+
+fn randomised(task: &str, r: env::Randomisation) -> Env {
+    let p = env::TaskParams {
+        reset_noise_scale: 0.0,
+        randomisation: r,
+        ..Default::default()
+    };
+    let t = env::task_with(task, p).unwrap();
+    let m = env::default_model(t.as_ref()).unwrap();
+    Env::new(t, &m).unwrap()
+}
+
+/// Summed vertical force of the ground on the robot, N.
+fn ground_load(e: &Env) -> f64 {
+    let mut contacts = Vec::new();
+    e.sim()
+        .ground_contacts(&e.sim().model().ground_geoms(), &mut contacts);
+    contacts.iter().map(|c| c.force[2]).sum()
+}
+
+#[test]
+fn an_episode_draws_its_friction_and_base_mass_and_the_ground_carries_that_mass() {
+    let r = env::Randomisation {
+        friction_scale: [0.5, 1.5],
+        added_mass: [-1.0, 2.0],
+        ..env::Randomisation::NONE
+    };
+    let mut e = randomised("quadruped", r);
+    let nominal = e.sim().model().clone();
+    let (base, _) = nominal.free_base().unwrap();
+    let (mut fs, mut ms) = (Vec::new(), Vec::new());
+    for seed in 0..40 {
+        e.reset(Some(seed));
+        let p = e.physics();
+        fs.push(p.friction_scale);
+        ms.push(p.added_mass);
+        // Every geom's sliding friction scaled, the others kept; the mass on the base alone.
+        let now = e.sim().geom_friction();
+        for (g, f) in nominal.geom_friction().iter().enumerate() {
+            assert_eq!(now[g], [f[0] * p.friction_scale, f[1], f[2]], "geom {g}");
+        }
+        for (b, &m) in nominal.body_mass().iter().enumerate() {
+            let want = if b == base { m + p.added_mass } else { m };
+            assert_eq!(e.sim().body_mass()[b], want, "body {b}");
+        }
+    }
+    for (xs, [lo, hi]) in [(&fs, r.friction_scale), (&ms, r.added_mass)] {
+        let min = xs.iter().cloned().fold(f64::MAX, f64::min);
+        let max = xs.iter().cloned().fold(f64::MIN, f64::max);
+        assert!(
+            lo <= min && max <= hi && max - min > 0.7 * (hi - lo),
+            "{min} {max}"
+        );
+    }
+    // The same seed draws the same physics; the nominal model is untouched.
+    e.reset(Some(7));
+    let p7 = e.physics();
+    e.reset(Some(8));
+    e.reset(Some(7));
+    assert_eq!(e.physics(), p7);
+    assert_eq!(e.sim().model().body_mass(), nominal.body_mass());
+    // Standing still on its servos, the robot weighs 3 kg more with 3 kg on its base.
+    let heavy = env::Randomisation {
+        added_mass: [3.0, 3.0],
+        ..env::Randomisation::NONE
+    };
+    let load = |mut e: Env| {
+        e.reset(Some(0));
+        for _ in 0..150 {
+            e.step(&[0.0; 12]).unwrap();
+        }
+        ground_load(&e)
+    };
+    let light = load(make_env("quadruped"));
+    let weight = nominal.total_mass() * 9.81;
+    assert!((light - weight).abs() < 0.02 * weight, "{light} {weight}");
+    let extra = load(randomised("quadruped", heavy)) - light;
+    assert!((extra - 3.0 * 9.81).abs() < 0.02 * weight, "{extra}");
+}
+
+#[test]
+fn a_box_slides_as_far_as_its_scaled_friction_lets_it_and_nominal_physics_comes_back() {
+    use gruppo::sim::Sim;
+    let m = Model::from_xml_str(
+        "slide",
+        "<mujoco><option timestep='0.002'/><worldbody>\
+         <geom type='plane' size='5 5 .1'/>\
+         <body name='box' pos='0 0 0.1'><freejoint/>\
+         <geom type='box' size='.1 .1 .1' mass='2'/></body>\
+         </worldbody></mujoco>",
+    )
+    .unwrap();
+    let (body, dof) = m.free_base().unwrap();
+    // The speed a box launched at 2 m/s keeps after 0.1 s: 2 − μ g t for friction μ.
+    let speed = |friction: f64, mass: f64| {
+        let mut sim = Sim::new(&m).unwrap();
+        sim.set_physics(friction, (body, mass));
+        sim.reset();
+        sim.step(100);
+        sim.qvel_mut()[dof] = 2.0;
+        sim.step(50);
+        sim.qvel()[dof]
+    };
+    for (mu, mass) in [(1.0, 0.0), (0.5, 0.0), (0.25, 3.0)] {
+        let v = speed(mu, mass);
+        let want = 2.0 - mu * 9.81 * 0.1;
+        assert!(
+            (v - want).abs() < 0.05,
+            "μ {mu}, +{mass} kg: {v} against {want}"
+        );
+    }
+    // Back to nominal values is the shared model again, bit for bit.
+    let mut sim = Sim::new(&m).unwrap();
+    sim.set_physics(0.3, (body, 1.0));
+    sim.set_physics(1.0, (body, 0.0));
+    assert_eq!(sim.body_mass(), m.body_mass());
+    sim.reset();
+    sim.step(100);
+    sim.qvel_mut()[dof] = 2.0;
+    sim.step(50);
+    assert_eq!(sim.qvel()[dof].to_bits(), speed(1.0, 0.0).to_bits());
+}
+
+#[test]
+fn pushes_come_on_schedule_and_a_restore_repeats_them_and_the_drawn_physics() {
+    let pushy = env::Randomisation {
+        friction_scale: [0.6, 1.2],
+        added_mass: [-0.5, 0.5],
+        push_every: 25,
+        push_velocity: 1.0,
+    };
+    let drawn_only = env::Randomisation {
+        push_every: 0,
+        ..pushy
+    };
+    // Each step's observation and base velocity.
+    let run = |env: &mut Env, first: Vec<f32>, from: usize, n: usize| {
+        let mut o = first;
+        (from..from + n)
+            .map(|k| {
+                o = env.step(&action(&o, k, 12)).unwrap().obs;
+                (o.clone(), env.sim().qvel()[..6].to_vec())
+            })
+            .collect::<Vec<_>>()
+    };
+    // The same episode with and without pushes: equal through step 25, apart from step 26
+    // (by then the robot stands, so the push moves its feet over the ground).
+    let mut a = randomised("quadruped", pushy);
+    let mut b = randomised("quadruped", drawn_only);
+    let (oa, ob) = (a.reset(Some(4)), b.reset(Some(4)));
+    assert_eq!(oa, ob);
+    assert_eq!(a.physics(), b.physics());
+    let (ta, tb) = (run(&mut a, oa, 0, 26), run(&mut b, ob, 0, 26));
+    assert_eq!(ta[..25], tb[..25]);
+    assert_ne!(ta[25].0, tb[25].0);
+    // The push is a change of the base's horizontal velocity (world x, y) of up to 1 m/s
+    // each way, far beyond what one step of standing changes.
+    let (va, vb) = (&ta[25].1, &tb[25].1);
+    let dv = ((va[0] - vb[0]).powi(2) + (va[1] - vb[1]).powi(2)).sqrt();
+    assert!(dv > 0.05 && dv < 1.5, "{va:?} {vb:?}");
+    // A snapshot just before a push (after step 50: one starts step 51) and one between
+    // pushes (after step 82): a fresh env restored from either continues bitwise, pushes
+    // and drawn physics included.
+    let mut obs = run(&mut a, ta[25].0.clone(), 26, 24).pop().unwrap().0;
+    let mut k = 50;
+    for extra in [0, 2] {
+        if extra > 0 {
+            obs = run(&mut a, obs, k, extra).pop().unwrap().0;
+            k += extra;
+        }
+        let snap = a.snapshot();
+        assert_eq!(snap.physics, Some(a.physics()));
+        let mut f = randomised("quadruped", pushy);
+        let mut o = vec![0.0; 46];
+        f.restore(&snap, &mut o).unwrap();
+        assert_eq!(o, obs);
+        assert_eq!(f.physics(), a.physics());
+        let cont = run(&mut a, obs, k, 30);
+        assert_eq!(run(&mut f, o, k, 30), cont);
+        obs = cont.last().unwrap().0.clone();
+        k += 30;
+    }
+    // A snapshot with drawn physics does not restore into nominal physics, nor the reverse.
+    let mut plain = make_env("quadruped");
+    let mut o = vec![0.0; 46];
+    let e = format!("{:#}", plain.restore(&a.snapshot(), &mut o).unwrap_err());
+    assert!(
+        e.contains("has drawn physics") && e.contains("runs nominal physics"),
+        "{e}"
+    );
+    let e = format!("{:#}", a.restore(&plain.snapshot(), &mut o).unwrap_err());
+    assert!(
+        e.contains("has no drawn physics") && e.contains("friction_scale"),
+        "{e}"
+    );
+}
+
+#[test]
+fn an_added_mass_that_leaves_the_base_weightless_is_refused_naming_the_key() {
+    let r = env::Randomisation {
+        added_mass: [-1000.0, 0.0],
+        ..env::Randomisation::NONE
+    };
+    let p = env::TaskParams {
+        randomisation: r,
+        ..Default::default()
+    };
+    let t = env::task_with("quadruped", p).unwrap();
+    let m = env::default_model(t.as_ref()).unwrap();
+    let e = format!("{:#}", Env::new(t, &m).err().unwrap());
+    assert!(
+        e.starts_with("config key 'added_mass' = [-1000, 0]: the base body 'trunk'")
+            && e.contains("so the lower end must be above"),
+        "{e}"
     );
 }

@@ -10,12 +10,8 @@ const LEFT: f32 = 5.0;
 fn racetrack(task: &str, track: Track) -> Env {
     let params = env::TaskParams {
         reset_noise_scale: 0.0,
-        target_velocity: 1.0,
-        sensor_noise: 0.0,
-        command_ranges: env::DEFAULT_COMMAND_RANGES,
-        command_every: env::DEFAULT_COMMAND_EVERY,
         track,
-        track_seed: 0,
+        ..Default::default()
     };
     let t = env::task_with(task, params).unwrap();
     let m = env::default_model(t.as_ref()).unwrap();

@@ -72,6 +72,75 @@ pub struct TaskParams {
     pub command_ranges: [[f64; 2]; 3],
     /// Env steps between two command draws within an episode.
     pub command_every: u32,
+    /// Physics drawn per episode and pushes within it (`quadruped` tasks).
+    pub randomisation: Randomisation,
+}
+
+impl Default for TaskParams {
+    /// What a task built without a config uses ([`task`]).
+    fn default() -> Self {
+        Self {
+            reset_noise_scale: 0.01,
+            target_velocity: 1.0,
+            track: Track::default(),
+            track_seed: 0,
+            sensor_noise: 0.0,
+            command_ranges: DEFAULT_COMMAND_RANGES,
+            command_every: DEFAULT_COMMAND_EVERY,
+            randomisation: Randomisation::NONE,
+        }
+    }
+}
+
+/// Domain randomisation as legged_gym trains with it: friction and a base mass drawn at
+/// each reset, and pushes that set the base's horizontal velocity during the episode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Randomisation {
+    /// `[lo, hi]` of the factor on every contact's sliding friction.
+    pub friction_scale: [f64; 2],
+    /// `[lo, hi]` of the mass added to the floating base, in kg (its inertia kept).
+    pub added_mass: [f64; 2],
+    /// Env steps between two pushes (0 = no pushes).
+    pub push_every: u32,
+    /// A push sets each horizontal component of the base's velocity to U(±this), m/s.
+    pub push_velocity: f64,
+}
+
+impl Randomisation {
+    /// Nominal physics and no pushes.
+    pub const NONE: Self = Self {
+        friction_scale: [1.0, 1.0],
+        added_mass: [0.0, 0.0],
+        push_every: 0,
+        push_velocity: 1.0,
+    };
+
+    /// Whether episodes draw their friction and mass.
+    pub fn draws_physics(&self) -> bool {
+        self.friction_scale != [1.0, 1.0] || self.added_mass != [0.0, 0.0]
+    }
+
+    /// Whether anything is randomised.
+    pub fn any(&self) -> bool {
+        self.draws_physics() || self.push_every > 0
+    }
+}
+
+/// The physics an episode runs: its draw from [`Randomisation`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EpisodePhysics {
+    /// Factor on every contact's sliding friction.
+    pub friction_scale: f64,
+    /// Mass added to the floating base, kg.
+    pub added_mass: f64,
+}
+
+impl EpisodePhysics {
+    /// The model's own physics.
+    pub const NOMINAL: Self = Self {
+        friction_scale: 1.0,
+        added_mass: 0.0,
+    };
 }
 
 /// Task logic: how a simulation is reset, observed and rewarded. Stateless, shared by all envs.
@@ -122,6 +191,10 @@ pub trait Task: Send + Sync {
     /// Standard deviation of the Gaussian noise [`Env`] adds to every observed value.
     fn sensor_noise(&self) -> f64 {
         0.0
+    }
+    /// The physics [`Env`] draws per episode and the pushes it gives.
+    fn randomisation(&self) -> Randomisation {
+        Randomisation::NONE
     }
     /// For tasks that are not [`Task::actuated`]: applies a validated action to the state.
     fn apply_action(&self, _sim: &mut Sim, _action: &[f32]) {}
@@ -208,6 +281,9 @@ pub struct EnvState {
     /// The command the episode follows (empty for tasks without one).
     #[serde(default)]
     pub command: Vec<f64>,
+    /// The episode's drawn physics, for a task that randomises it.
+    #[serde(default)]
+    pub physics: Option<EpisodePhysics>,
 }
 
 /// The names of all tasks, in the order `gruppo tasks` lists them.
@@ -348,6 +424,10 @@ pub struct Env {
     ctrl_range: Vec<[f64; 2]>,
     terms: Vec<f64>,
     command: Vec<f64>,
+    randomisation: Randomisation,
+    /// The floating base's body and qvel address, for a task that randomises.
+    base: (usize, usize),
+    physics: EpisodePhysics,
 }
 
 impl Env {
@@ -356,6 +436,12 @@ impl Env {
         check_model(task.as_ref(), model)?;
         let nterms = task.spec().reward_terms.len() + task.spec().info_terms.len();
         let command_dim = task.command_dim();
+        let randomisation = task.randomisation();
+        let base = if randomisation.any() {
+            randomised_base(model, &randomisation)?
+        } else {
+            (0, 0)
+        };
         Ok(Self {
             sim: Sim::new(model)?,
             ctrl_range: model.ctrl_range(),
@@ -365,7 +451,21 @@ impl Env {
             elapsed: 0,
             terms: vec![0.0; nterms],
             command: vec![0.0; command_dim],
+            randomisation,
+            base,
+            physics: EpisodePhysics::NOMINAL,
         })
+    }
+
+    /// The friction and base mass of the current episode.
+    pub fn physics(&self) -> EpisodePhysics {
+        self.physics
+    }
+
+    fn set_physics(&mut self, physics: EpisodePhysics) {
+        self.physics = physics;
+        self.sim
+            .set_physics(physics.friction_scale, (self.base.0, physics.added_mass));
     }
 
     /// The task's static description.
@@ -383,6 +483,18 @@ impl Env {
     pub fn reset_into(&mut self, seed: Option<u64>, obs: &mut [f32]) {
         if let Some(s) = seed {
             self.rng = ChaCha8Rng::seed_from_u64(s);
+        }
+        // Before the task's reset, so that its `forward` sees the episode's masses.
+        if self.randomisation.draws_physics() {
+            let [f, m] = [
+                self.randomisation.friction_scale,
+                self.randomisation.added_mass,
+            ]
+            .map(|[lo, hi]| self.rng.random_range(lo..=hi));
+            self.set_physics(EpisodePhysics {
+                friction_scale: f,
+                added_mass: m,
+            });
         }
         self.task.reset(&mut self.sim, &mut self.rng);
         self.elapsed = 0;
@@ -468,6 +580,15 @@ impl Env {
             }
         } else {
             self.sim.ctrl_mut()[0] = spec.discrete_ctrl[action[0] as usize];
+        }
+        // A push starts the step after every `push_every`-th, so that the step records
+        // it in the state a restore replays from.
+        let every = self.randomisation.push_every;
+        if every > 0 && self.elapsed > 0 && self.elapsed.is_multiple_of(every) {
+            let v = self.randomisation.push_velocity;
+            let dof = self.base.1;
+            let push = [uniform(&mut self.rng, v), uniform(&mut self.rng, v)];
+            self.sim.qvel_mut()[dof..dof + 2].copy_from_slice(&push);
         }
         let before = self.task.pre_step(&self.sim);
         let bad_before = self.sim.bad_state_count();
@@ -566,6 +687,7 @@ impl Env {
             noise_key: self.noise_key,
             before_last_step: self.sim.before_last_step(),
             command: self.command.clone(),
+            physics: self.randomisation.draws_physics().then_some(self.physics),
         }
     }
 
@@ -578,6 +700,25 @@ impl Env {
                 self.spec().name,
                 self.command.len()
             )));
+        }
+        if state.physics.is_some() != self.randomisation.draws_physics() {
+            return Err(input_error(format!(
+                "env state {} drawn physics; task '{}' {}",
+                if state.physics.is_some() {
+                    "has"
+                } else {
+                    "has no"
+                },
+                self.spec().name,
+                if self.randomisation.draws_physics() {
+                    "draws its friction and mass (friction_scale, added_mass)"
+                } else {
+                    "runs nominal physics"
+                }
+            )));
+        }
+        if let Some(p) = state.physics {
+            self.set_physics(p);
         }
         // The last timestep again, then what `step_into` does after the physics, so that
         // forces, contacts and sensors are as the uninterrupted run left them. If that does
@@ -602,6 +743,30 @@ impl Env {
         self.observe(obs);
         Ok(())
     }
+}
+
+/// The floating base a randomising task pushes and adds mass to, checked against the
+/// lightest mass the randomisation can leave it.
+fn randomised_base(model: &Model, r: &Randomisation) -> Result<(usize, usize)> {
+    let (body, dof) = model.free_base().ok_or_else(|| {
+        input_error(format!(
+            "{}: randomised friction, mass or pushes need a floating base (a free joint)",
+            model.source
+        ))
+    })?;
+    let mass = model.body_mass()[body];
+    if mass + r.added_mass[0] <= 0.0 {
+        return Err(input_error(format!(
+            "config key 'added_mass' = [{}, {}]: the base body '{}' of {} weighs {mass:.3} kg, \
+             so the lower end must be above {:.3}",
+            r.added_mass[0],
+            r.added_mass[1],
+            model.body_name(body),
+            model.source,
+            -mass
+        )));
+    }
+    Ok((body, dof))
 }
 
 /// Uniform noise in `[-scale, scale]`.

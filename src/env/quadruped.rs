@@ -9,7 +9,9 @@ use anyhow::Result;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
-use super::{all_finite, uniform, CommandVelocities, StepInput, Task, TaskParams, TaskSpec};
+use super::{
+    all_finite, uniform, CommandVelocities, Randomisation, StepInput, Task, TaskParams, TaskSpec,
+};
 use crate::error::input_error;
 use crate::sim::{JointKind, Model, Sim};
 use crate::urdf::{ActuatorKind, UrdfOptions};
@@ -76,6 +78,7 @@ struct Quadruped {
     target_velocity: f64,
     sensor_noise: f64,
     commands: Option<Commands>,
+    randomisation: Randomisation,
     layout: OnceLock<Layout>,
 }
 
@@ -133,6 +136,7 @@ pub(super) fn all(params: Option<TaskParams>) -> Vec<Arc<dyn Task>> {
             target_velocity: params.map_or(1.0, |p| p.target_velocity),
             sensor_noise: params.map_or(0.0, |p| p.sensor_noise),
             commands: commanded.then_some(commands),
+            randomisation: params.map_or(Randomisation::NONE, |p| p.randomisation),
             layout: OnceLock::new(),
         })
     };
@@ -329,6 +333,10 @@ impl Task for Quadruped {
 
     fn sensor_noise(&self) -> f64 {
         self.sensor_noise
+    }
+
+    fn randomisation(&self) -> Randomisation {
+        self.randomisation
     }
 
     fn command_dim(&self) -> usize {
