@@ -962,8 +962,17 @@ impl EpisodeObserver for ReplayRecorder<'_> {
         let seed = seed.map_or("continuing the previous stream".into(), |s| {
             format!("seed {s}")
         });
+        let physics = if env.randomisation().draws_physics() {
+            let p = env.physics();
+            format!(
+                "; friction ×{:.3}, base mass {:+.3} kg",
+                p.friction_scale, p.added_mass
+            )
+        } else {
+            String::new()
+        };
         ep.events
-            .push((0, "INFO", format!("episode {k} starts ({seed})")));
+            .push((0, "INFO", format!("episode {k} starts ({seed}{physics})")));
         self.episodes.insert(k, ep);
         self.layout = Some(layout);
         Ok(())
@@ -986,6 +995,13 @@ impl EpisodeObserver for ReplayRecorder<'_> {
         let n = ep.steps.len() as i64;
         ep.push_state(n, env.sim(), layout);
         ep.push_command(env);
+        if let Some([vx, vy]) = env.last_push() {
+            ep.events.push((
+                n as usize,
+                "WARN",
+                format!("push: base velocity set to ({vx:.3}, {vy:.3}) m/s (world x, y)"),
+            ));
+        }
         // The control each actuator received, after clipping (and after the discrete
         // action table), so that the series is in actuator units for every task.
         for (s, &u) in ep.actions.iter_mut().zip(env.sim().ctrl()) {

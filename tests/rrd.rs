@@ -821,3 +821,57 @@ fn a_commanded_replay_plots_the_command_that_held_at_each_step() {
         );
     }
 }
+
+#[test]
+fn a_randomised_replay_names_the_episode_physics_and_each_push() {
+    let params = gruppo::config::ConfigBuilder::for_task("quadruped")
+        .unwrap()
+        .set("friction_scale=[0.5, 1.25]")
+        .unwrap()
+        .set("push_every=5")
+        .unwrap()
+        .build("t")
+        .unwrap()
+        .task_params();
+    let task = env::task_with("quadruped", params).unwrap();
+    let model = env::default_model(task.as_ref()).unwrap();
+    let dir = tempdir("rrd-pushes");
+    let path = dir.join("p.rrd");
+    let rec = rrd::create(&path, "test", &provenance("quadruped")).unwrap();
+    let mut observer = ReplayRecorder::following(&rec, false);
+    record_observed(task.clone(), &model, &Scripted::Zero, 4, 12, &mut observer).unwrap();
+    rec.finish().unwrap();
+    drop(rec);
+    let file = read(&path);
+    let events = rows::<rerun::components::Text, _>(
+        &file,
+        "episode_0/events",
+        "step",
+        rerun::TextLog::descriptor_text().component,
+        |t| t.as_str().to_string(),
+    );
+    // The pushes an env with the same seed gives: at the start of steps 6 and 11.
+    let mut e = Env::new(task, &model).unwrap();
+    e.reset(Some(4));
+    let start = format!(
+        "episode 0 starts (seed 4; friction ×{:.3}, base mass +0.000 kg)",
+        e.physics().friction_scale
+    );
+    assert_eq!(events[0], (0, start));
+    let mut pushes = Vec::new();
+    for k in 1..=12 {
+        e.step(&[0.0; 12]).unwrap();
+        if let Some([x, y]) = e.last_push() {
+            pushes.push((
+                k,
+                format!("push: base velocity set to ({x:.3}, {y:.3}) m/s (world x, y)"),
+            ));
+        }
+    }
+    assert_eq!(pushes.iter().map(|p| p.0).collect::<Vec<_>>(), [6, 11]);
+    let logged: Vec<(i64, String)> = events
+        .into_iter()
+        .filter(|(_, t)| t.starts_with("push"))
+        .collect();
+    assert_eq!(logged, pushes);
+}

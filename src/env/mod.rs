@@ -428,6 +428,8 @@ pub struct Env {
     /// The floating base's body and qvel address, for a task that randomises.
     base: (usize, usize),
     physics: EpisodePhysics,
+    /// The horizontal base velocity the last step's push set, if it pushed.
+    last_push: Option<[f64; 2]>,
 }
 
 impl Env {
@@ -454,12 +456,24 @@ impl Env {
             randomisation,
             base,
             physics: EpisodePhysics::NOMINAL,
+            last_push: None,
         })
     }
 
     /// The friction and base mass of the current episode.
     pub fn physics(&self) -> EpisodePhysics {
         self.physics
+    }
+
+    /// What this env randomises.
+    pub fn randomisation(&self) -> &Randomisation {
+        &self.randomisation
+    }
+
+    /// The base's horizontal world velocity (m/s) that a push set at the start of the last
+    /// step, if one did.
+    pub fn last_push(&self) -> Option<[f64; 2]> {
+        self.last_push
     }
 
     fn set_physics(&mut self, physics: EpisodePhysics) {
@@ -584,11 +598,13 @@ impl Env {
         // A push starts the step after every `push_every`-th, so that the step records
         // it in the state a restore replays from.
         let every = self.randomisation.push_every;
+        self.last_push = None;
         if every > 0 && self.elapsed > 0 && self.elapsed.is_multiple_of(every) {
             let v = self.randomisation.push_velocity;
             let dof = self.base.1;
             let push = [uniform(&mut self.rng, v), uniform(&mut self.rng, v)];
             self.sim.qvel_mut()[dof..dof + 2].copy_from_slice(&push);
+            self.last_push = Some(push);
         }
         let before = self.task.pre_step(&self.sim);
         let bad_before = self.sim.bad_state_count();
