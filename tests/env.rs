@@ -752,19 +752,23 @@ fn pushes_come_on_schedule_and_a_restore_repeats_them_and_the_drawn_physics() {
         obs = cont.last().unwrap().0.clone();
         k += 30;
     }
-    // A snapshot with drawn physics does not restore into nominal physics, nor the reverse.
+    // Across a change of keys (a resume with other ones), an episode goes on in the
+    // physics it had, and the next reset follows the env's own keys.
     let mut plain = make_env("quadruped");
     let mut o = vec![0.0; 46];
-    let e = format!("{:#}", plain.restore(&a.snapshot(), &mut o).unwrap_err());
-    assert!(
-        e.contains("has drawn physics") && e.contains("runs nominal physics"),
-        "{e}"
-    );
-    let e = format!("{:#}", a.restore(&plain.snapshot(), &mut o).unwrap_err());
-    assert!(
-        e.contains("has no drawn physics") && e.contains("friction_scale"),
-        "{e}"
-    );
+    let drawn = a.physics();
+    plain.restore(&a.snapshot(), &mut o).unwrap();
+    assert_eq!(plain.physics(), drawn);
+    assert_eq!(plain.sim().body_mass(), a.sim().body_mass());
+    plain.reset(Some(1));
+    assert_eq!(plain.physics(), env::EpisodePhysics::NOMINAL);
+    assert_eq!(plain.sim().body_mass(), plain.sim().model().body_mass());
+    let nominal = make_env("quadruped").snapshot();
+    assert_eq!(nominal.physics, None);
+    a.restore(&nominal, &mut o).unwrap();
+    assert_eq!(a.physics(), env::EpisodePhysics::NOMINAL);
+    a.reset(Some(4));
+    assert_eq!(a.physics(), drawn);
 }
 
 #[test]

@@ -37,12 +37,23 @@ fn resume_gives_the_same_next_iterations() {
     let dir = super::cli::tempdir("resume");
     // humanoid: its observations and reward read quantities that the last physics substep
     // computed before integrating (contact forces, centre of mass), not the state alone.
-    for (task, arch) in [
-        ("cartpole", "gru"),
-        ("cartpole", "mlp"),
-        ("humanoid", "gru"),
+    // quadruped: friction and mass drawn per episode, and a push every 10 steps.
+    let randomised: &[&str] = &[
+        "friction_scale=[0.5, 1.25]",
+        "added_mass=[-1, 1]",
+        "push_every=10",
+    ];
+    for (task, arch, extra) in [
+        ("cartpole", "gru", &[][..]),
+        ("cartpole", "mlp", &[]),
+        ("humanoid", "gru", &[]),
+        ("quadruped", "gru", randomised),
     ] {
-        let cfg = small_config(task, &[&format!("arch={arch}")]);
+        let arch_key = format!("arch={arch}");
+        let sets: Vec<&str> = std::iter::once(arch_key.as_str())
+            .chain(extra.iter().copied())
+            .collect();
+        let cfg = small_config(task, &sets);
         let mut straight = Trainer::new(cfg.clone(), None).unwrap();
         let mut first = Trainer::new(cfg.clone(), None).unwrap();
         for _ in 0..3 {

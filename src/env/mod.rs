@@ -425,8 +425,8 @@ pub struct Env {
     terms: Vec<f64>,
     command: Vec<f64>,
     randomisation: Randomisation,
-    /// The floating base's body and qvel address, for a task that randomises.
-    base: (usize, usize),
+    /// The floating base's body and qvel address, if the model has one.
+    base: Option<(usize, usize)>,
     physics: EpisodePhysics,
     /// The horizontal base velocity the last step's push set, if it pushed.
     last_push: Option<[f64; 2]>,
@@ -439,11 +439,10 @@ impl Env {
         let nterms = task.spec().reward_terms.len() + task.spec().info_terms.len();
         let command_dim = task.command_dim();
         let randomisation = task.randomisation();
-        let base = if randomisation.any() {
-            randomised_base(model, &randomisation)?
-        } else {
-            (0, 0)
-        };
+        if randomisation.any() {
+            check_randomised_base(model, &randomisation)?;
+        }
+        let base = model.free_base();
         Ok(Self {
             sim: Sim::new(model)?,
             ctrl_range: model.ctrl_range(),
@@ -476,10 +475,25 @@ impl Env {
         self.last_push
     }
 
-    fn set_physics(&mut self, physics: EpisodePhysics) {
+    /// Runs `physics` from now on; only nominal physics on a model without a floating base
+    /// (which [`Env::new`] refuses to randomise).
+    fn set_physics(&mut self, physics: EpisodePhysics) -> Result<()> {
+        let Some((body, _)) = self.base else {
+            if physics != EpisodePhysics::NOMINAL {
+                return Err(input_error(format!(
+                    "env state has drawn physics (friction ×{}, base mass {:+} kg), but the \
+                     model of task '{}' has no floating base",
+                    physics.friction_scale,
+                    physics.added_mass,
+                    self.spec().name
+                )));
+            }
+            return Ok(());
+        };
         self.physics = physics;
         self.sim
-            .set_physics(physics.friction_scale, (self.base.0, physics.added_mass));
+            .set_physics(physics.friction_scale, (body, physics.added_mass));
+        Ok(())
     }
 
     /// The task's static description.
@@ -498,17 +512,22 @@ impl Env {
         if let Some(s) = seed {
             self.rng = ChaCha8Rng::seed_from_u64(s);
         }
-        // Before the task's reset, so that its `forward` sees the episode's masses.
+        // Before the task's reset, so that its `forward` sees the episode's masses. Neither
+        // call can fail: `Env::new` refuses to randomise a model without a floating base,
+        // and nominal physics needs none.
         if self.randomisation.draws_physics() {
             let [f, m] = [
                 self.randomisation.friction_scale,
                 self.randomisation.added_mass,
             ]
             .map(|[lo, hi]| self.rng.random_range(lo..=hi));
-            self.set_physics(EpisodePhysics {
+            let _ = self.set_physics(EpisodePhysics {
                 friction_scale: f,
                 added_mass: m,
             });
+        } else if self.physics != EpisodePhysics::NOMINAL {
+            // Drawn physics restored from a run that randomised them.
+            let _ = self.set_physics(EpisodePhysics::NOMINAL);
         }
         self.task.reset(&mut self.sim, &mut self.rng);
         self.elapsed = 0;
@@ -601,10 +620,11 @@ impl Env {
         self.last_push = None;
         if every > 0 && self.elapsed > 0 && self.elapsed.is_multiple_of(every) {
             let v = self.randomisation.push_velocity;
-            let dof = self.base.1;
-            let push = [uniform(&mut self.rng, v), uniform(&mut self.rng, v)];
-            self.sim.qvel_mut()[dof..dof + 2].copy_from_slice(&push);
-            self.last_push = Some(push);
+            if let Some((_, dof)) = self.base {
+                let push = [uniform(&mut self.rng, v), uniform(&mut self.rng, v)];
+                self.sim.qvel_mut()[dof..dof + 2].copy_from_slice(&push);
+                self.last_push = Some(push);
+            }
         }
         let before = self.task.pre_step(&self.sim);
         let bad_before = self.sim.bad_state_count();
@@ -703,7 +723,7 @@ impl Env {
             noise_key: self.noise_key,
             before_last_step: self.sim.before_last_step(),
             command: self.command.clone(),
-            physics: self.randomisation.draws_physics().then_some(self.physics),
+            physics: (self.physics != EpisodePhysics::NOMINAL).then_some(self.physics),
         }
     }
 
@@ -717,25 +737,9 @@ impl Env {
                 self.command.len()
             )));
         }
-        if state.physics.is_some() != self.randomisation.draws_physics() {
-            return Err(input_error(format!(
-                "env state {} drawn physics; task '{}' {}",
-                if state.physics.is_some() {
-                    "has"
-                } else {
-                    "has no"
-                },
-                self.spec().name,
-                if self.randomisation.draws_physics() {
-                    "draws its friction and mass (friction_scale, added_mass)"
-                } else {
-                    "runs nominal physics"
-                }
-            )));
-        }
-        if let Some(p) = state.physics {
-            self.set_physics(p);
-        }
+        // The episode goes on in the physics it had, whatever this env draws from its next
+        // reset on: so a run resumed with other randomisation keys changes at episode ends.
+        self.set_physics(state.physics.unwrap_or(EpisodePhysics::NOMINAL))?;
         // The last timestep again, then what `step_into` does after the physics, so that
         // forces, contacts and sensors are as the uninterrupted run left them. If that does
         // not land on the saved state (a snapshot of an older gruppo, or one taken after the
@@ -763,8 +767,8 @@ impl Env {
 
 /// The floating base a randomising task pushes and adds mass to, checked against the
 /// lightest mass the randomisation can leave it.
-fn randomised_base(model: &Model, r: &Randomisation) -> Result<(usize, usize)> {
-    let (body, dof) = model.free_base().ok_or_else(|| {
+fn check_randomised_base(model: &Model, r: &Randomisation) -> Result<()> {
+    let (body, _) = model.free_base().ok_or_else(|| {
         input_error(format!(
             "{}: randomised friction, mass or pushes need a floating base (a free joint)",
             model.source
@@ -782,7 +786,7 @@ fn randomised_base(model: &Model, r: &Randomisation) -> Result<(usize, usize)> {
             -mass
         )));
     }
-    Ok((body, dof))
+    Ok(())
 }
 
 /// Uniform noise in `[-scale, scale]`.
