@@ -112,6 +112,10 @@ pub struct Config {
     /// defaults to 1.0 so that configs written before the key existed still load).
     #[serde(default = "default_target_velocity")]
     pub target_velocity: f64,
+    /// Width σ² of the `quadruped` tasks' velocity-tracking kernels exp(−err² / σ²), in
+    /// (0, 100] ((m/s)² or (rad/s)²; legged_gym's `tracking_sigma`; unused by other tasks).
+    #[serde(default = "default_tracking_sigma")]
+    pub tracking_sigma: f64,
     /// Standard deviation of Gaussian noise on every observed value of the `quadruped` tasks,
     /// in [0, 10] (0 = exact sensors; unused by other tasks).
     #[serde(default)]
@@ -247,6 +251,10 @@ fn default_target_velocity() -> f64 {
     1.0
 }
 
+fn default_tracking_sigma() -> f64 {
+    crate::env::DEFAULT_TRACKING_SIGMA
+}
+
 fn default_command_vx() -> [f64; 2] {
     crate::env::DEFAULT_COMMAND_RANGES[0]
 }
@@ -299,6 +307,9 @@ pub const MAX_LOG_STD: f64 = 20.0;
 
 /// The largest forward speed `target_velocity` accepts either way, in m/s.
 pub const MAX_TARGET_VELOCITY: f64 = 10.0;
+
+/// The largest `tracking_sigma` accepted.
+pub const MAX_TRACKING_SIGMA: f64 = 100.0;
 
 /// The largest commanded yaw rate accepted either way, in rad/s.
 pub const MAX_COMMAND_YAW_RATE: f64 = 10.0;
@@ -524,6 +535,7 @@ pub fn known_keys() -> Vec<&'static str> {
         "update_precision",
         "reset_noise_scale",
         "target_velocity",
+        "tracking_sigma",
         "sensor_noise",
         "command_vx",
         "command_vy",
@@ -581,6 +593,7 @@ impl Config {
         crate::env::TaskParams {
             reset_noise_scale: self.reset_noise_scale,
             target_velocity: self.target_velocity,
+            tracking_sigma: self.tracking_sigma,
             sensor_noise: self.sensor_noise,
             command_ranges: [self.command_vx, self.command_vy, self.command_yaw_rate],
             command_every: self.command_every,
@@ -739,6 +752,15 @@ impl Config {
                 "target_velocity",
                 &format!("a forward speed in [-{MAX_TARGET_VELOCITY}, {MAX_TARGET_VELOCITY}] m/s"),
                 shown(self.target_velocity),
+            );
+        }
+        // A width of 0 or NaN makes every tracking reward NaN or 0; past 100 any gait
+        // earns the whole term.
+        if !(self.tracking_sigma > 0.0 && self.tracking_sigma <= MAX_TRACKING_SIGMA) {
+            return bad(
+                "tracking_sigma",
+                &format!("a kernel width in (0, {MAX_TRACKING_SIGMA}]"),
+                shown(self.tracking_sigma),
             );
         }
         // The same bounds as target_velocity's, for the same reason; lo > hi is a typo

@@ -57,6 +57,18 @@ fn set_overrides_and_rejects_bad_values() {
         "{e}"
     );
     assert!(b().set("target_velocity=-10").unwrap().build("t").is_ok());
+    for bad in ["0", "-1", "1000"] {
+        let e = err(b()
+            .set(&format!("tracking_sigma={bad}"))
+            .unwrap()
+            .build("t"));
+        assert!(
+            e.contains(&format!(
+                "'tracking_sigma' = {bad}: expected a kernel width in (0, 100]"
+            )),
+            "{e}"
+        );
+    }
     // A command range is [lo, hi] within the same bounds; a swapped one is a typo.
     let e = err(b().set("command_vx=[1.0, 0.5]").unwrap().build("t"));
     assert!(

@@ -790,3 +790,42 @@ fn an_added_mass_that_leaves_the_base_weightless_is_refused_naming_the_key() {
         "{e}"
     );
 }
+
+#[test]
+fn the_tracking_kernels_take_the_configured_width() {
+    // The same steps scored with σ² = 1 and σ² = 0.25: each kernel exp(−e / σ²) is then
+    // the fourth power of the other (tracking_yaw carries a weight of 0.5).
+    for (task, kernels) in [
+        ("quadruped", &[("tracking", 1.0)][..]),
+        (
+            "quadruped-command",
+            &[("tracking_lin", 1.0), ("tracking_yaw", 0.5)],
+        ),
+    ] {
+        let terms = |sigma: f64| {
+            let p = env::TaskParams {
+                tracking_sigma: sigma,
+                ..Default::default()
+            };
+            let t = env::task_with(task, p).unwrap();
+            let m = env::default_model(t.as_ref()).unwrap();
+            let mut e = Env::new(t, &m).unwrap();
+            let mut obs = e.reset(Some(2));
+            let mut out = Vec::new();
+            for k in 0..30 {
+                let t = e.step(&action(&obs, k, 12)).unwrap();
+                obs = t.obs;
+                let info: std::collections::BTreeMap<_, _> = t.info.into_iter().collect();
+                for &(name, weight) in kernels {
+                    out.push((info[name] / weight, weight));
+                }
+            }
+            out
+        };
+        let (wide, narrow) = (terms(1.0), terms(0.25));
+        assert!(wide.iter().any(|&(w, _)| w < 0.9), "{task}: {wide:?}");
+        for ((w, _), (n, _)) in wide.iter().zip(&narrow) {
+            assert!((n - w.powi(4)).abs() < 1e-9, "{task}: {n} against {w}⁴");
+        }
+    }
+}

@@ -6,7 +6,7 @@ mod locomotion;
 mod quadruped;
 mod racetrack;
 
-pub use quadruped::{DEFAULT_COMMAND_EVERY, DEFAULT_COMMAND_RANGES};
+pub use quadruped::{DEFAULT_COMMAND_EVERY, DEFAULT_COMMAND_RANGES, DEFAULT_TRACKING_SIGMA};
 pub use racetrack::Track;
 
 use std::sync::Arc;
@@ -60,6 +60,8 @@ pub struct TaskParams {
     pub reset_noise_scale: f64,
     /// Forward velocity the `quadruped` tasks track, in m/s.
     pub target_velocity: f64,
+    /// Width σ² of the `quadruped` tasks' velocity-tracking kernels exp(−err² / σ²).
+    pub tracking_sigma: f64,
     /// Track of the `racetrack` tasks.
     pub track: Track,
     /// Seed of the generated `wavy` track.
@@ -82,6 +84,7 @@ impl Default for TaskParams {
         Self {
             reset_noise_scale: 0.01,
             target_velocity: 1.0,
+            tracking_sigma: DEFAULT_TRACKING_SIGMA,
             track: Track::default(),
             track_seed: 0,
             sensor_noise: 0.0,

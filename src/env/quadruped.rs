@@ -27,12 +27,10 @@ const URDF_FILES: &[(&str, &[u8])] = &[(
 const BUILTIN_KP: f64 = 40.0;
 /// Physics steps per control step (0.002 s × 10 = 50 Hz control).
 const FRAME_SKIP: usize = 10;
-/// Width of the velocity-tracking kernel exp(−err² / σ²).
-const TRACKING_SIGMA_SQ: f64 = 1.0;
-/// The commanded task's kernel width: the forward task's. legged_gym's narrower 0.25 kept
-/// the robot standing for longer, and had twice the yaw-rate error at 5M steps
-/// (docs/BENCHMARKS.md).
-const COMMAND_SIGMA_SQ: f64 = 1.0;
+/// Width σ² of the velocity-tracking kernels exp(−err² / σ²) by default (`tracking_sigma`).
+/// legged_gym's narrower 0.25 kept the commanded robot standing for longer, and had twice
+/// the yaw-rate error at 5M steps (docs/BENCHMARKS.md).
+pub const DEFAULT_TRACKING_SIGMA: f64 = 1.0;
 /// Weight of yaw-rate tracking against linear tracking (legged_gym's 0.5 / 1.0).
 const YAW_TRACKING_WEIGHT: f64 = 0.5;
 const UPRIGHT_WEIGHT: f64 = 0.5;
@@ -76,6 +74,7 @@ struct Quadruped {
     positions_only: bool,
     reset_noise: f64,
     target_velocity: f64,
+    tracking_sigma: f64,
     sensor_noise: f64,
     commands: Option<Commands>,
     randomisation: Randomisation,
@@ -134,6 +133,7 @@ pub(super) fn all(params: Option<TaskParams>) -> Vec<Arc<dyn Task>> {
             positions_only,
             reset_noise: params.map_or(0.01, |p| p.reset_noise_scale),
             target_velocity: params.map_or(1.0, |p| p.target_velocity),
+            tracking_sigma: params.map_or(DEFAULT_TRACKING_SIGMA, |p| p.tracking_sigma),
             sensor_noise: params.map_or(0.0, |p| p.sensor_noise),
             commands: commanded.then_some(commands),
             randomisation: params.map_or(Randomisation::NONE, |p| p.randomisation),
@@ -427,8 +427,8 @@ impl Task for Quadruped {
                 let yaw_sq = (m[2] - turn).powi(2);
                 (
                     [
-                        (-lin_sq / COMMAND_SIGMA_SQ).exp(),
-                        YAW_TRACKING_WEIGHT * (-yaw_sq / COMMAND_SIGMA_SQ).exp(),
+                        (-lin_sq / self.tracking_sigma).exp(),
+                        YAW_TRACKING_WEIGHT * (-yaw_sq / self.tracking_sigma).exp(),
                     ],
                     [
                         m[0],
@@ -445,7 +445,7 @@ impl Task for Quadruped {
             _ => {
                 let err_sq = (vx - self.target_velocity).powi(2) + vy * vy;
                 (
-                    [(-err_sq / TRACKING_SIGMA_SQ).exp(), 0.0],
+                    [(-err_sq / self.tracking_sigma).exp(), 0.0],
                     [vx, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
                 )
             }
