@@ -422,6 +422,8 @@ pub struct LoadedPolicy {
     pub normalizer: ObsNormalizer,
     /// The checkpoint folder it came from.
     pub checkpoint: PathBuf,
+    /// Env steps the checkpoint had trained for.
+    pub global_step: u64,
     /// The model the run trained on.
     pub model: crate::sim::Model,
 }
@@ -469,6 +471,7 @@ pub fn load_run_policy(
         policy,
         normalizer: state.normalizer,
         checkpoint: ckpt,
+        global_step: state.global_step,
         model,
     })
 }

@@ -59,6 +59,9 @@ enum Command {
     Rollout(RolloutArgs),
     /// Write a 3D replay of a trained policy's evaluation episodes to a rerun .rrd file.
     Replay(ReplayArgs),
+    /// Write a trained actor as one TorchScript file (normalizer, network and action clamp),
+    /// to run it outside gruppo.
+    Export(ExportArgs),
     /// Draw training curves (return, length, losses, entropy, KL, lr) of runs into a PNG.
     Plot {
         /// Run directory (repeat to compare runs in one figure).
@@ -474,6 +477,23 @@ struct ReplayArgs {
 }
 
 #[derive(Debug, Args)]
+struct ExportArgs {
+    /// Trained run directory.
+    #[arg(long)]
+    run: PathBuf,
+    /// Checkpoint: its folder, or its name in the run, `step_N` (default: the run's latest).
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// Output file (default: RUN_DIR/policy-<checkpoint>.pt); its metadata goes beside it,
+    /// with the extension .json.
+    #[arg(short = 'o', long = "out")]
+    out: Option<PathBuf>,
+    /// Replace the output files if they exist.
+    #[arg(long)]
+    force: bool,
+}
+
+#[derive(Debug, Args)]
 struct EvalArgs {
     /// Trained run directory.
     #[arg(long, conflicts_with_all = ["task", "policy"])]
@@ -529,6 +549,7 @@ pub fn run(cli: Cli) -> Result<i32> {
         Command::Eval(a) => eval(a),
         Command::Rollout(a) => rollout(a),
         Command::Replay(a) => replay(a),
+        Command::Export(a) => export(a),
         Command::Plot { runs, out, force } => {
             // The default file is the run's own figure, drawn from its metrics.jsonl, so
             // redrawing it loses nothing; a file named with -o may be anything.
@@ -1192,6 +1213,42 @@ fn replay(a: ReplayArgs) -> Result<i32> {
     if a.spawn {
         spawn_viewer(&out)?;
     }
+    Ok(0)
+}
+
+fn export(a: ExportArgs) -> Result<i32> {
+    let mut loaded = checkpoint::load_run_policy(&a.run, a.checkpoint.as_deref(), &[], None)?;
+    let task = env::task_with(&loaded.config.task, loaded.config.task_params())?;
+    let ckpt_name = loaded
+        .checkpoint
+        .file_name()
+        .map_or("checkpoint".into(), |n| n.to_string_lossy().to_string());
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| a.run.join(format!("policy-{ckpt_name}.pt")));
+    let meta_out = crate::export::meta_path(&out);
+    if meta_out == out {
+        return Err(input_error(format!(
+            "{}: the module needs an extension other than .json (its metadata is written to \
+             the same name with .json)",
+            out.display()
+        )));
+    }
+    refuse_existing(&out, a.force)?;
+    refuse_existing(&meta_out, a.force)?;
+    let meta = crate::export::export(&mut loaded, task.as_ref(), &out)?;
+    eprintln!(
+        "wrote {} and {}: forward(obs [B, {}] f32, state [B, {}]) -> [B, {} + {}] f64, the \
+         action then the next state; checked against the policy over {} steps",
+        out.display(),
+        meta_out.display(),
+        meta.obs_dim,
+        meta.state_size,
+        meta.act_dim,
+        meta.state_size,
+        meta.checked_steps
+    );
     Ok(0)
 }
 

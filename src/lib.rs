@@ -14,6 +14,7 @@ pub mod dist;
 pub mod env;
 pub mod error;
 pub mod eval;
+pub mod export;
 pub mod gru;
 pub mod memory;
 pub mod mesh;

@@ -188,10 +188,7 @@ impl Trunk {
         cuts: &[i64],
         bp: Option<&mut Backprop>,
     ) -> (Tensor, Tensor) {
-        let mut y = x.shallow_clone();
-        for l in &self.layers {
-            y = self.activate(l.forward(&y));
-        }
+        let y = self.encode(x);
         let Some(gru) = &self.gru else {
             return (y, h0.shallow_clone());
         };
@@ -227,6 +224,15 @@ impl Trunk {
             state = s.0;
         }
         (Tensor::cat(&outs, 0), state)
+    }
+
+    /// The encoder's output for `x`.
+    fn encode(&self, x: &Tensor) -> Tensor {
+        let mut y = x.shallow_clone();
+        for l in &self.layers {
+            y = self.activate(l.forward(&y));
+        }
+        y
     }
 
     /// `y` through the encoder's activation.
@@ -575,6 +581,30 @@ impl ActorCritic {
         }
     }
 
+    /// The actor alone for one step (`obs`: `[1, M, obs_dim]`) from its own state `h`
+    /// (`[1, M, actor_state_size]`), with no episode start: the head output `[1, M,
+    /// head_dim]` and the actor's next state. The same ops as [`ActorCritic::forward`]'s
+    /// actor, so the same numbers; `export` traces it.
+    pub fn actor_step(&self, obs: &Tensor, h: &Tensor) -> (Tensor, Tensor) {
+        let y = self.actor.encode(obs);
+        let (out, next) = match &self.actor.gru {
+            Some(gru) => {
+                let (out, s) = gru.seq_init(&y, &nn::GRUState(h.shallow_clone()));
+                (out, s.0)
+            }
+            None => (y, h.shallow_clone()),
+        };
+        (self.mean_head.forward(&out), next)
+    }
+
+    /// Width of the actor's part of the recurrent state (0 for `mlp`).
+    pub fn actor_state_size(&self) -> i64 {
+        match self.spec.arch {
+            Arch::Gru => self.spec.hidden_size,
+            Arch::Mlp => 0,
+        }
+    }
+
     /// Whether the parameter `name` (as in [`ActorCritic::named_params`]) belongs to the
     /// critic: its trunk or the value head.
     pub fn is_critic_param(&self, name: &str) -> bool {
@@ -822,8 +852,9 @@ impl ActorCritic {
             .forward(obs, &self.actor_state(state), keep, cuts, bp)
     }
 
-    /// The actor's part of a recurrent state (the whole state without a separate GRU).
-    fn actor_state(&self, state: &Tensor) -> Tensor {
+    /// The actor's part of a recurrent state `[1, M, state_size]` (the whole state without a
+    /// separate GRU), as [`ActorCritic::actor_step`] takes it.
+    pub fn actor_state(&self, state: &Tensor) -> Tensor {
         match (&self.critic, self.spec.arch) {
             (Some(_), Arch::Gru) => state.narrow(2, 0, self.spec.hidden_size),
             _ => state.shallow_clone(),

@@ -4,6 +4,7 @@ mod cli;
 mod config;
 mod crew;
 mod env;
+mod export;
 mod fuzz;
 mod gae;
 mod golden;
