@@ -1,6 +1,7 @@
 <!-- A planar bipedal walker: torso on a root slider x, slider z and hinge y, two legs of
-     thigh, shin and foot, 6 motors. Dimensions, masses and gears follow Gymnasium's
-     Walker2d-v5 model (left foot friction 1.9 as in v5) so that returns compare. -->
+     thigh, shin and foot, 6 motors. Dimensions, masses, gears and frictions are those of
+     Gymnasium's walker2d_v5.xml (both feet 1.9, v5's fix of v4's), written in local
+     coordinates; it steps bit for bit as Gymnasium's Walker2d-v5 (tests/tasks.rs). -->
 <mujoco model="walker">
   <compiler angle="degree" inertiafromgeom="true"/>
   <option integrator="RK4" timestep="0.002"/>
@@ -27,7 +28,7 @@
           <geom name="leg_geom" type="capsule" friction="0.9" fromto="0 0 0 0 0 -0.5" size="0.04"/>
           <body name="foot" pos="0 0 -0.5">
             <joint name="foot_joint" type="hinge" axis="0 -1 0" range="-45 45"/>
-            <geom name="foot_geom" type="capsule" friction="0.9" fromto="0 0 0 0.2 0 0" size="0.06"/>
+            <geom name="foot_geom" type="capsule" friction="1.9" fromto="0 0 0 0.2 0 0" size="0.06"/>
           </body>
         </body>
       </body>

@@ -110,44 +110,56 @@ fn walker_terminates_on_angle_and_clips_velocities() {
     assert!(fell);
 }
 
-/// Gymnasium's Humanoid-v5 (benches/gymnasium_humanoid.py) and gruppo's `humanoid` on the
-/// built-in model, without reset noise, under the same actions: the same observations
-/// bit for bit (as f32), the same rewards, and the same termination step.
+/// Gymnasium's Humanoid-v5 and Walker2d-v5 (benches/gymnasium_humanoid.py) and gruppo's
+/// `humanoid` and `walker` on the built-in models, without reset noise, under the same
+/// actions: the same observations bit for bit (as f32), the same rewards, and the same
+/// termination step. The `-wide` references take actions beyond the ctrlrange, which MuJoCo
+/// clamps: Humanoid-v5 prices the clamped control, Walker2d-v5 the action as given.
 #[test]
-fn humanoid_matches_gymnasium_step_for_step() {
-    let text = include_str!("golden/gymnasium-humanoid-v5.json");
-    let reference: serde_json::Value = serde_json::from_str(text).unwrap();
-    let steps = reference["steps"].as_array().unwrap();
-    assert!(steps.len() > 10);
-    let mut e = env_with("humanoid", 0.0);
-    e.reset(Some(0));
-    for (k, s) in steps.iter().enumerate() {
-        let action: Vec<f32> = s["action"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|x| x.as_f64().unwrap() as f32)
-            .collect();
-        let t = e.step(&action).unwrap();
-        let want: Vec<f32> = s["obs"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|x| x.as_f64().unwrap() as f32)
-            .collect();
-        if let Some(i) = (0..want.len()).find(|&i| want[i].to_bits() != t.obs[i].to_bits()) {
-            panic!(
-                "step {k}: obs[{i}] is {}, Gymnasium gives {}",
-                t.obs[i], want[i]
+fn humanoid_and_walker_match_gymnasium_step_for_step() {
+    for (task, text) in [
+        (
+            "humanoid",
+            include_str!("golden/gymnasium-humanoid-v5.json"),
+        ),
+        (
+            "humanoid",
+            include_str!("golden/gymnasium-humanoid-v5-wide.json"),
+        ),
+        ("walker", include_str!("golden/gymnasium-walker2d-v5.json")),
+        (
+            "walker",
+            include_str!("golden/gymnasium-walker2d-v5-wide.json"),
+        ),
+    ] {
+        let reference: serde_json::Value = serde_json::from_str(text).unwrap();
+        let source = reference["source"].as_str().unwrap();
+        let steps = reference["steps"].as_array().unwrap();
+        assert!(steps.len() > 10, "{source}");
+        let mut e = env_with(task, 0.0);
+        e.reset(Some(0));
+        let floats = |v: &serde_json::Value| -> Vec<f32> {
+            let xs = v.as_array().unwrap().iter();
+            xs.map(|x| x.as_f64().unwrap() as f32).collect()
+        };
+        for (k, s) in steps.iter().enumerate() {
+            let t = e.step(&floats(&s["action"])).unwrap();
+            let want = floats(&s["obs"]);
+            if let Some(i) = (0..want.len()).find(|&i| want[i].to_bits() != t.obs[i].to_bits()) {
+                panic!(
+                    "{source}: step {k}: obs[{i}] is {}, Gymnasium gives {}",
+                    t.obs[i], want[i]
+                );
+            }
+            let r = s["reward"].as_f64().unwrap();
+            assert!(
+                (t.reward - r).abs() < 1e-12,
+                "{source}: step {k}: reward {} vs {r}",
+                t.reward
             );
+            let terminated = s["terminated"].as_bool().unwrap();
+            assert_eq!(t.terminated, terminated, "{source}: step {k}");
         }
-        let r = s["reward"].as_f64().unwrap();
-        assert!(
-            (t.reward - r).abs() < 1e-12,
-            "step {k}: reward {} vs {r}",
-            t.reward
-        );
-        assert_eq!(t.terminated, s["terminated"].as_bool().unwrap(), "step {k}");
     }
 }
 
