@@ -1,16 +1,21 @@
 """Runs a `gruppo export`ed humanoid policy in Gymnasium's own Humanoid-v5, with no gruppo code.
 
-    python benches/deploy_gymnasium.py POLICY.pt eval [EPISODES]
+POLICY is a TorchScript file (`.pt`, run by torch) or an ONNX file (`.onnx`, run by
+onnxruntime); its metadata is POLICY.json.
+
+    python benches/deploy_gymnasium.py POLICY eval [EPISODES]
         EPISODES episodes (default 10), episode k reset by Gymnasium with seed k (its own
         reset noise, 0.01 as gruppo's); prints one JSON line with the returns.
-    python benches/deploy_gymnasium.py POLICY.pt exact ROLLOUT.json
+    python benches/deploy_gymnasium.py POLICY exact ROLLOUT.json
         reset_noise_scale=0, and the policy's actions compared step by step with those of
         `gruppo rollout --run RUN --no-reset-noise -o ROLLOUT.json` (the same start state);
-        prints the first step where they differ, if any, and the largest difference.
+        prints the first step where they differ at all and by more than 1e-6, if any, and the
+        largest difference.
 
 Setup (the PyPI wheels of the versions gruppo links): python3 -m venv v &&
 v/bin/pip install torch==2.13.0 gymnasium==1.4.0 mujoco==3.17.0 (torch's CPU wheel is
-enough: --index-url https://download.pytorch.org/whl/cpu where that index is reachable).
+enough: --index-url https://download.pytorch.org/whl/cpu where that index is reachable), and
+for ONNX files onnxruntime==1.32.0.
 """
 import json
 import sys
@@ -21,23 +26,40 @@ import torch
 
 torch.set_num_threads(1)
 path, mode = sys.argv[1], sys.argv[2]
-meta = json.load(open(path.rsplit(".", 1)[0] + ".json"))
+meta = json.load(open(path + ".json"))
 assert meta["task"] == "humanoid", f"{path}: a {meta['task']} policy, not humanoid"
-policy = torch.jit.load(path)
 act_dim, state_size = meta["act_dim"], meta["state_size"]
+if path.endswith(".onnx"):
+    import onnxruntime
+
+    options = onnxruntime.SessionOptions()
+    options.intra_op_num_threads = 1
+    session = onnxruntime.InferenceSession(path, options, providers=["CPUExecutionProvider"])
+
+    def act(x, state):
+        action, state = session.run(None, {"obs": x, "state": state})
+        return action[0], state
+
+    initial_state = np.zeros((1, state_size), np.float32)
+else:
+    module = torch.jit.load(path)
+
+    def act(x, state):
+        with torch.no_grad():
+            out = module(torch.from_numpy(x), state)
+        return out[0, :act_dim].numpy(), out[:, act_dim:]
+
+    initial_state = torch.zeros(1, state_size)
 
 
 def episode(env, seed, limit=None):
     """Runs one episode; returns (return, length, actions)."""
     obs, _ = env.reset(seed=seed)
-    state = torch.zeros(1, state_size)
+    state = initial_state
     ret, actions = 0.0, []
     while True:
-        # gruppo's observations are f32; the module takes them so.
-        x = torch.from_numpy(np.float32(obs)).unsqueeze(0)
-        with torch.no_grad():
-            out = policy(x, state)
-        action, state = out[0, :act_dim].numpy(), out[:, act_dim:]
+        # gruppo's observations are f32; the policy takes them so.
+        action, state = act(np.float32(obs)[None, :], state)
         actions.append(action)
         obs, reward, terminated, truncated, _ = env.step(action)
         ret += reward
@@ -59,7 +81,7 @@ elif mode == "exact":
     steps = json.load(open(sys.argv[3]))["steps"]
     env = gym.make("Humanoid-v5", reset_noise_scale=0.0)
     _, length, actions = episode(env, 0, limit=len(steps))
-    first, worst = None, 0.0
+    first, first_big, worst = None, None, 0.0
     for t, (mine, theirs) in enumerate(zip(actions, steps)):
         # gruppo's env takes the f32 mean and clamps it to ±0.4 in f64, as the module does.
         ref = np.clip(np.float64(np.float32(theirs["action"])), -0.4, 0.4)
@@ -67,7 +89,10 @@ elif mode == "exact":
         worst = max(worst, diff)
         if diff > 0 and first is None:
             first = t
+        if diff > 1e-6 and first_big is None:
+            first_big = t
     print(json.dumps({"steps_compared": min(length, len(steps)), "first_differing_step": first,
-                      "max_abs_action_difference": worst}))
+                      "first_step_differing_by_over_1e-6": first_big,
+                      "max_abs_action_difference": worst, "episode_length": length}))
 else:
     sys.exit(f"unknown mode {mode!r}: eval or exact")

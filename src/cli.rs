@@ -484,8 +484,11 @@ struct ExportArgs {
     /// Checkpoint: its folder, or its name in the run, `step_N` (default: the run's latest).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
-    /// Output file (default: RUN_DIR/policy-<checkpoint>.pt); its metadata goes beside it,
-    /// with the extension .json.
+    /// File format.
+    #[arg(long, value_enum, default_value_t = crate::export::Format::Torchscript)]
+    format: crate::export::Format,
+    /// Output file (default: RUN_DIR/policy-<checkpoint>.pt, or .onnx); its metadata goes
+    /// beside it, with the extension .json.
     #[arg(short = 'o', long = "out")]
     out: Option<PathBuf>,
     /// Replace the output files if they exist.
@@ -1223,31 +1226,35 @@ fn export(a: ExportArgs) -> Result<i32> {
         .checkpoint
         .file_name()
         .map_or("checkpoint".into(), |n| n.to_string_lossy().to_string());
-    let out = a
-        .out
-        .clone()
-        .unwrap_or_else(|| a.run.join(format!("policy-{ckpt_name}.pt")));
+    let out = a.out.clone().unwrap_or_else(|| {
+        let ext = a.format.extension();
+        a.run.join(format!("policy-{ckpt_name}.{ext}"))
+    });
     let meta_out = crate::export::meta_path(&out);
-    if meta_out == out {
-        return Err(input_error(format!(
-            "{}: the module needs an extension other than .json (its metadata is written to \
-             the same name with .json)",
-            out.display()
-        )));
-    }
     refuse_existing(&out, a.force)?;
     refuse_existing(&meta_out, a.force)?;
-    let meta = crate::export::export(&mut loaded, task.as_ref(), &out)?;
+    let meta = crate::export::export(&mut loaded, task.as_ref(), &out, a.format)?;
+    let (d, h, act) = (meta.obs_dim, meta.state_size, meta.act_dim);
+    let interface = match a.format {
+        crate::export::Format::Torchscript => format!(
+            "forward(obs [B, {d}] f32, state [B, {h}]) -> [B, {act} + {h}] f64, the action then \
+             the next state"
+        ),
+        crate::export::Format::Onnx if h > 0 => format!(
+            "inputs obs [B, {d}] f32, state [B, {h}] f32; outputs action [B, {act}] f64, \
+             next_state [B, {h}] f32"
+        ),
+        crate::export::Format::Onnx => {
+            format!("input obs [B, {d}] f32; output action [B, {act}] f64")
+        }
+    };
     eprintln!(
-        "wrote {} and {}: forward(obs [B, {}] f32, state [B, {}]) -> [B, {} + {}] f64, the \
-         action then the next state; checked against the policy over {} steps",
+        "wrote {} and {}: {interface}; checked against the policy over {} steps (largest \
+         action difference {:.1e})",
         out.display(),
         meta_out.display(),
-        meta.obs_dim,
-        meta.state_size,
-        meta.act_dim,
-        meta.state_size,
-        meta.checked_steps
+        meta.checked_steps,
+        meta.max_action_difference
     );
     Ok(0)
 }

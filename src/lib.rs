@@ -19,6 +19,7 @@ pub mod gru;
 pub mod memory;
 pub mod mesh;
 pub mod normalizer;
+pub mod onnx;
 pub mod output;
 pub mod plot;
 pub mod policy;
