@@ -59,8 +59,8 @@ enum Command {
     Rollout(RolloutArgs),
     /// Write a 3D replay of a trained policy's evaluation episodes to a rerun .rrd file.
     Replay(ReplayArgs),
-    /// Write a trained actor as one TorchScript file (normalizer, network and action clamp),
-    /// to run it outside gruppo.
+    /// Write a trained actor as one TorchScript or ONNX file (normalizer, network and action
+    /// clamp), to run it outside gruppo.
     Export(ExportArgs),
     /// Draw training curves (return, length, losses, entropy, KL, lr) of runs into a PNG.
     Plot {

@@ -1,10 +1,11 @@
-//! A trained actor as one TorchScript file, to run the policy outside gruppo: on a robot's
-//! computer through libtorch, or in Python through `torch.jit.load`. The observation
-//! normalizer, the actor's encoder, GRU and head, and the clamp of the action to each
-//! actuator's range are traced into one `forward(obs, state)`, which returns the action and
-//! the next state side by side in one f64 tensor (a traced method returns one value); a JSON
-//! file beside it says what the inputs and outputs hold. The critic is left out: acting needs
-//! none.
+//! A trained actor as one file, to run the policy outside gruppo: TorchScript (libtorch from
+//! C++, `torch.jit.load` from Python) or ONNX (onnxruntime, and the runtimes robots deploy
+//! with). Either holds the observation normalizer, the actor's encoder, GRU and head, and the
+//! clamp of the action to each actuator's range; a JSON file beside it says what the inputs
+//! and outputs hold. The TorchScript module is traced from the policy's own forward, and
+//! returns the action and the next state side by side in one f64 tensor (tch's tracing gives
+//! a method one return value); the ONNX graph is built from the weights. The critic is left
+//! out: acting needs none.
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
