@@ -1,11 +1,13 @@
-"""Runs a `gruppo export`ed humanoid policy in Gymnasium's own Humanoid-v5, with no gruppo code.
+"""Runs a `gruppo export`ed humanoid or walker policy in Gymnasium's own Humanoid-v5 or
+Walker2d-v5, with no gruppo code.
 
 POLICY is a TorchScript file (`.pt`, run by torch) or an ONNX file (`.onnx`, run by
 onnxruntime); its metadata is POLICY.json.
 
     python benches/deploy_gymnasium.py POLICY eval [EPISODES]
         EPISODES episodes (default 10), episode k reset by Gymnasium with seed k (its own
-        reset noise, 0.01 as gruppo's); prints one JSON line with the returns.
+        reset noise, as gruppo's: 0.01 for the humanoid, 0.005 for the walker); prints one
+        JSON line with the returns.
     python benches/deploy_gymnasium.py POLICY exact ROLLOUT.json
         reset_noise_scale=0, and the policy's actions compared step by step with those of
         `gruppo rollout --run RUN --no-reset-noise -o ROLLOUT.json` (the same start state);
@@ -27,7 +29,10 @@ import torch
 torch.set_num_threads(1)
 path, mode = sys.argv[1], sys.argv[2]
 meta = json.load(open(path + ".json"))
-assert meta["task"] == "humanoid", f"{path}: a {meta['task']} policy, not humanoid"
+GYMNASIUM = {"humanoid": "Humanoid-v5", "walker": "Walker2d-v5"}
+assert meta["task"] in GYMNASIUM, f"{path}: a {meta['task']} policy, not humanoid or walker"
+env_id = GYMNASIUM[meta["task"]]
+low, high = np.array(meta["action_ranges"]).T
 act_dim, state_size = meta["act_dim"], meta["state_size"]
 if path.endswith(".onnx"):
     import onnxruntime
@@ -69,22 +74,22 @@ def episode(env, seed, limit=None):
 
 if mode == "eval":
     n = int(sys.argv[3]) if len(sys.argv) > 3 else 10
-    env = gym.make("Humanoid-v5")
+    env = gym.make(env_id)
     runs = [episode(env, k) for k in range(n)]
     returns = [r for r, _, _ in runs]
     print(json.dumps({
-        "env": "gymnasium 1.4.0 Humanoid-v5", "episodes": n,
+        "env": f"gymnasium 1.4.0 {env_id}", "episodes": n,
         "mean_return": float(np.mean(returns)), "std_return": float(np.std(returns)),
         "mean_length": float(np.mean([l for _, l, _ in runs])), "returns": returns,
     }))
 elif mode == "exact":
     steps = json.load(open(sys.argv[3]))["steps"]
-    env = gym.make("Humanoid-v5", reset_noise_scale=0.0)
+    env = gym.make(env_id, reset_noise_scale=0.0)
     _, length, actions = episode(env, 0, limit=len(steps))
     first, first_big, worst = None, None, 0.0
     for t, (mine, theirs) in enumerate(zip(actions, steps)):
-        # gruppo's env takes the f32 mean and clamps it to ±0.4 in f64, as the module does.
-        ref = np.clip(np.float64(np.float32(theirs["action"])), -0.4, 0.4)
+        # gruppo's env takes the f32 mean and clamps it to its range in f64, as the export does.
+        ref = np.clip(np.float64(np.float32(theirs["action"])), low, high)
         diff = float(np.max(np.abs(mine - ref)))
         worst = max(worst, diff)
         if diff > 0 and first is None:

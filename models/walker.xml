@@ -1,7 +1,9 @@
 <!-- A planar bipedal walker: torso on a root slider x, slider z and hinge y, two legs of
      thigh, shin and foot, 6 motors. Dimensions, masses, gears and frictions are those of
      Gymnasium's walker2d_v5.xml (both feet 1.9, v5's fix of v4's), written in local
-     coordinates; it steps bit for bit as Gymnasium's Walker2d-v5 (tests/tasks.rs). -->
+     coordinates, which compiles to numbers that differ from Gymnasium's in their last bits:
+     it steps bit for bit as Walker2d-v5 over tests/tasks.rs's references, and parts by one
+     bit after a few hundred steps of a trained gait (docs/TASKS.md). -->
 <mujoco model="walker">
   <compiler angle="degree" inertiafromgeom="true"/>
   <option integrator="RK4" timestep="0.002"/>
