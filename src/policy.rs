@@ -852,9 +852,8 @@ impl ActorCritic {
             .forward(obs, &self.actor_state(state), keep, cuts, bp)
     }
 
-    /// The actor's part of a recurrent state `[1, M, state_size]` (the whole state without a
-    /// separate GRU), as [`ActorCritic::actor_step`] takes it.
-    pub fn actor_state(&self, state: &Tensor) -> Tensor {
+    /// The actor's part of a recurrent state (the whole state without a separate GRU).
+    fn actor_state(&self, state: &Tensor) -> Tensor {
         match (&self.critic, self.spec.arch) {
             (Some(_), Arch::Gru) => state.narrow(2, 0, self.spec.hidden_size),
             _ => state.shallow_clone(),
