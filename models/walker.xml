@@ -1,59 +1,58 @@
 <!-- A planar bipedal walker: torso on a root slider x, slider z and hinge y, two legs of
-     thigh, shin and foot, 6 motors. Dimensions, masses, gears and frictions are those of
-     Gymnasium's walker2d_v5.xml (both feet 1.9, v5's fix of v4's), written in local
-     coordinates, which compiles to numbers that differ from Gymnasium's in their last bits:
-     it steps bit for bit as Walker2d-v5 over tests/tasks.rs's references, and parts by one
-     bit after a few hundred steps of a trained gait (docs/TASKS.md). -->
+     thigh, shin and foot, 6 motors. The bodies, joints, geoms, masses, gears and frictions
+     are Gymnasium's walker2d_v5.xml (Gymnasium 1.4.0, MIT licence) with its numbers copied
+     verbatim, so that MuJoCo compiles the same model to the bit and a trained gait steps
+     as Walker2d-v5 does (docs/TASKS.md). Only the floor's material and the skybox are left
+     out, and the light is named. -->
 <mujoco model="walker">
   <compiler angle="degree" inertiafromgeom="true"/>
-  <option integrator="RK4" timestep="0.002"/>
   <default>
-    <joint armature="0.01" damping="0.1" limited="true"/>
-    <geom conaffinity="0" condim="3" contype="1" density="1000" friction="0.7 0.1 0.1" rgba="0.8 0.6 0.4 1"/>
-    <motor ctrllimited="true" ctrlrange="-1 1"/>
+    <joint armature="0.01" damping=".1" limited="true"/>
+    <geom conaffinity="0" condim="3" contype="1" density="1000" friction=".7 .1 .1" rgba="0.8 0.6 .4 1"/>
   </default>
+  <option integrator="RK4" timestep="0.002"/>
   <worldbody>
-    <light name="sun" cutoff="100" diffuse="1 1 1" dir="0 0 -1.3" directional="true" exponent="1" pos="0 0 1.3" specular="0.1 0.1 0.1"/>
-    <geom name="floor" type="plane" conaffinity="1" condim="3" pos="0 0 0" size="40 40 40" rgba="0.8 0.9 0.8 1"/>
+    <light name="sun" cutoff="100" diffuse="1 1 1" dir="-0 0 -1.3" directional="true" exponent="1" pos="0 0 1.3" specular=".1 .1 .1"/>
+    <geom conaffinity="1" condim="3" name="floor" pos="0 0 0" rgba="0.8 0.9 0.8 1" size="40 40 40" type="plane"/>
     <body name="torso" pos="0 0 1.25">
       <camera name="track" mode="trackcom" pos="0 -3 -0.25" xyaxes="1 0 0 0 0 1"/>
       <!-- rootz's ref makes qpos[1] the torso height, as in Walker2d-v5. -->
-      <joint name="rootx" type="slide" armature="0" axis="1 0 0" damping="0" limited="false" stiffness="0"/>
-      <joint name="rootz" type="slide" armature="0" axis="0 0 1" damping="0" limited="false" ref="1.25" stiffness="0"/>
-      <joint name="rooty" type="hinge" armature="0" axis="0 1 0" damping="0" limited="false" stiffness="0"/>
-      <geom name="torso_geom" type="capsule" friction="0.9" fromto="0 0 0.2 0 0 -0.2" size="0.05"/>
-      <body name="thigh" pos="0 0 -0.2">
-        <joint name="thigh_joint" type="hinge" axis="0 -1 0" range="-150 0"/>
-        <geom name="thigh_geom" type="capsule" friction="0.9" fromto="0 0 0 0 0 -0.45" size="0.05"/>
-        <body name="leg" pos="0 0 -0.45">
-          <joint name="leg_joint" type="hinge" axis="0 -1 0" range="-150 0"/>
-          <geom name="leg_geom" type="capsule" friction="0.9" fromto="0 0 0 0 0 -0.5" size="0.04"/>
-          <body name="foot" pos="0 0 -0.5">
-            <joint name="foot_joint" type="hinge" axis="0 -1 0" range="-45 45"/>
-            <geom name="foot_geom" type="capsule" friction="1.9" fromto="0 0 0 0.2 0 0" size="0.06"/>
+      <joint armature="0" axis="1 0 0" damping="0" limited="false" name="rootx" pos="0 0 -1.25" stiffness="0" type="slide"/>
+      <joint armature="0" axis="0 0 1" damping="0" limited="false" name="rootz" pos="0 0 -1.25" ref="1.25" stiffness="0" type="slide"/>
+      <joint armature="0" axis="0 1 0" damping="0" limited="false" name="rooty" pos="0 0 0" stiffness="0" type="hinge"/>
+      <geom friction="0.9" name="torso_geom" size="0.050000000000000003 0.19999999999999996" type="capsule"/>
+      <body name="thigh" pos="0 0 -0.19999999999999996">
+        <joint axis="0 -1 0" name="thigh_joint" pos="0 0 0" range="-150 0" type="hinge"/>
+        <geom friction="0.9" pos="0 0 -0.22500000000000009" name="thigh_geom" size="0.050000000000000003 0.22500000000000003" type="capsule"/>
+        <body name="leg" pos="0 0 -0.70000000000000007">
+          <joint axis="0 -1 0" name="leg_joint" pos="0 0 0.25" range="-150 0" type="hinge"/>
+          <geom friction="0.9" name="leg_geom" size="0.040000000000000001 0.25" type="capsule"/>
+          <body name="foot" pos="0.20000000000000001 0 -0.34999999999999998">
+            <joint axis="0 -1 0" name="foot_joint" pos="-0.20000000000000001 0 0.10000000000000001" range="-45 45" type="hinge"/>
+            <geom friction="1.9" pos="-0.10000000000000001 0 0.10000000000000001" quat="0.70710678118654757 0 -0.70710678118654746 0" name="foot_geom" size="0.059999999999999998 0.10000000000000001" type="capsule"/>
           </body>
         </body>
       </body>
-      <body name="thigh_left" pos="0 0 -0.2">
-        <joint name="thigh_left_joint" type="hinge" axis="0 -1 0" range="-150 0"/>
-        <geom name="thigh_left_geom" type="capsule" friction="0.9" fromto="0 0 0 0 0 -0.45" size="0.05" rgba="0.7 0.3 0.6 1"/>
-        <body name="leg_left" pos="0 0 -0.45">
-          <joint name="leg_left_joint" type="hinge" axis="0 -1 0" range="-150 0"/>
-          <geom name="leg_left_geom" type="capsule" friction="0.9" fromto="0 0 0 0 0 -0.5" size="0.04" rgba="0.7 0.3 0.6 1"/>
-          <body name="foot_left" pos="0 0 -0.5">
-            <joint name="foot_left_joint" type="hinge" axis="0 -1 0" range="-45 45"/>
-            <geom name="foot_left_geom" type="capsule" friction="1.9" fromto="0 0 0 0.2 0 0" size="0.06" rgba="0.7 0.3 0.6 1"/>
+      <body name="thigh_left" pos="0 0 -0.19999999999999996">
+        <joint axis="0 -1 0" name="thigh_left_joint" pos="0 0 0" range="-150 0" type="hinge"/>
+        <geom friction="0.9" name="thigh_left_geom" rgba=".7 .3 .6 1" size="0.050000000000000003 0.22500000000000003" pos="0 0 -0.22500000000000009" type="capsule"/>
+        <body name="leg_left" pos="0 0 -0.70000000000000007">
+          <joint axis="0 -1 0" name="leg_left_joint" pos="0 0 0.25" range="-150 0" type="hinge"/>
+          <geom friction="0.9" name="leg_left_geom" rgba=".7 .3 .6 1" size="0.040000000000000001 0.25" type="capsule"/>
+          <body name="foot_left" pos="0.20000000000000001 0 -0.34999999999999998">
+            <joint axis="0 -1 0" name="foot_left_joint" pos="-0.20000000000000001 0 0.10000000000000001" range="-45 45" type="hinge"/>
+            <geom friction="1.9" name="foot_left_geom" rgba=".7 .3 .6 1" size="0.059999999999999998 0.10000000000000001" pos="-0.10000000000000001 0 0.10000000000000001" type="capsule" quat="0.70710678118654757 0 -0.70710678118654746 0"/>
           </body>
         </body>
       </body>
     </body>
   </worldbody>
   <actuator>
-    <motor name="thigh_joint" gear="100" joint="thigh_joint"/>
-    <motor name="leg_joint" gear="100" joint="leg_joint"/>
-    <motor name="foot_joint" gear="100" joint="foot_joint"/>
-    <motor name="thigh_left_joint" gear="100" joint="thigh_left_joint"/>
-    <motor name="leg_left_joint" gear="100" joint="leg_left_joint"/>
-    <motor name="foot_left_joint" gear="100" joint="foot_left_joint"/>
+    <motor ctrllimited="true" ctrlrange="-1.0 1.0" gear="100" joint="thigh_joint" name="thigh_joint"/>
+    <motor ctrllimited="true" ctrlrange="-1.0 1.0" gear="100" joint="leg_joint" name="leg_joint"/>
+    <motor ctrllimited="true" ctrlrange="-1.0 1.0" gear="100" joint="foot_joint" name="foot_joint"/>
+    <motor ctrllimited="true" ctrlrange="-1.0 1.0" gear="100" joint="thigh_left_joint" name="thigh_left_joint"/>
+    <motor ctrllimited="true" ctrlrange="-1.0 1.0" gear="100" joint="leg_left_joint" name="leg_left_joint"/>
+    <motor ctrllimited="true" ctrlrange="-1.0 1.0" gear="100" joint="foot_left_joint" name="foot_left_joint"/>
   </actuator>
 </mujoco>
