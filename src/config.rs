@@ -142,6 +142,10 @@ pub struct Config {
     /// tasks; `[0, 0]` = none).
     #[serde(default)]
     pub added_mass: [f64; 2],
+    /// `[lo, hi]` of the factor on every actuator's force, drawn per episode (`quadruped`
+    /// tasks; `[1, 1]` = the model's own).
+    #[serde(default = "default_motor_strength")]
+    pub motor_strength: [f64; 2],
     /// Env steps between two pushes of the base within an episode (`quadruped` tasks;
     /// 0 = no pushes).
     #[serde(default)]
@@ -275,6 +279,10 @@ fn default_friction_scale() -> [f64; 2] {
     crate::env::Randomisation::NONE.friction_scale
 }
 
+fn default_motor_strength() -> [f64; 2] {
+    crate::env::Randomisation::NONE.motor_strength
+}
+
 fn default_push_velocity() -> f64 {
     crate::env::Randomisation::NONE.push_velocity
 }
@@ -322,6 +330,9 @@ pub const MAX_FRICTION_SCALE: f64 = 10.0;
 
 /// The largest mass `added_mass` accepts either way, in kg.
 pub const MAX_ADDED_MASS: f64 = 1000.0;
+
+/// The largest factor `motor_strength` accepts.
+pub const MAX_MOTOR_STRENGTH: f64 = 10.0;
 
 /// The largest `push_velocity` accepted, in m/s.
 pub const MAX_PUSH_VELOCITY: f64 = 10.0;
@@ -543,6 +554,7 @@ pub fn known_keys() -> Vec<&'static str> {
         "command_every",
         "friction_scale",
         "added_mass",
+        "motor_strength",
         "push_every",
         "push_velocity",
         "track",
@@ -600,6 +612,7 @@ impl Config {
             randomisation: crate::env::Randomisation {
                 friction_scale: self.friction_scale,
                 added_mass: self.added_mass,
+                motor_strength: self.motor_strength,
                 push_every: self.push_every,
                 push_velocity: self.push_velocity,
             },
@@ -695,6 +708,17 @@ impl Config {
                 pair(self.added_mass),
             );
         }
+        let [lo, hi] = self.motor_strength;
+        // A factor of 0 leaves the robot limp.
+        if !(lo > 0.0 && lo <= hi && hi <= MAX_MOTOR_STRENGTH) {
+            return bad(
+                "motor_strength",
+                &format!(
+                    "[lo, hi] with 0 < lo <= hi <= {MAX_MOTOR_STRENGTH} (a factor on actuator force)"
+                ),
+                pair(self.motor_strength),
+            );
+        }
         if !(0.0..=MAX_PUSH_VELOCITY).contains(&self.push_velocity) {
             return bad(
                 "push_velocity",
@@ -708,6 +732,8 @@ impl Config {
                 ("friction_scale", pair(r.friction_scale))
             } else if r.added_mass != crate::env::Randomisation::NONE.added_mass {
                 ("added_mass", pair(r.added_mass))
+            } else if r.motor_strength != crate::env::Randomisation::NONE.motor_strength {
+                ("motor_strength", pair(r.motor_strength))
             } else {
                 ("push_every", r.push_every.to_string())
             };

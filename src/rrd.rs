@@ -965,8 +965,8 @@ impl EpisodeObserver for ReplayRecorder<'_> {
         let physics = if env.randomisation().draws_physics() {
             let p = env.physics();
             format!(
-                "; friction ×{:.3}, base mass {:+.3} kg",
-                p.friction_scale, p.added_mass
+                "; friction ×{:.3}, base mass {:+.3} kg, motors ×{:.3}",
+                p.friction_scale, p.added_mass, p.motor_strength
             )
         } else {
             String::new()

@@ -778,6 +778,19 @@ impl Model {
         self.object_name(ObjKind::Body.mj(), "body", b)
     }
 
+    /// The first actuator whose force is not affine in its control, length and velocity
+    /// (a muscle or a user-defined gain or bias), which [`Sim::set_physics`] cannot scale.
+    pub fn first_unscalable_actuator(&self) -> Option<String> {
+        let gains = self.inner.actuator_gaintype();
+        let biases = self.inner.actuator_biastype();
+        let affine = |g: MjtGain, b: MjtBias| {
+            matches!(g, MjtGain::mjGAIN_FIXED | MjtGain::mjGAIN_AFFINE)
+                && matches!(b, MjtBias::mjBIAS_NONE | MjtBias::mjBIAS_AFFINE)
+        };
+        let a = (0..self.nu()).find(|&a| !affine(gains[a], biases[a]))?;
+        Some(self.object_name(ObjKind::Actuator.mj(), "actuator", a))
+    }
+
     /// Address and width of a named sensor in `sensordata`.
     pub fn sensor(&self, name: &str) -> Option<(usize, usize)> {
         let id = self.id(ObjKind::Sensor, name)?;
@@ -902,13 +915,19 @@ impl Sim {
         })
     }
 
-    /// Runs the model with every contact's sliding friction times `friction_scale` and
-    /// `added_mass` kg on `body` (its inertia kept), from the nominal values each time, so
-    /// that an env can draw new physics per episode. Nominal values go back to the shared
-    /// model; other values use this simulation's own copy, made once. [`Sim::model`] stays
-    /// the nominal model.
-    pub fn set_physics(&mut self, friction_scale: f64, (body, added_mass): (usize, f64)) {
-        let nominal = friction_scale == 1.0 && added_mass == 0.0;
+    /// Runs the model with every contact's sliding friction times `friction_scale`,
+    /// `added_mass` kg on `body` (its inertia kept) and every actuator's force times
+    /// `motor_strength` (its gain and bias parameters scaled; the force range is kept), from
+    /// the nominal values each time, so that an env can draw new physics per episode.
+    /// Nominal values go back to the shared model; other values use this simulation's own
+    /// copy, made once. [`Sim::model`] stays the nominal model.
+    pub fn set_physics(
+        &mut self,
+        friction_scale: f64,
+        (body, added_mass): (usize, f64),
+        motor_strength: f64,
+    ) {
+        let nominal = friction_scale == 1.0 && added_mass == 0.0 && motor_strength == 1.0;
         if nominal && !self.own_physics {
             return;
         }
@@ -931,6 +950,25 @@ impl Sim {
         }
         m.body_mass_mut().copy_from_slice(base.body_mass());
         m.body_mass_mut()[body] += added_mass;
+        // force = gain · ctrl + bias(length, velocity): scaling the parameters of both
+        // scales a motor's torque and a servo's whole PD force alike, as legged robots'
+        // motor-strength randomisation does. Affine gains and biases use the first three.
+        // SAFETY: only values change; the gain types stay (Env checks they are affine).
+        let gains = unsafe { m.actuator_gainprm_mut() };
+        for (g, b) in gains.iter_mut().zip(base.actuator_gainprm()) {
+            for i in 0..3 {
+                g[i] = b[i] * motor_strength;
+            }
+        }
+        for (g, b) in m
+            .actuator_biasprm_mut()
+            .iter_mut()
+            .zip(base.actuator_biasprm())
+        {
+            for i in 0..3 {
+                g[i] = b[i] * motor_strength;
+            }
+        }
         // The constants the compiler derived from the masses (subtree masses, the inverse
         // weights the constraint solver scales its softness by) follow the new mass.
         if let Ok(mut scratch) = MjData::try_new(&mut *m) {

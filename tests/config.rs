@@ -236,6 +236,11 @@ fn randomisation_keys_are_ranges_and_only_the_quadruped_tasks_take_them() {
         e.contains("'added_mass' = [2, 1]: expected [lo, hi] with -1000 <= lo <= hi <= 1000 (kg)"),
         "{e}"
     );
+    let e = err(q().set("motor_strength=[0, 1.1]").unwrap().build("t"));
+    assert!(
+        e.contains("'motor_strength' = [0, 1.1]: expected [lo, hi] with 0 < lo <= hi <= 10"),
+        "{e}"
+    );
     let e = err(q().set("push_velocity=-1").unwrap().build("t"));
     assert!(
         e.contains("'push_velocity' = -1: expected a speed in [0, 10] m/s"),
@@ -246,6 +251,8 @@ fn randomisation_keys_are_ranges_and_only_the_quadruped_tasks_take_them() {
         .unwrap()
         .set("added_mass=[-1, 1]")
         .unwrap()
+        .set("motor_strength=[0.9, 1.1]")
+        .unwrap()
         .set("push_every=750")
         .unwrap()
         .build("t")
@@ -255,10 +262,11 @@ fn randomisation_keys_are_ranges_and_only_the_quadruped_tasks_take_them() {
         (
             r.friction_scale,
             r.added_mass,
+            r.motor_strength,
             r.push_every,
             r.push_velocity
         ),
-        ([0.5, 1.25], [-1.0, 1.0], 750, 1.0)
+        ([0.5, 1.25], [-1.0, 1.0], [0.9, 1.1], 750, 1.0)
     );
     // A task that would ignore them refuses them, rather than train without a word.
     let e = err(b("humanoid").set("push_every=100").unwrap().build("t"));
@@ -268,4 +276,12 @@ fn randomisation_keys_are_ranges_and_only_the_quadruped_tasks_take_them() {
     );
     let e = err(b("cartpole").set("added_mass=[0, 1]").unwrap().build("t"));
     assert!(e.contains("'added_mass' = [0, 1]: task 'cartpole'"), "{e}");
+    let e = err(b("walker")
+        .set("motor_strength=[0.8, 1]")
+        .unwrap()
+        .build("t"));
+    assert!(
+        e.contains("'motor_strength' = [0.8, 1]: task 'walker'"),
+        "{e}"
+    );
 }

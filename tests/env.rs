@@ -666,7 +666,7 @@ fn a_box_slides_as_far_as_its_scaled_friction_lets_it_and_nominal_physics_comes_
     // The speed a box launched at 2 m/s keeps after 0.1 s: 2 − μ g t for friction μ.
     let speed = |friction: f64, mass: f64| {
         let mut sim = Sim::new(&m).unwrap();
-        sim.set_physics(friction, (body, mass));
+        sim.set_physics(friction, (body, mass), 1.0);
         sim.reset();
         sim.step(100);
         sim.qvel_mut()[dof] = 2.0;
@@ -683,8 +683,8 @@ fn a_box_slides_as_far_as_its_scaled_friction_lets_it_and_nominal_physics_comes_
     }
     // Back to nominal values is the shared model again, bit for bit.
     let mut sim = Sim::new(&m).unwrap();
-    sim.set_physics(0.3, (body, 1.0));
-    sim.set_physics(1.0, (body, 0.0));
+    sim.set_physics(0.3, (body, 1.0), 1.0);
+    sim.set_physics(1.0, (body, 0.0), 1.0);
     assert_eq!(sim.body_mass(), m.body_mass());
     sim.reset();
     sim.step(100);
@@ -694,10 +694,118 @@ fn a_box_slides_as_far_as_its_scaled_friction_lets_it_and_nominal_physics_comes_
 }
 
 #[test]
+fn motor_strength_scales_a_motors_and_a_servos_force_and_nominal_comes_back() {
+    use gruppo::sim::Sim;
+    let m = Model::from_xml_str(
+        "arm",
+        "<mujoco><option gravity='0 0 -9.81'/><worldbody>\
+         <body name='base' pos='0 0 1'><freejoint/><geom type='box' size='.1 .1 .1' mass='5'/>\
+         <body name='arm'><joint name='a' type='hinge' axis='0 1 0'/>\
+         <geom type='capsule' fromto='0 0 0 .3 0 0' size='.02' mass='1'/>\
+         <body name='arm2' pos='.3 0 0'><joint name='b' type='hinge' axis='0 1 0'/>\
+         <geom type='capsule' fromto='0 0 0 .3 0 0' size='.02' mass='1'/></body></body></body>\
+         </worldbody><actuator><motor joint='a' gear='20' ctrlrange='-1 1'/>\
+         <position joint='b' kp='30' kv='2' ctrlrange='-1 1'/></actuator></mujoco>",
+    )
+    .unwrap();
+    let (base, _) = m.free_base().unwrap();
+    // Each actuator's joint torque for the same control in the same state, after the
+    // strengths `s` were set one after another.
+    let torques = |s: &[f64]| {
+        let mut sim = Sim::new(&m).unwrap();
+        for &s in s {
+            sim.set_physics(1.0, (base, 0.0), s);
+        }
+        sim.reset();
+        sim.qpos_mut()[7] = 0.2;
+        sim.qpos_mut()[8] = -0.3;
+        sim.qvel_mut()[6] = 0.5;
+        sim.qvel_mut()[7] = 1.5;
+        sim.ctrl_mut().copy_from_slice(&[0.7, 0.4]);
+        sim.forward();
+        [sim.qfrc_actuator()[6], sim.qfrc_actuator()[7]]
+    };
+    let nominal = torques(&[1.0]);
+    // The motor's 20 · 0.7 and the servo's 30 (0.4 + 0.3) − 2 · 1.5, both times the strength.
+    assert!((nominal[0] - 14.0).abs() < 1e-9, "{nominal:?}");
+    assert!((nominal[1] - 18.0).abs() < 1e-9, "{nominal:?}");
+    for s in [0.5, 0.8, 1.3] {
+        let t = torques(&[s]);
+        for j in 0..2 {
+            assert!(
+                (t[j] - s * nominal[j]).abs() < 1e-9,
+                "×{s}, actuator {j}: {t:?}"
+            );
+        }
+    }
+    // Back to nominal is the shared model again, bit for bit.
+    let back = torques(&[0.6, 1.0]);
+    assert_eq!(back.map(f64::to_bits), nominal.map(f64::to_bits));
+}
+
+#[test]
+fn an_episode_draws_its_motor_strength_and_a_muscle_is_refused_naming_it() {
+    let r = env::Randomisation {
+        motor_strength: [0.7, 1.1],
+        ..env::Randomisation::NONE
+    };
+    let mut e = randomised("quadruped", r);
+    let mut drawn = Vec::new();
+    for seed in 0..30 {
+        e.reset(Some(seed));
+        let p = e.physics();
+        assert_eq!((p.friction_scale, p.added_mass), (1.0, 0.0));
+        drawn.push(p.motor_strength);
+    }
+    let min = drawn.iter().cloned().fold(f64::MAX, f64::min);
+    let max = drawn.iter().cloned().fold(f64::MIN, f64::max);
+    assert!(
+        0.7 <= min && max <= 1.1 && max - min > 0.7 * 0.4,
+        "{min} {max}"
+    );
+    // Only the drawn motor strength separates two envs on the same seed.
+    let mut nominal = make_env("quadruped");
+    let o = nominal.reset(Some(3));
+    e.reset(Some(3));
+    let a = action(&o, 0, 12);
+    let (x, y) = (nominal.step(&a).unwrap().obs, e.step(&a).unwrap().obs);
+    assert_ne!(x, y);
+    // A snapshot keeps the drawn strength: a fresh env restored from it steps the same.
+    let snap = e.snapshot();
+    let mut f = randomised("quadruped", r);
+    let mut o = vec![0.0; 46];
+    f.restore(&snap, &mut o).unwrap();
+    assert_eq!((f.physics(), &o), (e.physics(), &y));
+    let b = action(&o, 1, 12);
+    assert_eq!(f.step(&b).unwrap().obs, e.step(&b).unwrap().obs);
+    let muscle = Model::from_xml_str(
+        "limb",
+        "<mujoco><worldbody><body name='torso' pos='0 0 1'><freejoint/>\
+         <geom type='box' size='.1 .1 .1'/><body><joint name='knee' type='hinge'/>\
+         <geom type='capsule' fromto='0 0 0 0 0 -.3' size='.02'/></body></body></worldbody>\
+         <actuator><muscle name='quad' joint='knee' lengthrange='-1 1'/></actuator></mujoco>",
+    )
+    .unwrap();
+    let params = env::TaskParams {
+        randomisation: r,
+        ..Default::default()
+    };
+    let task = env::task_with("quadruped", params).unwrap();
+    let err = Env::new(task, &muscle).err().map(|e| e.to_string());
+    assert!(
+        err.as_deref().is_some_and(|e| e.contains(
+            "config key 'motor_strength' = [0.7, 1.1]: actuator 'quad' of limb is a muscle"
+        )),
+        "{err:?}"
+    );
+}
+
+#[test]
 fn pushes_come_on_schedule_and_a_restore_repeats_them_and_the_drawn_physics() {
     let pushy = env::Randomisation {
         friction_scale: [0.6, 1.2],
         added_mass: [-0.5, 0.5],
+        motor_strength: [1.0, 1.0],
         push_every: 25,
         push_velocity: 1.0,
     };

@@ -854,7 +854,7 @@ fn a_randomised_replay_names_the_episode_physics_and_each_push() {
     let mut e = Env::new(task, &model).unwrap();
     e.reset(Some(4));
     let start = format!(
-        "episode 0 starts (seed 4; friction ×{:.3}, base mass +0.000 kg)",
+        "episode 0 starts (seed 4; friction ×{:.3}, base mass +0.000 kg, motors ×1.000)",
         e.physics().friction_scale
     );
     assert_eq!(events[0], (0, start));

@@ -37,10 +37,12 @@ fn resume_gives_the_same_next_iterations() {
     let dir = super::cli::tempdir("resume");
     // humanoid: its observations and reward read quantities that the last physics substep
     // computed before integrating (contact forces, centre of mass), not the state alone.
-    // quadruped: friction and mass drawn per episode, and a push every 10 steps.
+    // quadruped: friction, mass and motor strength drawn per episode, and a push every 10
+    // steps.
     let randomised: &[&str] = &[
         "friction_scale=[0.5, 1.25]",
         "added_mass=[-1, 1]",
+        "motor_strength=[0.9, 1.1]",
         "push_every=10",
     ];
     for (task, arch, extra) in [

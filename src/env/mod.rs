@@ -95,14 +95,17 @@ impl Default for TaskParams {
     }
 }
 
-/// Domain randomisation as legged_gym trains with it: friction and a base mass drawn at
-/// each reset, and pushes that set the base's horizontal velocity during the episode.
+/// Domain randomisation as legged_gym trains with it: friction, a base mass and a motor
+/// strength drawn at each reset, and pushes that set the base's horizontal velocity during
+/// the episode.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Randomisation {
     /// `[lo, hi]` of the factor on every contact's sliding friction.
     pub friction_scale: [f64; 2],
     /// `[lo, hi]` of the mass added to the floating base, in kg (its inertia kept).
     pub added_mass: [f64; 2],
+    /// `[lo, hi]` of the factor on every actuator's force.
+    pub motor_strength: [f64; 2],
     /// Env steps between two pushes (0 = no pushes).
     pub push_every: u32,
     /// A push sets each horizontal component of the base's velocity to U(±this), m/s.
@@ -114,13 +117,16 @@ impl Randomisation {
     pub const NONE: Self = Self {
         friction_scale: [1.0, 1.0],
         added_mass: [0.0, 0.0],
+        motor_strength: [1.0, 1.0],
         push_every: 0,
         push_velocity: 1.0,
     };
 
-    /// Whether episodes draw their friction and mass.
+    /// Whether episodes draw their friction, mass or motor strength.
     pub fn draws_physics(&self) -> bool {
-        self.friction_scale != [1.0, 1.0] || self.added_mass != [0.0, 0.0]
+        self.friction_scale != [1.0, 1.0]
+            || self.added_mass != [0.0, 0.0]
+            || self.motor_strength != [1.0, 1.0]
     }
 
     /// Whether anything is randomised.
@@ -136,6 +142,13 @@ pub struct EpisodePhysics {
     pub friction_scale: f64,
     /// Mass added to the floating base, kg.
     pub added_mass: f64,
+    /// Factor on every actuator's force (1 in checkpoints from before it existed).
+    #[serde(default = "nominal_motor_strength")]
+    pub motor_strength: f64,
+}
+
+fn nominal_motor_strength() -> f64 {
+    1.0
 }
 
 impl EpisodePhysics {
@@ -143,6 +156,7 @@ impl EpisodePhysics {
     pub const NOMINAL: Self = Self {
         friction_scale: 1.0,
         added_mass: 0.0,
+        motor_strength: 1.0,
     };
 }
 
@@ -484,18 +498,22 @@ impl Env {
         let Some((body, _)) = self.base else {
             if physics != EpisodePhysics::NOMINAL {
                 return Err(input_error(format!(
-                    "env state has drawn physics (friction ×{}, base mass {:+} kg), but the \
-                     model of task '{}' has no floating base",
+                    "env state has drawn physics (friction ×{}, base mass {:+} kg, motors ×{}), \
+                     but the model of task '{}' has no floating base",
                     physics.friction_scale,
                     physics.added_mass,
+                    physics.motor_strength,
                     self.spec().name
                 )));
             }
             return Ok(());
         };
         self.physics = physics;
-        self.sim
-            .set_physics(physics.friction_scale, (body, physics.added_mass));
+        self.sim.set_physics(
+            physics.friction_scale,
+            (body, physics.added_mass),
+            physics.motor_strength,
+        );
         Ok(())
     }
 
@@ -524,9 +542,18 @@ impl Env {
                 self.randomisation.added_mass,
             ]
             .map(|[lo, hi]| self.rng.random_range(lo..=hi));
+            // Drawn only when asked for, so that runs randomising friction and mass alone
+            // keep the noise stream (and the episodes) they had before this key existed.
+            let [lo, hi] = self.randomisation.motor_strength;
+            let s = if [lo, hi] == Randomisation::NONE.motor_strength {
+                1.0
+            } else {
+                self.rng.random_range(lo..=hi)
+            };
             let _ = self.set_physics(EpisodePhysics {
                 friction_scale: f,
                 added_mass: m,
+                motor_strength: s,
             });
         } else if self.physics != EpisodePhysics::NOMINAL {
             // Drawn physics restored from a run that randomised them.
@@ -788,6 +815,16 @@ fn check_randomised_base(model: &Model, r: &Randomisation) -> Result<()> {
             model.source,
             -mass
         )));
+    }
+    if r.motor_strength != Randomisation::NONE.motor_strength {
+        if let Some(a) = model.first_unscalable_actuator() {
+            return Err(input_error(format!(
+                "config key 'motor_strength' = [{}, {}]: actuator '{a}' of {} is a muscle or \
+                 has a user-defined gain or bias; motor strength scales affine actuators only \
+                 (motors, position and velocity servos)",
+                r.motor_strength[0], r.motor_strength[1], model.source
+            )));
+        }
     }
     Ok(())
 }
