@@ -689,17 +689,24 @@ impl Config {
             )))
         };
         let pair = |[lo, hi]: [f64; 2]| format!("[{}, {}]", shown(lo), shown(hi));
-        let [lo, hi] = self.friction_scale;
-        // A factor of 0 leaves no friction to walk on; past 10 the contacts stick.
-        if !(lo > 0.0 && lo <= hi && hi <= MAX_FRICTION_SCALE) {
-            return bad(
-                "friction_scale",
-                &format!(
-                    "[lo, hi] with 0 < lo <= hi <= {MAX_FRICTION_SCALE} (a factor on friction)"
-                ),
-                pair(self.friction_scale),
-            );
-        }
+        // A range of positive factors: 0 leaves no friction to walk on, or a limp robot.
+        let factors = |key: &str, [lo, hi]: [f64; 2], max: f64, on: &str| {
+            if lo > 0.0 && lo <= hi && hi <= max {
+                return Ok(());
+            }
+            bad(
+                key,
+                &format!("[lo, hi] with 0 < lo <= hi <= {max} (a factor on {on})"),
+                pair([lo, hi]),
+            )
+        };
+        // Past 10 the contacts stick.
+        factors(
+            "friction_scale",
+            self.friction_scale,
+            MAX_FRICTION_SCALE,
+            "friction",
+        )?;
         let [lo, hi] = self.added_mass;
         if !(-MAX_ADDED_MASS <= lo && lo <= hi && hi <= MAX_ADDED_MASS) {
             return bad(
@@ -708,17 +715,12 @@ impl Config {
                 pair(self.added_mass),
             );
         }
-        let [lo, hi] = self.motor_strength;
-        // A factor of 0 leaves the robot limp.
-        if !(lo > 0.0 && lo <= hi && hi <= MAX_MOTOR_STRENGTH) {
-            return bad(
-                "motor_strength",
-                &format!(
-                    "[lo, hi] with 0 < lo <= hi <= {MAX_MOTOR_STRENGTH} (a factor on actuator force)"
-                ),
-                pair(self.motor_strength),
-            );
-        }
+        factors(
+            "motor_strength",
+            self.motor_strength,
+            MAX_MOTOR_STRENGTH,
+            "actuator force",
+        )?;
         if !(0.0..=MAX_PUSH_VELOCITY).contains(&self.push_velocity) {
             return bad(
                 "push_velocity",
