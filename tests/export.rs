@@ -118,7 +118,12 @@ fn an_exported_policy_acts_as_the_policy_for_any_batch_and_across_resets() {
     // Each runs until some episode has ended (cartpole-discrete's balance for longer).
     for (name, task, extra, steps) in [
         ("cartpole", "cartpole", &[][..], 120),
-        ("humanoid", "humanoid", &[][..], 120),
+        (
+            "humanoid",
+            "humanoid",
+            &["encoder_layers=[256,128]"][..],
+            120,
+        ),
         ("mlp", "cartpole", &["arch=mlp"][..], 120),
         ("discrete", "cartpole-discrete", &[][..], 600),
     ] {

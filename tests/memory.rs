@@ -238,6 +238,8 @@ fn the_floor_counts_what_a_minibatch_keeps_for_its_backward() {
         let cfg = ConfigBuilder::for_task("humanoid")
             .unwrap()
             .set_value("minibatches", minibatches)
+            .set("encoder_layers=[256,128]")
+            .unwrap()
             .build("t")
             .unwrap();
         gruppo::train::memory_floor(&cfg, task.spec(), &model)
