@@ -1,7 +1,8 @@
 //! The update's matrix products on one thread, one line each: time per call and GFLOP/s, for
 //! the shapes of `humanoid-pomdp` and of the humanoid default until session 30 (minibatches of
-//! 512 samples, an encoder 348-256-128, GRUs of 128). Prefix `UPDATE_PRECISION=bf16` to time them as `update_precision = "bf16"` makes
-//! them. Run: `eval $(make -s env) && cargo bench --bench products`.
+//! 512 samples, an encoder 348-256-128, GRUs of 128). Prefix `UPDATE_PRECISION=bf16` to time
+//! them as `update_precision = "bf16"` makes them. Run: `eval $(make -s env) && cargo bench
+//! --bench products`.
 use std::time::Instant;
 use tch::{Kind, Tensor};
 
